@@ -5,6 +5,12 @@ Shapes from the engine issue: (D=3, N=100k, 3^3, C=32 and 64), (D=4, N=50k, 3^4,
 the same total work, and, where the PyPI package ``spconv`` imports (CPU build, a benchmark-only extra), the same
 3-D and 4-D submanifold layers side by side as a time ratio (ours / spconv; <= 1 means ours is faster).
 
+spconv's layer call on a fresh ``SparseConvTensor`` builds its index pairs inside the forward; ours reuses the
+kernel map cached on the tensor. Both ratios are reported: ``forward_ratio_vs_spconv`` (our forward on the cached
+map) and ``forward_with_map_ratio_vs_spconv`` (our kernel-map build + forward against the same spconv call).
+spconv 2.3's CPU backward needs CUDA, so ``forward_backward_bound_vs_spconv`` is our forward + backward over
+spconv's forward alone: an upper bound of the forward + backward ratio, since its backward costs more than zero.
+
 Data: 3-D points on the surfaces of random boxes and spheres (scan-like, ~9 neighbours per voxel); 4-D and 6-D points
 on a random 2-D / 3-D affine manifold plus 30 % uniform outliers (correspondence-like); 32-D uniform points (the
 line / plane detection domain at 64 cells per axis).
@@ -186,6 +192,8 @@ def main() -> None:
         if ref is not None:
             row["spconv"] = ref
             row["forward_ratio_vs_spconv"] = row["forward_s"] / ref["forward_s"]
+            row["forward_with_map_ratio_vs_spconv"] = (row["kernel_map_s"] + row["forward_s"]) / ref["forward_s"]
+            row["forward_backward_bound_vs_spconv"] = row["forward_backward_s"] / ref["forward_s"]
             if "forward_backward_s" in ref:
                 row["forward_backward_ratio_vs_spconv"] = row["forward_backward_s"] / ref["forward_backward_s"]
         results.append(row)
@@ -193,9 +201,11 @@ def main() -> None:
               f"fwd {row['forward_s']*1e3:8.1f} ms  fwd+bwd {row['forward_backward_s']*1e3:8.1f} ms  "
               f"{row['gflops']:6.2f} GFLOP/s (mm {row['torch_mm_gflops']:6.2f})"
               + (f"  spconv fwd {ref['forward_s']*1e3:7.1f} ms ratio {row['forward_ratio_vs_spconv']:.2f}"
-                 if ref else "")
+                 f" (with our map {row['forward_with_map_ratio_vs_spconv']:.2f})" if ref else "")
               + (f", spconv fwd+bwd ratio {row['forward_backward_ratio_vs_spconv']:.2f}"
-                 if ref and "forward_backward_s" in ref else ", spconv fwd+bwd unavailable on CPU" if ref else ""),
+                 if ref and "forward_backward_s" in ref
+                 else f", spconv bwd unavailable on CPU: fwd+bwd ratio <= {row['forward_backward_bound_vs_spconv']:.2f}"
+                 if ref else ""),
               flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -15,7 +15,9 @@ __all__ = ["ConvNormReLU", "ResidualBlock", "ContextNormBlock", "norm_layer"]
 
 def norm_layer(config: UNetConfig, channels: int) -> nn.Module:
     """The normalization the config asks for, on ``channels`` features."""
-    return snn.BatchNorm(channels) if config.norm == "batch" else snn.InstanceNorm(channels)
+    if config.norm == "batch":
+        return snn.BatchNorm(channels, eps=config.norm_eps)
+    return snn.InstanceNorm(channels, eps=config.norm_eps)
 
 
 class ConvNormReLU(nn.Module):

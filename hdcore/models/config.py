@@ -23,6 +23,10 @@ class UNetConfig:
             (strided convolution with kernel 2).
         up: "unpool" (copy back, then 1x1) or "transpose" (transposed convolution with kernel 2).
         norm: "batch" or "instance" normalization inside the blocks.
+        norm_eps: added to the variance of every norm. Instance norm in 24-32 D needs a large one (0.1): there
+            almost every voxel is isolated at the finest levels, its features are the same for all of them, the
+            variance nearly vanishes and a gradient scaled by 1/sqrt(eps) per layer overflows float32 in one
+            backward pass.
         context_blocks: context-normalization ("spatial correlation") blocks after each level's residual blocks:
             shared per-point MLPs whose instance norm over all points of an item carries global context (the
             paper's "Ours + SC" variant for image correspondences; 0 for the plain U-Net).
@@ -38,11 +42,14 @@ class UNetConfig:
     up: Literal["unpool", "transpose"] = "unpool"
     norm: Literal["batch", "instance"] = "batch"
     context_blocks: int = 0
+    norm_eps: float = 1e-5
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
         if self.dimension < 1:
             raise ValueError(f"dimension must be >= 1, got {self.dimension}")
+        if not self.norm_eps > 0:
+            raise ValueError(f"norm_eps must be > 0, got {self.norm_eps}")
         if self.context_blocks < 0:
             raise ValueError(f"context_blocks must be >= 0, got {self.context_blocks}")
         if not self.channels or min(self.channels) < 1:

@@ -45,7 +45,8 @@ class KernelMap:
 
     def __post_init__(self) -> None:
         if not self.buckets:
-            object.__setattr__(self, "buckets", _plan_buckets(self.bounds, self.identity, self.in_index.device))
+            object.__setattr__(self, "buckets", _plan_buckets(self.in_index, self.out_index, self.bounds,
+                                                              self.identity))
 
     @property
     def volume(self) -> int:
@@ -60,53 +61,74 @@ class KernelMap:
     def transpose(self) -> "KernelMap":
         """The same pairs with inputs and outputs swapped (the map of the transposed convolution)."""
         return KernelMap(self.out_index, self.in_index, self.bounds, self.num_out, self.num_in, self.identity,
-                         self.buckets)
+                         tuple(b.transpose() for b in self.buckets))
 
     @property
     def num_pairs(self) -> int:
         return self.bounds[-1]
 
 
+# Offsets with at least this many pairs run alone (no padding): the per-call overhead of a GEMM of this height is
+# already small next to its gather and scatter. Smaller offsets (high D, 3^6 cubes) share a padded bmm.
+_ALONE_PAIRS = 2048
+
+
 @dataclass(frozen=True)
 class Bucket:
-    """Offsets whose pair counts are within 2x of each other, padded to one [m, rows, C] batch for ``bmm``.
+    """Non-identity offsets that run as one GEMM: alone, or padded to one [m, rows, C] batch for ``bmm``.
 
-    One batched GEMM per bucket replaces one small GEMM per offset (a 3^6 kernel has 729 offsets), and the 2x
-    bound keeps the zero padding below half of the batch.
+    One batched GEMM per bucket replaces one small GEMM per offset (a 3^6 kernel has 729 offsets); offsets in a
+    padded bucket have pair counts within 2x of each other, so padding stays below half of the batch. Slab j holds
+    offset ``offsets[j]``'s pairs in rows [j * rows, j * rows + count_j), then padding.
 
     Attributes:
-        offsets: int64 [m] offset (weight row) of each padded slab.
-        pairs: int64 [P_b] pair positions (into in_index / out_index) covered by the bucket.
-        slots: int64 [P_b] row of each pair in the flattened padded batch [m * rows].
-        rows: padded slab height (the largest pair count in the bucket).
+        offsets: int64 [m] offset (weight row) of each slab.
+        in_rows: int64 [m * rows] input row of every slot; padding slots point at row 0 (any valid row: their
+            products are zeroed before the scatter).
+        out_rows: int64 [m * rows] output row of every slot, padded the same way.
+        padding: int64 [m * rows - P_b] positions of the padding slots (empty for a bucket of one offset).
+        rows: slab height (the largest pair count in the bucket).
     """
 
     offsets: Tensor
-    pairs: Tensor
-    slots: Tensor
+    in_rows: Tensor
+    out_rows: Tensor
+    padding: Tensor
     rows: int
 
+    def transpose(self) -> "Bucket":
+        return Bucket(self.offsets, self.out_rows, self.in_rows, self.padding, self.rows)
 
-def _plan_buckets(bounds: tuple[int, ...], identity: tuple[bool, ...], device: torch.device) -> tuple[Bucket, ...]:
+
+def _plan_buckets(in_index: Tensor, out_index: Tensor, bounds: tuple[int, ...],
+                  identity: tuple[bool, ...]) -> tuple[Bucket, ...]:
+    device = in_index.device
     sizes = [(bounds[k + 1] - bounds[k], k) for k in range(len(bounds) - 1)
              if bounds[k + 1] > bounds[k] and not identity[k]]
     sizes.sort(reverse=True)
+    empty = torch.zeros(0, dtype=torch.int64, device=device)
     buckets, start = [], 0
     while start < len(sizes):
         rows = sizes[start][0]
-        stop = start
-        while stop < len(sizes) and 2 * sizes[stop][0] >= rows:
-            stop += 1
+        stop = start + 1
+        if rows < _ALONE_PAIRS:
+            while stop < len(sizes) and 2 * sizes[stop][0] >= rows:
+                stop += 1
         group = sizes[start:stop]
-        counts = torch.tensor([c for c, _ in group], dtype=torch.int64, device=device)
-        firsts = torch.tensor([bounds[k] for _, k in group], dtype=torch.int64, device=device)
-        # Ranges [first_k, first_k + count_k) laid end to end, and their rows in the padded slabs.
-        within = torch.arange(int(counts.sum()), device=device) - torch.repeat_interleave(
-            torch.cumsum(counts, 0) - counts, counts)
-        pairs = torch.repeat_interleave(firsts, counts) + within
-        slots = torch.repeat_interleave(torch.arange(len(group), device=device) * rows, counts) + within
-        buckets.append(Bucket(torch.tensor([k for _, k in group], dtype=torch.int64, device=device),
-                              pairs, slots, rows))
+        offsets = torch.tensor([k for _, k in group], dtype=torch.int64, device=device)
+        if len(group) == 1:
+            lo, hi = bounds[group[0][1]], bounds[group[0][1] + 1]
+            buckets.append(Bucket(offsets, in_index[lo:hi], out_index[lo:hi], empty, rows))
+        else:
+            counts = torch.tensor([c for c, _ in group], dtype=torch.int64, device=device)
+            firsts = torch.tensor([bounds[k] for _, k in group], dtype=torch.int64, device=device)
+            # Slot j * rows + i holds pair firsts[j] + i for i < counts[j]; later slots of the slab are padding.
+            within = torch.arange(rows, device=device)
+            valid = within[None, :] < counts[:, None]
+            pairs = torch.where(valid, firsts[:, None] + within[None, :], 0).reshape(-1)
+            valid = valid.reshape(-1)
+            buckets.append(Bucket(offsets, torch.where(valid, in_index[pairs], 0),
+                                  torch.where(valid, out_index[pairs], 0), (~valid).nonzero().squeeze(1), rows))
         start = stop
     return tuple(buckets)
 

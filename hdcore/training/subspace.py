@@ -37,8 +37,15 @@ def default_architecture(kind: str, dimension: int, method: str = "ours") -> dic
         # instance norm computes the same per-item statistics in training and at test time.
         inliers, total = SUBSPACE_COUNTS[kind][dimension]
         norm = "instance" if inliers / total < 0.01 else "batch"
-        return {"type": "unet", "dimension": dimension, "in_channels": 1, "channels": channels, "blocks": 1,
+        arch = {"type": "unet", "dimension": dimension, "in_channels": 1, "channels": channels, "blocks": 1,
                 "kernel_size": 3, "region": region, "down": "pool", "up": "unpool", "norm": norm}
+        if norm == "instance" and (kind, dimension) != ("line", 24):
+            # Nearly every voxel is isolated at the finest levels: with eps 1e-5 the first backward pass of the
+            # 32-D line net overflowed (gradient norm inf at step 0) and 16-D planes scored every point > 0.5;
+            # eps 0.1 trains both (validation F1 0.86 and 0.32 after 15 steps). The committed 24-D line
+            # checkpoint predates this and keeps eps 1e-5, which trained fine there.
+            arch["norm_eps"] = 0.1
+        return arch
     # Baselines at CPU-sized widths (the originals are 2-8x wider; documented in the checkpoint metadata).
     # They see the coordinates scaled back to the cube [-1, 1]^D.
     common = {"type": method, "dimension": dimension, "in_channels": 1, "coordinate_scale": 1.0 / 32.0}

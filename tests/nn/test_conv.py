@@ -82,6 +82,33 @@ class TestConvMatchesDense:
         assert_close(up.features, _at(ref, coords.to(device), 1))
 
 
+    def test_large_offsets_match_dense_with_gradients(self, device):
+        # ~5.6k of 24^3 voxels: offsets with > 2048 pairs run alone (the path dense 3-D scans take) and the rest share
+        # one padded bmm; the forward and both gradients must equal dense conv3d's autograd.
+        extent, c_in, c_out = 24, 3, 2
+        coords = random_coordinates(7000, 3, extent, seed=11)
+        x = _sparse(coords, c_in, device=device)
+        region = KernelRegion.cube(3, 3)
+        kmap = x.cache.kernel_map(1, 1, region)
+        alone = [b.offsets.numel() == 1 and b.padding.numel() == 0 for b in kmap.buckets]
+        assert any(alone) and not all(alone)
+        weight = torch.randn(region.volume, c_in, c_out, dtype=torch.float64, device=device, requires_grad=True)
+        feats = x.features.clone().requires_grad_(True)
+        y = F.conv(SparseTensor(feats, x.coordinates, cache=x.cache), weight, region)
+        upstream = torch.randn_like(y.features)
+        (y.features * upstream).sum().backward()
+
+        dense_in = _dense(x, extent).requires_grad_(True)
+        dense_w = dense_weight(weight.detach(), region.offsets(), 3).requires_grad_(True)
+        ref = TF.conv3d(dense_in, dense_w, padding=1)
+        mask = torch.zeros_like(ref)
+        mask[(0, slice(None)) + tuple(coords[:, 1 + j].to(device) for j in range(3))] = upstream.t()
+        (ref * mask).sum().backward()
+        assert_close(y.features, _at(ref, coords.to(device), 1))
+        assert_close(feats.grad, _at(dense_in.grad, coords.to(device), 1))
+        assert_close(dense_weight(weight.grad, region.offsets(), 3), dense_w.grad)
+
+
 HIGH_D = [
     (4, KernelRegion.cube(4, 3), 4),
     (6, KernelRegion.cube(6, 3), 3),

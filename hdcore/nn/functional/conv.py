@@ -18,35 +18,30 @@ from ...sparse.tensor import SparseTensor
 __all__ = ["conv", "conv_transpose", "kernel_map_gemm"]
 
 
-def _padded(values: Tensor, index: Tensor, bucket, slabs: int, zero: bool = True) -> Tensor:
-    """Gather ``values[index[bucket.pairs]]`` into a padded batch [m, rows, C].
-
-    ``zero=False`` leaves the padding rows uninitialized: fine where their products are discarded (the forward),
-    not where they are summed (the weight gradient).
-    """
-    batch = (values.new_zeros if zero else values.new_empty)(slabs * bucket.rows, values.shape[1])
-    batch[bucket.slots] = values[index[bucket.pairs]]
-    return batch.view(slabs, bucket.rows, values.shape[1])
-
-
 def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, transpose_weight: bool) -> Tensor:
     """sum_k scatter(out_k, gather(in_k, features) @ W_k) over offsets; W_k^T when ``transpose_weight``.
 
-    The identity offset is one plain matmul; the others run as one padded ``bmm`` per bucket of similar-sized
-    offsets and a single scatter-add per bucket.
+    The identity offset is one plain matmul that also initializes the output; every other bucket is one
+    ``index_select``, one GEMM (``bmm`` over its padded slabs) and one ``index_add_``. Each of these is a single
+    vectorized, multi-threaded kernel; advanced indexing (``x[idx]``, ``x[idx] = y``) measured 2-6x slower here.
     """
     c_out = weight.shape[1] if transpose_weight else weight.shape[2]
-    out = features.new_zeros(kmap.num_out, c_out)
+    out = None
     for k in range(kmap.volume):
         if kmap.identity[k]:
-            out += features @ (weight[k].t() if transpose_weight else weight[k])
+            out = features @ (weight[k].t() if transpose_weight else weight[k])
+    if out is None:
+        out = features.new_zeros(kmap.num_out, c_out)
     for bucket in kmap.buckets:
         slabs = bucket.offsets.numel()
         w = weight[bucket.offsets]
         if transpose_weight:
             w = w.transpose(1, 2)
-        products = torch.bmm(_padded(features, kmap.in_index, bucket, slabs, zero=False), w).view(-1, c_out)
-        out.index_add_(0, kmap.out_index[bucket.pairs], products[bucket.slots])
+        x = features.index_select(0, bucket.in_rows)
+        products = torch.bmm(x.view(slabs, bucket.rows, -1), w).view(-1, c_out)
+        if bucket.padding.numel():
+            products.index_fill_(0, bucket.padding, 0.0)  # padding slots add nothing to output row 0
+        out.index_add_(0, bucket.out_rows, products)
     return out
 
 
@@ -75,9 +70,11 @@ class _KernelMapGemm(torch.autograd.Function):
                     grad_weight[k] = features.t() @ grad_out
             for bucket in kmap.buckets:
                 slabs = bucket.offsets.numel()
-                x = _padded(features, kmap.in_index, bucket, slabs)
-                g = _padded(grad_out, kmap.out_index, bucket, slabs)
-                grad_weight[bucket.offsets] = torch.bmm(x.transpose(1, 2), g)
+                x = features.index_select(0, bucket.in_rows).view(slabs, bucket.rows, -1)
+                g = grad_out.index_select(0, bucket.out_rows)
+                if bucket.padding.numel():
+                    g.index_fill_(0, bucket.padding, 0.0)  # one zero factor is enough to cancel a padding slot
+                grad_weight[bucket.offsets] = torch.bmm(x.transpose(1, 2), g.view(slabs, bucket.rows, -1))
         return grad_features, grad_weight, None
 
 
