@@ -32,8 +32,8 @@ def _train_subspace(args: argparse.Namespace) -> None:
     from .checkpoints import save_checkpoint
     from .models import build_model
     from .training.loop import TrainConfig, distributed_context, train
-    from .training.subspace import (TRAIN_SEED, VALIDATION_SEED, checkpoint_name, default_architecture,
-                                    spec_counts, subspace_batches, subspace_validator)
+    from .training.subspace import (TRAIN_SEED, VALIDATION_SEED, calibrate_logit_bias, checkpoint_name,
+                                    default_architecture, spec_counts, subspace_batches, subspace_validator)
 
     rank, world = distributed_context()
     architecture = default_architecture(args.task, args.dim, args.method)
@@ -50,6 +50,9 @@ def _train_subspace(args: argparse.Namespace) -> None:
     history = train(model, batches, validate, config, out)
     if rank:
         return
+    calibration = calibrate_logit_bias(model, args.task, args.dim)
+    print(f"calibrated the logit bias by {calibration['bias']:+.2f}: validation F1 {calibration['f1_before']:.3f}"
+          f" -> {calibration['f1_after']:.3f}")
     meta = {
         "task": args.task,
         "dimension": args.dim,
@@ -64,6 +67,8 @@ def _train_subspace(args: argparse.Namespace) -> None:
             "loss": "balanced binary cross-entropy", "optimizer": "AdamW, cosine decay",
         },
         "metrics": {"validation": history[-1] if history else None},
+        # The validation metrics above are before calibration; "calibration" has F1 before and after.
+        "calibration": {"method": "constant added to the final logit, F1-optimal at p = 0.5", **calibration},
         "reproduce": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
     }
     directory = Path(args.checkpoints) / ("baselines" if args.method != "ours" else "")

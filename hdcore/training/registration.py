@@ -26,8 +26,9 @@ VALIDATION_PAIRS = 24
 def default_architecture(method: str = "ours") -> dict[str, Any]:
     """The 6-D U-Net (hypercubic 3^6 as in the paper; ``ours-cross`` for the cross-shaped variant) or a baseline."""
     if method == "ours":
-        # 3^6 = 729 offsets per layer: three levels and narrow channels keep a CPU forward affordable.
-        return {"type": "unet", "dimension": 6, "in_channels": 1, "channels": [16, 24, 32], "blocks": 1,
+        # 3^6 = 729 offsets per layer, but correspondence data is sparse in 6-D (a few pairs per point): with
+        # the bucketed engine a training step of two 5k-correspondence pairs takes ~1-2 s on one core.
+        return {"type": "unet", "dimension": 6, "in_channels": 1, "channels": [32, 48, 64, 64], "blocks": 1,
                 "kernel_size": 3, "region": "cube", "down": "pool", "up": "unpool", "norm": "batch"}
     if method == "ours-cross":
         # 13 offsets per layer: room for four levels and wider channels at a fraction of the cube's cost.

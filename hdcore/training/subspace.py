@@ -15,8 +15,8 @@ from ..pipelines.subspace import subspace_input
 from .correspondence import voxel_labels
 from .metrics import average_precision, precision_recall_f1
 
-__all__ = ["TRAIN_SEED", "VALIDATION_SEED", "default_architecture", "subspace_batches", "subspace_validator",
-           "voxel_labels"]
+__all__ = ["TRAIN_SEED", "VALIDATION_SEED", "calibrate_logit_bias", "default_architecture", "subspace_batches",
+           "subspace_validator", "voxel_labels"]
 
 TRAIN_SEED = 1  # training stream; hdcore.eval.subspace.TEST_SEED is reserved for the test set
 VALIDATION_SEED = 2
@@ -88,6 +88,51 @@ def subspace_validator(kind: str, dimension: int, samples: int = 8, *, seed: int
                 "val_s": time.monotonic() - began}
 
     return validate
+
+
+CALIBRATION_FIRST_SAMPLE = 1000  # validation-stream samples from here on calibrate; the validator uses 0 ... 99
+
+
+def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samples: int = 16, *,
+                         seed: int = VALIDATION_SEED) -> dict[str, float]:
+    """Shift the model's final logit so that F1 at probability 0.5 is best on held-out validation samples.
+
+    The balanced loss weighs both classes equally, so its logit estimates a likelihood ratio, not a posterior:
+    at 0.3 % inliers (16-D planes) every outlier that looks a little like an inlier scores above 0.5 (validation
+    precision 0.27 at recall 0.97 while AP was 0.88). Adding a constant b to the last layer's bias moves the
+    decision threshold without changing the ranking (AP). b is picked from a grid in [-10, 4] on ``samples``
+    samples of the validation stream (never the test seed), the smallest |b| among ties, and written into the
+    model, so every consumer of the checkpoint (eval, service) sees calibrated probabilities.
+
+    Args:
+        model: ends in an ``nn.Linear(_, 1)`` (the U-Net's head, every baseline's classifier); modified in place.
+        kind, dimension: the task.
+        samples: validation samples to calibrate on, from index :data:`CALIBRATION_FIRST_SAMPLE` of ``seed``.
+    Returns:
+        ``{"bias", "f1_before", "f1_after", "samples", "seed", "first_sample"}`` for the checkpoint metadata.
+    """
+    heads = [m for m in model.modules() if isinstance(m, torch.nn.Linear) and m.out_features == 1]
+    if not heads or heads[-1].bias is None:
+        raise ValueError("model has no final nn.Linear(_, 1) with a bias to calibrate")
+    dataset = SubspaceDataset(kind, dimension, seed)
+    model.eval()
+    rows = []
+    with torch.no_grad():
+        for i in range(CALIBRATION_FIRST_SAMPLE, CALIBRATION_FIRST_SAMPLE + samples):
+            s = dataset.sample(i)
+            x, voxels = prepare_batch([subspace_input(s.points)])
+            rows.append((s.labels, model(x).double().numpy()[voxels[0].inverse.numpy()]))
+
+    def mean_f1(bias: float) -> float:
+        return float(np.mean([precision_recall_f1(labels, torch.sigmoid(torch.from_numpy(logits + bias)).numpy())[2]
+                              for labels, logits in rows]))
+
+    grid = sorted(np.arange(-10.0, 4.0 + 1e-9, 0.25), key=abs)  # ties resolve to the smallest shift
+    scores = {float(b): mean_f1(b) for b in grid}
+    best = max(grid, key=lambda b: scores[float(b)])
+    heads[-1].bias.data += float(best)
+    return {"bias": float(best), "f1_before": scores[0.0], "f1_after": scores[float(best)], "samples": samples,
+            "seed": seed, "first_sample": CALIBRATION_FIRST_SAMPLE}
 
 
 def spec_counts(kind: str, dimension: int) -> tuple[int, int]:

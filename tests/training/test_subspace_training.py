@@ -1,0 +1,53 @@
+"""Architecture choice and logit calibration of the line / plane training (hdcore.training.subspace)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hdcore.models import build_model
+from hdcore.models.config import UNetConfig
+from hdcore.training.subspace import calibrate_logit_bias, default_architecture
+
+
+def test_sparse_high_d_nets_use_a_large_instance_norm_eps():
+    assert default_architecture("line", 32)["norm_eps"] == 0.1
+    assert default_architecture("plane", 16)["norm_eps"] == 0.1
+    assert "norm_eps" not in default_architecture("line", 4)  # batch norm, default eps
+    assert UNetConfig.from_dict({k: v for k, v in default_architecture("line", 32).items() if k != "type"}).norm_eps == 0.1
+
+
+def test_large_eps_keeps_the_first_32d_backward_finite():
+    # With eps 1e-5 this backward overflowed (gradient norm inf at step 0): the regression that norm_eps fixes.
+    from hdcore.training.losses import balanced_bce
+    from hdcore.training.subspace import subspace_batches
+
+    torch.manual_seed(0)
+    model = build_model(default_architecture("line", 32))
+    x, labels = subspace_batches("line", 32, 1, num_points=2000, num_inliers=7)(0, 0)
+    balanced_bce(model(x), labels).backward()
+    norm = torch.nn.utils.clip_grad_norm_(model.parameters(), float("inf"))
+    assert torch.isfinite(norm)
+
+
+@pytest.mark.parametrize("shift", [-3.0, 3.0])
+def test_calibration_undoes_a_known_logit_offset(shift):
+    # A net whose logits are too high (or low) by `shift`: calibration must find a bias that gives back the F1 of
+    # the calibrated net (the ranking is unchanged), and write it into the head. The first call calibrates in place.
+    torch.manual_seed(0)
+    model = build_model(default_architecture("line", 4))
+    reference = calibrate_logit_bias(model, "line", 4, samples=2)
+    with torch.no_grad():
+        model.head.bias += shift
+    before = float(model.head.bias.detach())
+    result = calibrate_logit_bias(model, "line", 4, samples=2)
+    assert float(model.head.bias.detach()) == pytest.approx(before + result["bias"])
+    assert result["f1_after"] >= result["f1_before"]
+    assert result["f1_after"] == pytest.approx(reference["f1_after"], abs=0.02)
+    assert np.sign(result["bias"]) == -np.sign(shift) or result["f1_before"] == result["f1_after"]
+
+
+def test_calibration_needs_a_linear_head():
+    with pytest.raises(ValueError, match="final nn.Linear"):
+        calibrate_logit_bias(torch.nn.Identity(), "line", 4, samples=1)
