@@ -5,11 +5,12 @@ Shapes from the engine issue: (D=3, N=100k, 3^3, C=32 and 64), (D=4, N=50k, 3^4,
 the same total work, and, where the PyPI package ``spconv`` imports (CPU build, a benchmark-only extra), the same
 3-D and 4-D submanifold layers side by side as a time ratio (ours / spconv; <= 1 means ours is faster).
 
-spconv's layer call on a fresh ``SparseConvTensor`` builds its index pairs inside the forward; ours reuses the
-kernel map cached on the tensor. Both ratios are reported: ``forward_ratio_vs_spconv`` (our forward on the cached
-map) and ``forward_with_map_ratio_vs_spconv`` (our kernel-map build + forward against the same spconv call).
-spconv 2.3's CPU backward needs CUDA, so ``forward_backward_bound_vs_spconv`` is our forward + backward over
-spconv's forward alone: an upper bound of the forward + backward ratio, since its backward costs more than zero.
+Like for like, both ways: ``forward_ratio_vs_spconv`` is our forward on the cached kernel map over spconv's forward
+on cached index pairs (two SubM layers sharing an ``indice_key`` minus one layer: the second layer reuses the
+first one's pairs); ``forward_with_map_ratio_vs_spconv`` is our kernel-map build + forward over spconv's layer call
+on a fresh ``SparseConvTensor``, which builds its pairs inside. spconv 2.3's CPU backward needs CUDA, so
+``forward_backward_bound_vs_spconv`` is our forward + backward over spconv's cached forward alone: an upper bound
+of the forward + backward ratio, since its backward costs more than zero.
 
 Data: 3-D points on the surfaces of random boxes and spheres (scan-like, ~9 neighbours per voxel); 4-D and 6-D points
 on a random 2-D / 3-D affine manifold plus 30 % uniform outliers (correspondence-like); 32-D uniform points (the
@@ -142,17 +143,23 @@ def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: i
     indices = torch.cat([coords[:, :1], spatial], 1).int()
     shape = (spatial.max(0).values + 1).tolist()
     conv = layer(channels, channels, 3, bias=False, indice_key="bench")
+    pair = spconv.SparseSequential(conv, layer(channels, channels, 3, bias=False, indice_key="bench"))
     features = torch.randn(len(coords), channels)
 
     def forward():
         with torch.no_grad():
             conv(spconv.SparseConvTensor(features, indices, shape, 1))
 
+    def two_layers():
+        with torch.no_grad():
+            pair(spconv.SparseConvTensor(features, indices, shape, 1))
+
     def forward_backward():
         f = features.clone().requires_grad_(True)
         conv(spconv.SparseConvTensor(f, indices, shape, 1)).features.sum().backward()
 
-    result = {"forward_s": timed(forward, repeats)}
+    fresh = timed(forward, repeats)
+    result = {"forward_s": fresh, "forward_cached_s": max(timed(two_layers, repeats) - fresh, 1e-9)}
     try:
         result["forward_backward_s"] = timed(forward_backward, repeats)
     except Exception as error:  # noqa: BLE001 - spconv 2.3's CPU backward asks for a CUDA stream
@@ -191,17 +198,18 @@ def main() -> None:
         ref = spconv_layer(coords, region.dimension, channels, args.repeats)
         if ref is not None:
             row["spconv"] = ref
-            row["forward_ratio_vs_spconv"] = row["forward_s"] / ref["forward_s"]
+            row["forward_ratio_vs_spconv"] = row["forward_s"] / ref["forward_cached_s"]
             row["forward_with_map_ratio_vs_spconv"] = (row["kernel_map_s"] + row["forward_s"]) / ref["forward_s"]
-            row["forward_backward_bound_vs_spconv"] = row["forward_backward_s"] / ref["forward_s"]
+            row["forward_backward_bound_vs_spconv"] = row["forward_backward_s"] / ref["forward_cached_s"]
             if "forward_backward_s" in ref:
                 row["forward_backward_ratio_vs_spconv"] = row["forward_backward_s"] / ref["forward_backward_s"]
         results.append(row)
         print(f"{name:26s} N={len(coords):6d} pairs={row['pairs']:8d} kmap {row['kernel_map_s']*1e3:8.1f} ms  "
               f"fwd {row['forward_s']*1e3:8.1f} ms  fwd+bwd {row['forward_backward_s']*1e3:8.1f} ms  "
               f"{row['gflops']:6.2f} GFLOP/s (mm {row['torch_mm_gflops']:6.2f})"
-              + (f"  spconv fwd {ref['forward_s']*1e3:7.1f} ms ratio {row['forward_ratio_vs_spconv']:.2f}"
-                 f" (with our map {row['forward_with_map_ratio_vs_spconv']:.2f})" if ref else "")
+              + (f"  spconv fwd {ref['forward_cached_s']*1e3:7.1f} ms ratio {row['forward_ratio_vs_spconv']:.2f};"
+                 f" map + fwd {ref['forward_s']*1e3:7.1f} ms ratio {row['forward_with_map_ratio_vs_spconv']:.2f}"
+                 if ref else "")
               + (f", spconv fwd+bwd ratio {row['forward_backward_ratio_vs_spconv']:.2f}"
                  if ref and "forward_backward_s" in ref
                  else f", spconv bwd unavailable on CPU: fwd+bwd ratio <= {row['forward_backward_bound_vs_spconv']:.2f}"

@@ -35,6 +35,9 @@ def _train_subspace(args: argparse.Namespace) -> None:
     from .training.subspace import (TRAIN_SEED, VALIDATION_SEED, calibrate_logit_bias, checkpoint_name,
                                     default_architecture, spec_counts, subspace_batches, subspace_validator)
 
+    if args.calibrate_only:
+        _calibrate_subspace_checkpoint(args)
+        return
     rank, world = distributed_context()
     architecture = default_architecture(args.task, args.dim, args.method)
     model = build_model(architecture)
@@ -78,6 +81,27 @@ def _train_subspace(args: argparse.Namespace) -> None:
         from .eval.subspace import plot_training_curves
 
         plot_training_curves({args.method: history}, out / "curves.png")
+
+
+def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:
+    """Calibrate a committed checkpoint trained before calibration was part of training; other metadata kept."""
+    from .checkpoints import load_checkpoint, save_checkpoint
+    from .training.subspace import calibrate_logit_bias, checkpoint_name
+
+    name = checkpoint_name(args.task, args.dim, args.method)
+    directory = Path(args.checkpoints) / ("baselines" if args.method != "ours" else "")
+    loaded = load_checkpoint(directory / f"{name}.json")
+    if "calibration" in loaded.meta:
+        raise SystemExit(f"{name} is already calibrated (bias {loaded.meta['calibration']['bias']:+.2f})")
+    model = loaded.predictor.model
+    calibration = calibrate_logit_bias(model, args.task, args.dim)
+    keep = {k: v for k, v in loaded.meta.items()
+            if k not in ("name", "weights", "num_parameters", "architecture", "kernel", "channels", "sha256")}
+    keep["calibration"] = {"method": "constant added to the final logit, F1-optimal at p = 0.5",
+                           "applied_after_training_by": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+                           **calibration}
+    print(f"{name}: logit bias {calibration['bias']:+.2f}, validation F1 {calibration['f1_before']:.3f} -> "
+          f"{calibration['f1_after']:.3f}; saved {save_checkpoint(model, keep, directory, name)}")
 
 
 def _eval_subspace(args: argparse.Namespace) -> None:
@@ -157,6 +181,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", default=None, help="run folder (default runs/<name>)")
     train.add_argument("--checkpoints", default="checkpoints")
+    train.add_argument("--calibrate-only", action="store_true",
+                       help="line / plane: calibrate the logit bias of the committed checkpoint, no training")
     train.set_defaults(run=lambda a: _train_subspace(a) if a.task in ("line", "plane")
                        else _task_module(a.task).train_cli(a))
 

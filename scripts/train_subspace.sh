@@ -7,7 +7,7 @@ export PATH="$(cd "$(dirname "$0")/.." && pwd)/.venv/bin:$PATH"
 kind=$1; shift
 dims=${*:-4 8 16 24 32}
 declare -A STEPS=([line4]=150 [line8]=100 [line16]=200 [line24]=200 [line32]=300
-                  [plane4]=100 [plane8]=150 [plane16]=400 [plane24]=100 [plane32]=100)
+                  [plane4]=100 [plane8]=150 [plane16]=400 [plane24]=200 [plane32]=200)
 declare -A POINTS=([plane24]=20000 [plane32]=20000)
 for d in $dims; do
   key=$kind$d

@@ -718,7 +718,8 @@ def main_with_predictors(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m hdcore.eval.registration [--checkpoints DIR] [--pairs N] [--methods ...] [--limit M=K]``."""
+    """``python -m hdcore.eval.registration [--checkpoints DIR] [--model NAME] [--pairs N] [--methods ...]
+    [--limit M=K]``."""
     parser = argparse.ArgumentParser(description="Table 3 of the seed paper on synthetic and real pairs")
     parser.add_argument("--test", default="data_cache/registration/test.npz", help="test split npz")
     parser.add_argument(
@@ -728,6 +729,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS))
     parser.add_argument("--limit", action="append", default=[], help="METHOD=K: run METHOD on K pairs only")
     parser.add_argument("--checkpoints", default=None, help="folder with registration.json (+ baselines/)")
+    parser.add_argument("--model", default="registration",
+                        help="checkpoint name evaluated as 'Ours' (e.g. registration-cube for the 3^6 variant)")
     parser.add_argument("--out", default="docs/results")
     args = parser.parse_args(argv)
     predictor = baseline = None
@@ -735,7 +738,7 @@ def main(argv: list[str] | None = None) -> int:
         from hdcore.checkpoints import load_checkpoint
 
         folder = Path(args.checkpoints)
-        predictor = load_checkpoint(folder / "registration.json").predictor
+        predictor = load_checkpoint(folder / f"{args.model}.json").predictor
         if (folder / "baselines" / "registration-yi.json").exists():
             baseline = load_checkpoint(folder / "baselines" / "registration-yi.json").predictor
     limits = {}

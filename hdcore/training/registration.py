@@ -19,7 +19,8 @@ from .correspondence import Sample, fit
 __all__ = ["default_architecture", "registration_sample", "train_cli", "eval_cli", "DATA_DIR"]
 
 DATA_DIR = Path("data_cache/registration")
-MAX_TRAIN_CORRESPONDENCES = 5000  # per pair and step: the size the service sees most
+MAX_TRAIN_CORRESPONDENCES = 5000  # per pair and step, at most
+MIN_TRAIN_CORRESPONDENCES = 500
 VALIDATION_PAIRS = 24
 
 
@@ -48,8 +49,12 @@ def registration_sample(pair, rng: np.random.Generator | None,
     """
     source, target, labels = pair.source.astype(np.float64), pair.target.astype(np.float64), pair.labels
     if rng is not None:
-        if len(labels) > max_correspondences:
-            keep = rng.choice(len(labels), size=max_correspondences, replace=False)
+        # Keep a log-uniform number of correspondences in [MIN, max]: clients send 1k as often as 5k, and the
+        # 6-D density (hence every neighbourhood the kernels see) scales with N. A net trained at ~5k only
+        # predicted no inlier at all on 3 of 6 1k-correspondence subsets of test pairs.
+        size = int(round(np.exp(rng.uniform(np.log(MIN_TRAIN_CORRESPONDENCES), np.log(max_correspondences)))))
+        if len(labels) > size:
+            keep = rng.choice(len(labels), size=size, replace=False)
             source, target, labels = source[keep], target[keep], labels[keep]
         # Rotate each scan about its centroid and shift it by a random sub-voxel offset: new pose, same labels.
         for cloud in (source, target):

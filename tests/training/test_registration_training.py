@@ -1,0 +1,49 @@
+"""Training samples of the 6-D registration network (hdcore.training.registration)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from hdcore.geometry.rigid import random_rotation
+from hdcore.training.registration import (MAX_TRAIN_CORRESPONDENCES, MIN_TRAIN_CORRESPONDENCES,
+                                          registration_sample)
+
+
+def _pair(n=6000, voxel=0.05, seed=0):
+    rng = np.random.default_rng(seed)
+    source = rng.uniform(-2, 2, (n, 3))
+    R, t = random_rotation(rng), rng.normal(size=3)
+    target = source @ R.T + t
+    labels = rng.random(n) < 0.1
+    outliers = np.flatnonzero(~labels)
+    target[outliers] = rng.uniform(-2, 2, (len(outliers), 3))
+    return SimpleNamespace(source=source, target=target, labels=labels, voxel_size=voxel, R=R, t=t)
+
+
+def test_training_samples_vary_in_size_within_bounds():
+    pair, rng = _pair(), np.random.default_rng(1)
+    sizes = [len(registration_sample(pair, rng).labels) for _ in range(40)]
+    assert min(sizes) >= MIN_TRAIN_CORRESPONDENCES and max(sizes) <= MAX_TRAIN_CORRESPONDENCES
+    assert max(sizes) / min(sizes) > 3  # log-uniform over a 10x range: both small and large inputs occur
+
+
+def test_augmented_inliers_still_lie_on_one_rigid_motion():
+    # Independent rotations of the two scans change (R, t) but keep every inlier on a single 3-D "plane".
+    pair = _pair()
+    sample = registration_sample(pair, np.random.default_rng(2))
+    points = np.asarray(sample.network_input.grid_points) * pair.voxel_size
+    x, y = points[sample.labels, :3], points[sample.labels, 3:]
+    xc, yc = x - x.mean(0), y - y.mean(0)
+    u, _, vt = np.linalg.svd(xc.T @ yc)
+    R = (u @ vt).T
+    assert np.linalg.det(R) > 0
+    assert np.abs(xc @ R.T - yc).max() < 1e-6
+
+
+def test_validation_samples_are_the_pair_as_stored():
+    pair = _pair(n=700)
+    sample = registration_sample(pair, None)
+    assert np.array_equal(sample.labels, pair.labels)
+    assert np.allclose(np.asarray(sample.network_input.grid_points)[:, :3] * pair.voxel_size, pair.source)
