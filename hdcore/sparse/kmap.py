@@ -250,7 +250,11 @@ def _split_cube_pairs(unit_in: Tensor, unit_out: Tensor, region: KernelRegion, *
     """
     dimension, size, dilation = region.dimension, region.size, region.dilation
     a_dims = dimension // 2
-    if a_dims == 0 or unit_in.shape[0] == 0 or unit_out.shape[0] == 0:
+    if (dimension < 4 and not force) or unit_in.shape[0] == 0 or unit_out.shape[0] == 0:
+        # At D <= 3 the A-part is one axis: buckets hold whole slices of a scan and the direct path always wins
+        # (its 13 symmetric queries per point in 3-D); skipping saves the bucket pass on every 3-D map.
+        return None
+    if a_dims == 0:
         return None
     columns = 1 + a_dims  # the batch column travels with A, so buckets never mix items
     buckets, bucket_of_input, _ = unique_coordinates(unit_in[:, :columns])
