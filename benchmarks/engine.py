@@ -5,12 +5,11 @@ Shapes from the engine issue: (D=3, N=100k, 3^3, C=32 and 64), (D=4, N=50k, 3^4,
 the same total work, and, where the PyPI package ``spconv`` imports (CPU build, a benchmark-only extra), the same
 3-D and 4-D submanifold layers side by side as a time ratio (ours / spconv; <= 1 means ours is faster).
 
-Like for like, both ways: ``forward_ratio_vs_spconv`` is our forward on the cached kernel map over spconv's forward
-on cached index pairs (two SubM layers sharing an ``indice_key`` minus one layer: the second layer reuses the
-first one's pairs); ``forward_with_map_ratio_vs_spconv`` is our kernel-map build + forward over spconv's layer call
-on a fresh ``SparseConvTensor``, which builds its pairs inside. spconv 2.3's CPU backward needs CUDA, so
-``forward_backward_bound_vs_spconv`` is our forward + backward over spconv's cached forward alone: an upper bound
-of the forward + backward ratio, since its backward costs more than zero.
+Like for like, both ways: ``forward_ratio_vs_spconv`` / ``forward_backward_ratio_vs_spconv`` compare our forward
+(+ backward) on the cached kernel map with spconv's on cached index pairs (two SubM layers sharing an
+``indice_key`` minus one layer: the second layer reuses the first one's pairs); the ``..._with_map_...`` ratios
+compare our kernel-map build + forward (+ backward) with spconv's layer call on a fresh ``SparseConvTensor``, which
+builds its pairs inside. spconv 2.3's CPU backward needs a one-line shim (see ``_spconv_cpu_backward``).
 
 Data: 3-D points on the surfaces of random boxes and spheres (scan-like, ~9 neighbours per voxel); 4-D and 6-D points
 on a random 2-D / 3-D affine manifold plus 30 % uniform outliers (correspondence-like); 32-D uniform points (the
@@ -131,14 +130,29 @@ def lookup_strategies(coords: torch.Tensor, region: KernelRegion, repeats: int) 
             "sort_searchsorted_s": timed(sorted_search, repeats)}
 
 
+def _spconv_cpu_backward(spconv_ops) -> None:
+    """Let spconv 2.3's backward run on CPU tensors.
+
+    Its backward asks ``torch.cuda.current_stream()`` for a stream id even for CPU tensors, which raises on a CPU
+    build of torch; the CPU kernels ignore the id, so 0 is passed instead (the gradients then equal ours to
+    float rounding, checked on a 5k-voxel scan).
+    """
+    import spconv.pytorch.cppcore as cppcore
+
+    cppcore.get_current_stream = lambda: 0
+    spconv_ops.get_current_stream = lambda: 0
+
+
 def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: int) -> dict | None:
     try:
         import spconv.pytorch as spconv
+        import spconv.pytorch.ops as spconv_ops
     except Exception:  # noqa: BLE001 - the extra is optional
         return None
     layer = {3: getattr(spconv, "SubMConv3d", None), 4: getattr(spconv, "SubMConv4d", None)}.get(dimension)
     if layer is None:
         return None
+    _spconv_cpu_backward(spconv_ops)
     spatial = coords[:, 1:] - coords[:, 1:].min(0).values
     indices = torch.cat([coords[:, :1], spatial], 1).int()
     shape = (spatial.max(0).values + 1).tolist()
@@ -146,24 +160,21 @@ def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: i
     pair = spconv.SparseSequential(conv, layer(channels, channels, 3, bias=False, indice_key="bench"))
     features = torch.randn(len(coords), channels)
 
-    def forward():
-        with torch.no_grad():
-            conv(spconv.SparseConvTensor(features, indices, shape, 1))
+    def run(net, backward: bool):
+        def call():
+            if backward:
+                f = features.clone().requires_grad_(True)
+                net(spconv.SparseConvTensor(f, indices, shape, 1)).features.sum().backward()
+            else:
+                with torch.no_grad():
+                    net(spconv.SparseConvTensor(features, indices, shape, 1))
+        return timed(call, repeats)
 
-    def two_layers():
-        with torch.no_grad():
-            pair(spconv.SparseConvTensor(features, indices, shape, 1))
-
-    def forward_backward():
-        f = features.clone().requires_grad_(True)
-        conv(spconv.SparseConvTensor(f, indices, shape, 1)).features.sum().backward()
-
-    fresh = timed(forward, repeats)
-    result = {"forward_s": fresh, "forward_cached_s": max(timed(two_layers, repeats) - fresh, 1e-9)}
-    try:
-        result["forward_backward_s"] = timed(forward_backward, repeats)
-    except Exception as error:  # noqa: BLE001 - spconv 2.3's CPU backward asks for a CUDA stream
-        result["forward_backward_error"] = f"{type(error).__name__}: {error}"
+    # One layer on a fresh tensor builds the index pairs; the second of two layers sharing an indice_key reuses
+    # them, so (two layers - one layer) is the cost of a layer on cached pairs, as our forward on a cached map.
+    result = {"forward_s": run(conv, False), "forward_backward_s": run(conv, True)}
+    result["forward_cached_s"] = max(run(pair, False) - result["forward_s"], 1e-9)
+    result["forward_backward_cached_s"] = max(run(pair, True) - result["forward_backward_s"], 1e-9)
     return result
 
 
@@ -200,20 +211,18 @@ def main() -> None:
             row["spconv"] = ref
             row["forward_ratio_vs_spconv"] = row["forward_s"] / ref["forward_cached_s"]
             row["forward_with_map_ratio_vs_spconv"] = (row["kernel_map_s"] + row["forward_s"]) / ref["forward_s"]
-            row["forward_backward_bound_vs_spconv"] = row["forward_backward_s"] / ref["forward_cached_s"]
-            if "forward_backward_s" in ref:
-                row["forward_backward_ratio_vs_spconv"] = row["forward_backward_s"] / ref["forward_backward_s"]
+            row["forward_backward_ratio_vs_spconv"] = row["forward_backward_s"] / ref["forward_backward_cached_s"]
+            row["forward_backward_with_map_ratio_vs_spconv"] = (
+                (row["kernel_map_s"] + row["forward_backward_s"]) / ref["forward_backward_s"])
         results.append(row)
         print(f"{name:26s} N={len(coords):6d} pairs={row['pairs']:8d} kmap {row['kernel_map_s']*1e3:8.1f} ms  "
               f"fwd {row['forward_s']*1e3:8.1f} ms  fwd+bwd {row['forward_backward_s']*1e3:8.1f} ms  "
               f"{row['gflops']:6.2f} GFLOP/s (mm {row['torch_mm_gflops']:6.2f})"
-              + (f"  spconv fwd {ref['forward_cached_s']*1e3:7.1f} ms ratio {row['forward_ratio_vs_spconv']:.2f};"
-                 f" map + fwd {ref['forward_s']*1e3:7.1f} ms ratio {row['forward_with_map_ratio_vs_spconv']:.2f}"
-                 if ref else "")
-              + (f", spconv fwd+bwd ratio {row['forward_backward_ratio_vs_spconv']:.2f}"
-                 if ref and "forward_backward_s" in ref
-                 else f", spconv bwd unavailable on CPU: fwd+bwd ratio <= {row['forward_backward_bound_vs_spconv']:.2f}"
-                 if ref else ""),
+              + (f"  spconv (cached pairs) fwd {ref['forward_cached_s']*1e3:.1f} ms ratio "
+                 f"{row['forward_ratio_vs_spconv']:.2f}, fwd+bwd {ref['forward_backward_cached_s']*1e3:.1f} ms ratio "
+                 f"{row['forward_backward_ratio_vs_spconv']:.2f}; with index build: fwd ratio "
+                 f"{row['forward_with_map_ratio_vs_spconv']:.2f}, fwd+bwd ratio "
+                 f"{row['forward_backward_with_map_ratio_vs_spconv']:.2f}" if ref else ""),
               flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
