@@ -7,7 +7,7 @@ the same total work, and, where the PyPI package ``spconv`` imports (CPU build, 
 
 Like for like, both ways: ``forward_ratio_vs_spconv`` / ``forward_backward_ratio_vs_spconv`` compare our forward
 (+ backward) on the cached kernel map with spconv's on cached index pairs (two SubM layers sharing an
-``indice_key`` minus one layer: the second layer reuses the first one's pairs); the ``..._with_map_...`` ratios
+``indice_key``: the second layer, timed alone, reuses the first one's pairs); the ``..._with_map_...`` ratios
 compare our kernel-map build + forward (+ backward) with spconv's layer call on a fresh ``SparseConvTensor``, which
 builds its pairs inside. spconv 2.3's CPU backward needs a one-line shim (see ``_spconv_cpu_backward``).
 
@@ -137,7 +137,7 @@ def _spconv_cpu_backward(spconv_ops) -> None:
     build of torch; the CPU kernels ignore the id, so 0 is passed instead (the gradients then equal ours to
     float rounding, checked on a 5k-voxel scan).
     """
-    import spconv.pytorch.cppcore as cppcore
+    from spconv.pytorch import cppcore
 
     cppcore.get_current_stream = lambda: 0
     spconv_ops.get_current_stream = lambda: 0
@@ -157,7 +157,6 @@ def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: i
     indices = torch.cat([coords[:, :1], spatial], 1).int()
     shape = (spatial.max(0).values + 1).tolist()
     conv = layer(channels, channels, 3, bias=False, indice_key="bench")
-    pair = spconv.SparseSequential(conv, layer(channels, channels, 3, bias=False, indice_key="bench"))
     features = torch.randn(len(coords), channels)
 
     def run(net, backward: bool):
@@ -170,11 +169,22 @@ def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: i
                     net(spconv.SparseConvTensor(features, indices, shape, 1))
         return timed(call, repeats)
 
-    # One layer on a fresh tensor builds the index pairs; the second of two layers sharing an indice_key reuses
-    # them, so (two layers - one layer) is the cost of a layer on cached pairs, as our forward on a cached map.
-    result = {"forward_s": run(conv, False), "forward_backward_s": run(conv, True)}
-    result["forward_cached_s"] = max(run(pair, False) - result["forward_s"], 1e-9)
-    result["forward_backward_cached_s"] = max(run(pair, True) - result["forward_backward_s"], 1e-9)
+    # A layer on a fresh tensor builds the index pairs. The output of a first layer carries them under the shared
+    # indice_key, so the second layer called on it runs on cached pairs, as our forward does on a cached map.
+    # (Timing two layers minus one measured the same thing but varied 2x between runs.)
+    second = layer(channels, channels, 3, bias=False, indice_key="bench")
+
+    def cached(backward: bool) -> float:
+        with torch.set_grad_enabled(backward):
+            first = conv(spconv.SparseConvTensor(features, indices, shape, 1))
+        if not backward:
+            with torch.no_grad():
+                return timed(lambda: second(first), repeats)
+        leaf = first.replace_feature(first.features.detach().requires_grad_(True))  # backward of `second` only
+        return timed(lambda: second(leaf).features.sum().backward(), repeats)
+
+    result = {"forward_s": run(conv, False), "forward_backward_s": run(conv, True),
+              "forward_cached_s": cached(False), "forward_backward_cached_s": cached(True)}
     return result
 
 

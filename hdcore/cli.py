@@ -32,8 +32,16 @@ def _train_subspace(args: argparse.Namespace) -> None:
     from .checkpoints import save_checkpoint
     from .models import build_model
     from .training.loop import TrainConfig, distributed_context, train
-    from .training.subspace import (TRAIN_SEED, VALIDATION_SEED, calibrate_logit_bias, checkpoint_name,
-                                    default_architecture, spec_counts, subspace_batches, subspace_validator)
+    from .training.subspace import (
+        TRAIN_SEED,
+        VALIDATION_SEED,
+        calibrate_logit_bias,
+        checkpoint_name,
+        default_architecture,
+        spec_counts,
+        subspace_batches,
+        subspace_validator,
+    )
 
     if args.calibrate_only:
         _calibrate_subspace_checkpoint(args)

@@ -52,7 +52,7 @@ def registration_sample(pair, rng: np.random.Generator | None,
         # Keep a log-uniform number of correspondences in [MIN, max]: clients send 1k as often as 5k, and the
         # 6-D density (hence every neighbourhood the kernels see) scales with N. A net trained at ~5k only
         # predicted no inlier at all on 3 of 6 1k-correspondence subsets of test pairs.
-        size = int(round(np.exp(rng.uniform(np.log(MIN_TRAIN_CORRESPONDENCES), np.log(max_correspondences)))))
+        size = round(np.exp(rng.uniform(np.log(MIN_TRAIN_CORRESPONDENCES), np.log(max_correspondences))))
         if len(labels) > size:
             keep = rng.choice(len(labels), size=size, replace=False)
             source, target, labels = source[keep], target[keep], labels[keep]

@@ -7,8 +7,11 @@ from types import SimpleNamespace
 import numpy as np
 
 from hdcore.geometry.rigid import random_rotation
-from hdcore.training.registration import (MAX_TRAIN_CORRESPONDENCES, MIN_TRAIN_CORRESPONDENCES,
-                                          registration_sample)
+from hdcore.training.registration import (
+    MAX_TRAIN_CORRESPONDENCES,
+    MIN_TRAIN_CORRESPONDENCES,
+    registration_sample,
+)
 
 
 def _pair(n=6000, voxel=0.05, seed=0):
