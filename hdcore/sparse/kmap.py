@@ -97,6 +97,7 @@ class Bucket:
     rows: int
 
     def transpose(self) -> "Bucket":
+        """The same slots with input and output rows swapped (for the transposed map)."""
         return Bucket(self.offsets, self.out_rows, self.in_rows, self.padding, self.rows)
 
 
