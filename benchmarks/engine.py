@@ -159,14 +159,14 @@ def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: i
     conv = layer(channels, channels, 3, bias=False, indice_key="bench")
     features = torch.randn(len(coords), channels)
 
-    def run(net, backward: bool):
+    def fresh(backward: bool) -> float:
         def call():
             if backward:
                 f = features.clone().requires_grad_(True)
-                net(spconv.SparseConvTensor(f, indices, shape, 1)).features.sum().backward()
+                conv(spconv.SparseConvTensor(f, indices, shape, 1)).features.sum().backward()
             else:
                 with torch.no_grad():
-                    net(spconv.SparseConvTensor(features, indices, shape, 1))
+                    conv(spconv.SparseConvTensor(features, indices, shape, 1))
         return timed(call, repeats)
 
     # A layer on a fresh tensor builds the index pairs. The output of a first layer carries them under the shared
@@ -183,7 +183,7 @@ def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: i
         leaf = first.replace_feature(first.features.detach().requires_grad_(True))  # backward of `second` only
         return timed(lambda: second(leaf).features.sum().backward(), repeats)
 
-    result = {"forward_s": run(conv, False), "forward_backward_s": run(conv, True),
+    result = {"forward_s": fresh(False), "forward_backward_s": fresh(True),
               "forward_cached_s": cached(False), "forward_backward_cached_s": cached(True)}
     return result
 

@@ -28,6 +28,11 @@ def _threads(n: int | None) -> None:
         torch.set_num_threads(n)
 
 
+def _subspace_checkpoint_dir(checkpoints: str | Path, method: str) -> Path:
+    """Where a line / plane checkpoint of ``method`` lives: the folder itself for ours, ``baselines/`` otherwise."""
+    return Path(checkpoints) / ("baselines" if method != "ours" else "")
+
+
 def _train_subspace(args: argparse.Namespace) -> None:
     from .checkpoints import save_checkpoint
     from .models import build_model
@@ -79,11 +84,10 @@ def _train_subspace(args: argparse.Namespace) -> None:
         },
         "metrics": {"validation": history[-1] if history else None},
         # The validation metrics above are before calibration; "calibration" has F1 before and after.
-        "calibration": {"method": "constant added to the final logit, F1-optimal at p = 0.5", **calibration},
+        "calibration": calibration,
         "reproduce": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
     }
-    directory = Path(args.checkpoints) / ("baselines" if args.method != "ours" else "")
-    path = save_checkpoint(model, meta, directory, name)
+    path = save_checkpoint(model, meta, _subspace_checkpoint_dir(args.checkpoints, args.method), name)
     print(f"saved {path}")
     if history:
         from .eval.subspace import plot_training_curves
@@ -97,7 +101,7 @@ def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:
     from .training.subspace import calibrate_logit_bias, checkpoint_name
 
     name = checkpoint_name(args.task, args.dim, args.method)
-    directory = Path(args.checkpoints) / ("baselines" if args.method != "ours" else "")
+    directory = _subspace_checkpoint_dir(args.checkpoints, args.method)
     loaded = load_checkpoint(directory / f"{name}.json")
     if "calibration" in loaded.meta:
         raise SystemExit(f"{name} is already calibrated (bias {loaded.meta['calibration']['bias']:+.2f})")
@@ -105,9 +109,8 @@ def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:
     calibration = calibrate_logit_bias(model, args.task, args.dim)
     keep = {k: v for k, v in loaded.meta.items()
             if k not in ("name", "weights", "num_parameters", "architecture", "kernel", "channels", "sha256")}
-    keep["calibration"] = {"method": "constant added to the final logit, F1-optimal at p = 0.5",
-                           "applied_after_training_by": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
-                           **calibration}
+    keep["calibration"] = {**calibration,
+                           "applied_after_training_by": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:])}
     print(f"{name}: logit bias {calibration['bias']:+.2f}, validation F1 {calibration['f1_before']:.3f} -> "
           f"{calibration['f1_after']:.3f}; saved {save_checkpoint(model, keep, directory, name)}")
 
@@ -123,7 +126,7 @@ def _eval_subspace(args: argparse.Namespace) -> None:
     for method in ("ours", "pointnet", "deepsets_bn", "deepsets_in", "yi"):
         for d in dims:
             name = checkpoint_name(args.task, d, method)
-            path = Path(args.checkpoints) / ("baselines" if method != "ours" else "") / f"{name}.json"
+            path = _subspace_checkpoint_dir(args.checkpoints, method) / f"{name}.json"
             if path.exists():
                 predictors.setdefault(method, {})[d] = load_checkpoint(path).predictor
                 log = Path("runs") / name / "log.json"

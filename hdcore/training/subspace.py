@@ -109,7 +109,8 @@ def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samp
         kind, dimension: the task.
         samples: validation samples to calibrate on, from index :data:`CALIBRATION_FIRST_SAMPLE` of ``seed``.
     Returns:
-        ``{"bias", "f1_before", "f1_after", "samples", "seed", "first_sample"}`` for the checkpoint metadata.
+        ``{"method", "bias", "f1_before", "f1_after", "samples", "seed", "first_sample"}`` for the checkpoint
+        metadata.
     """
     heads = [m for m in model.modules() if isinstance(m, torch.nn.Linear) and m.out_features == 1]
     if not heads or heads[-1].bias is None:
@@ -131,8 +132,9 @@ def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samp
     scores = {float(b): mean_f1(b) for b in grid}
     best = max(grid, key=lambda b: scores[float(b)])
     heads[-1].bias.data += float(best)
-    return {"bias": float(best), "f1_before": scores[0.0], "f1_after": scores[float(best)], "samples": samples,
-            "seed": seed, "first_sample": CALIBRATION_FIRST_SAMPLE}
+    return {"method": "constant added to the final logit, F1-optimal at p = 0.5", "bias": float(best),
+            "f1_before": scores[0.0], "f1_after": scores[float(best)], "samples": samples, "seed": seed,
+            "first_sample": CALIBRATION_FIRST_SAMPLE}
 
 
 def spec_counts(kind: str, dimension: int) -> tuple[int, int]:
