@@ -1,0 +1,72 @@
+"""Which matches to give PoseLib (not in CI): all, the network's p >= tau, or PROSAC order by p.
+
+An experiment behind the essential-matrix issue's closing note, kept so its numbers can be reproduced. For every
+pair of the synthetic test split (or the real ``pairs2d``), the committed network scores the SIFT matches once;
+PoseLib's ``estimate_relative_pose`` (identity cameras on normalized coordinates, the pipeline's threshold and
+iteration budget) then runs on each selection, and the YFCC-style pose mAP is reported per selection.
+
+    python benchmarks/essential_selection.py [--data synthetic|real] [--pairs 300] [--model essential-sc]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import poselib
+import torch
+
+from hdcore.checkpoints import load_checkpoint
+from hdcore.data.essential import load_pairs, load_real_pairs
+from hdcore.geometry.epipolar import pose_errors, pose_map
+from hdcore.pipelines.essential import (_IDENTITY_CAMERA, RANSAC_ITERATIONS, RANSAC_THRESHOLDS,
+                                        correspondence_input)
+
+
+def _poselib(x1: np.ndarray, x2: np.ndarray, progressive: bool):
+    """(R, unit t) or None; ``progressive`` samples in the given row order (PROSAC)."""
+    if len(x1) < 5:
+        return None
+    options = {"max_epipolar_error": RANSAC_THRESHOLDS["poselib"], "max_iterations": RANSAC_ITERATIONS,
+               "success_prob": 0.9999, "progressive_sampling": progressive}
+    pose, info = poselib.estimate_relative_pose(x1, x2, _IDENTITY_CAMERA, _IDENTITY_CAMERA, options, {})
+    if info["num_inliers"] < 5:
+        return None
+    return np.asarray(pose.R), np.asarray(pose.t) / np.linalg.norm(pose.t)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--data", choices=["synthetic", "real"], default="synthetic")
+    parser.add_argument("--pairs", type=int, default=300, help="first N synthetic test pairs")
+    parser.add_argument("--model", default="essential-sc")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    pairs = (load_pairs("data_cache/essential/test.npz")[: args.pairs] if args.data == "synthetic"
+             else load_real_pairs())
+    predictor = load_checkpoint(f"checkpoints/{args.model}.json").predictor
+    selections = ("all", "p >= 0.5", "p >= 0.2", "p >= 0.05", "all, PROSAC by p", "p >= 0.05, PROSAC by p")
+    errors: dict[str, list[float]] = {name: [] for name in selections}
+    for pair in pairs:
+        p = np.asarray(predictor.predict([correspondence_input(pair.x1, pair.x2)])[0], np.float64)
+        order = np.argsort(-p, kind="stable")
+        confident = order[p[order] >= 0.05]
+        estimates = {
+            "all": _poselib(pair.x1, pair.x2, False),
+            "p >= 0.5": _poselib(pair.x1[p >= 0.5], pair.x2[p >= 0.5], False),
+            "p >= 0.2": _poselib(pair.x1[p >= 0.2], pair.x2[p >= 0.2], False),
+            "p >= 0.05": _poselib(pair.x1[p >= 0.05], pair.x2[p >= 0.05], False),
+            "all, PROSAC by p": _poselib(pair.x1[order], pair.x2[order], True),
+            "p >= 0.05, PROSAC by p": _poselib(pair.x1[confident], pair.x2[confident], True),
+        }
+        for name, estimate in estimates.items():
+            errors[name].append(180.0 if estimate is None else max(pose_errors(*estimate, pair.R, pair.t)))
+    print(f"{args.data}: {len(pairs)} pairs, model {args.model}")
+    for name in selections:
+        m = pose_map(np.array(errors[name]), (5, 10, 20))
+        print(f"  {name:24s} mAP@5 {m[5]:.3f}  mAP@10 {m[10]:.3f}  mAP@20 {m[20]:.3f}")
+
+
+if __name__ == "__main__":
+    main()
