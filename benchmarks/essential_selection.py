@@ -19,8 +19,12 @@ import torch
 from hdcore.checkpoints import load_checkpoint
 from hdcore.data.essential import load_pairs, load_real_pairs
 from hdcore.geometry.epipolar import pose_errors, pose_map
-from hdcore.pipelines.essential import (_IDENTITY_CAMERA, RANSAC_ITERATIONS, RANSAC_THRESHOLDS,
-                                        correspondence_input)
+from hdcore.pipelines.essential import (
+    _IDENTITY_CAMERA,
+    RANSAC_ITERATIONS,
+    RANSAC_THRESHOLDS,
+    correspondence_input,
+)
 
 
 def _poselib(x1: np.ndarray, x2: np.ndarray, progressive: bool):
