@@ -1,4 +1,4 @@
-"""Which matches to give PoseLib (not in CI): all, the network's p >= tau, or PROSAC order by p.
+"""Which matches to give PoseLib (not in CI): all, the network's p >= tau, PROSAC order by p, or an oracle.
 
 An experiment behind the essential-matrix issue's closing note, kept so its numbers can be reproduced. For every
 pair of the synthetic test split (or the real ``pairs2d``), the committed network scores the SIFT matches once;
@@ -50,7 +50,9 @@ def main() -> None:
     pairs = (load_pairs("data_cache/essential/test.npz")[: args.pairs] if args.data == "synthetic"
              else load_real_pairs())
     predictor = load_checkpoint(f"checkpoints/{args.model}.json").predictor
-    selections = ("all", "p >= 0.5", "p >= 0.2", "p >= 0.05", "all, PROSAC by p", "p >= 0.05, PROSAC by p")
+    # "ground-truth inliers" is an oracle, not a method: the best any inlier classifier could hand PoseLib.
+    selections = ("all", "p >= 0.5", "p >= 0.2", "p >= 0.05", "all, PROSAC by p", "p >= 0.05, PROSAC by p",
+                  "ground-truth inliers (oracle)")
     errors: dict[str, list[float]] = {name: [] for name in selections}
     for pair in pairs:
         p = np.asarray(predictor.predict([correspondence_input(pair.x1, pair.x2)])[0], np.float64)
@@ -63,6 +65,7 @@ def main() -> None:
             "p >= 0.05": _poselib(pair.x1[p >= 0.05], pair.x2[p >= 0.05], False),
             "all, PROSAC by p": _poselib(pair.x1[order], pair.x2[order], True),
             "p >= 0.05, PROSAC by p": _poselib(pair.x1[confident], pair.x2[confident], True),
+            "ground-truth inliers (oracle)": _poselib(pair.x1[pair.labels], pair.x2[pair.labels], False),
         }
         for name, estimate in estimates.items():
             errors[name].append(180.0 if estimate is None else max(pose_errors(*estimate, pair.R, pair.t)))

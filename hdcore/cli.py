@@ -60,13 +60,13 @@ def _train_subspace(args: argparse.Namespace) -> None:
     out = Path(args.out or f"runs/{name}")
     config = TrainConfig(steps=args.steps, lr=args.lr, steps_per_epoch=args.steps_per_epoch, seed=args.seed)
     batches = subspace_batches(args.task, args.dim, args.batch_size, seed=TRAIN_SEED, world_size=world,
-                               num_points=num_points, num_inliers=inliers)
-    validate = subspace_validator(args.task, args.dim, args.val_samples)
+                               num_points=num_points, num_inliers=inliers, in_channels=architecture["in_channels"])
+    validate = subspace_validator(args.task, args.dim, args.val_samples, in_channels=architecture["in_channels"])
     began = time.monotonic()
     history = train(model, batches, validate, config, out)
     if rank:
         return
-    calibration = calibrate_logit_bias(model, args.task, args.dim)
+    calibration = calibrate_logit_bias(model, args.task, args.dim, in_channels=architecture["in_channels"])
     print(f"calibrated the logit bias by {calibration['bias']:+.2f}: validation F1 {calibration['f1_before']:.3f}"
           f" -> {calibration['f1_after']:.3f}")
     meta = {
@@ -106,7 +106,7 @@ def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:
     if "calibration" in loaded.meta:
         raise SystemExit(f"{name} is already calibrated (bias {loaded.meta['calibration']['bias']:+.2f})")
     model = loaded.predictor.model
-    calibration = calibrate_logit_bias(model, args.task, args.dim)
+    calibration = calibrate_logit_bias(model, args.task, args.dim, in_channels=loaded.predictor.in_channels)
     keep = {k: v for k, v in loaded.meta.items()
             if k not in ("name", "weights", "num_parameters", "architecture", "kernel", "channels", "sha256")}
     keep["calibration"] = {**calibration,

@@ -217,9 +217,13 @@ def evaluate(
         times: dict[str, list[float]] = {name: [] for name in active}
         for index in tqdm(range(samples), desc=f"{kind} {dimension}D", disable=not progress):
             sample = generate_sample(kind, dimension, np.random.default_rng([seed, index]))
-            item = subspace_input(sample.points)
+            items = {}  # per input width: ones, or ones and coordinates (see subspace_input)
             probabilities: dict[str, np.ndarray] = {}
             for name, predictor in active.items():
+                channels = getattr(predictor, "in_channels", 1)
+                if channels not in items:
+                    items[channels] = subspace_input(sample.points, channels)
+                item = items[channels]
                 if index == 0:
                     predictor.predict([item])  # warm-up: allocator, lazy init, caches
                 start = time.perf_counter()

@@ -18,7 +18,7 @@ import numpy as np
 import open3d as o3d
 
 from hdcore.geometry.features import compute_fpfh, match_features, voxel_downsample
-from hdcore.geometry.rigid import weighted_procrustes
+from hdcore.geometry.rigid import robust_procrustes, weighted_procrustes
 from hdcore.inference import NetworkInput
 from hdcore.geometry.checks import positive as _positive
 from hdcore.geometry.checks import transform4 as _transform
@@ -54,18 +54,23 @@ class Safeguard:
     """When weighted Procrustes falls back to RANSAC (Deep Global Registration, Choy et al. 2020).
 
     DGR falls back when the sum of the network's weights is below ``max(200, 0.05 N)``; FPFH matches
-    have about ten times lower inlier ratios than FCGF's, hence the smaller defaults here.
+    have about ten times lower inlier ratios than FCGF's, hence the smaller defaults here. Those bounds are
+    checked before the fit; ``min_support`` checks its result.
 
     Attributes:
         min_inliers: fewer correspondences with probability >= threshold than this triggers RANSAC.
         min_weight_sum: absolute lower bound on the summed probabilities of those inliers.
         min_weight_fraction: relative lower bound: the sum must also reach this fraction of N.
+        min_support: fewer of those inliers within the inlier distance of the robust Procrustes solution than
+            this triggers RANSAC. Chosen on 120 training pairs: successful registrations had a median support
+            of 422 (10th percentile 146), failed ones 46; below 100 caught 20 of the 24 failures.
         ransac_iterations: iterations of the fallback RANSAC, run on *all* correspondences (as DGR).
     """
 
     min_inliers: int = 10
     min_weight_sum: float = 5.0
     min_weight_fraction: float = 0.005
+    min_support: int = 100
     ransac_iterations: int = RANSAC_ITERATIONS
 
 
@@ -345,10 +350,13 @@ def estimate_transform(
 
     Inliers are the correspondences with ``probability >= threshold``. Estimators:
 
-    - ``"procrustes"``: closed-form weighted Procrustes on the inliers, weighted by their probability.
-      Safeguard (Deep Global Registration): when the support is too small (fewer than
-      ``safeguard.min_inliers`` inliers, summed probability below ``max(min_weight_sum,
-      min_weight_fraction * N)``, or collinear inliers), RANSAC runs on *all* N correspondences instead.
+    - ``"procrustes"``: weighted Procrustes on the inliers, weighted by their probability, refined by
+      graduated non-convexity to a truncated least-squares fit (``geometry.rigid.robust_procrustes``, inlier
+      bound ``distance_threshold``): deterministic, no sampling. Safeguard (Deep Global Registration): when the
+      support is too small (fewer than ``safeguard.min_inliers`` inliers, summed probability below
+      ``max(min_weight_sum, min_weight_fraction * N)``, collinear inliers, or fewer than
+      ``safeguard.min_support`` inliers within the inlier distance of the fit), RANSAC runs on *all* N
+      correspondences instead.
     - ``"ransac"``: Open3D ``registration_ransac_based_on_correspondence`` on the inliers (3-point
       samples, edge-length 0.9 and distance checkers, inlier distance ``distance_threshold``), its
       winner refitted by least squares on the correspondences it explains.
@@ -440,7 +448,10 @@ def estimate_transform(
                 return result(None, "inlier correspondences are collinear: rotation not determined")
             trigger = "collinear inliers"
         if trigger is None:
-            return result(weighted_procrustes(source[inliers], target[inliers], weights))
+            T, support = robust_procrustes(source[inliers], target[inliers], weights, distance)
+            if safeguard is None or support.sum() >= safeguard.min_support:
+                return result(T)
+            trigger = f"{support.sum()} inliers within {distance:.3g} m of the fit < {safeguard.min_support}"
         # Safeguard: RANSAC on every correspondence, as DGR does.
         if n < MIN_POINTS_RANSAC:
             return result(None, f"safeguard ({trigger}) but only {n} correspondences", "ransac", trigger)

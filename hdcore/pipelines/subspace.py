@@ -54,23 +54,43 @@ def _check_points(points: np.ndarray) -> np.ndarray:
     return points
 
 
-def subspace_input(points: np.ndarray) -> NetworkInput:
+def subspace_input(points: np.ndarray, in_channels: int = 1) -> NetworkInput:
     """The network input for D-dimensional points in the cube ``[-1, 1]^D``.
 
     Args:
         points: float [N, D], domain units (the cube [-1, 1]^D; points outside are still valid input).
+        in_channels: the network's input channels (``Predictor.in_channels``), which fix the features:
+
+            - 1: ones (occupancy; the position is only in the voxel coordinates);
+            - 2: ones and the radial feature ``3 |x|^2 / D`` (1 on average for points uniform in the cube);
+            - 1 + D: ones and the point's coordinates.
+
+            A voxel averages the features of its points. Position features let a network use where a point
+            lies in the domain, which convolutions over isolated voxels cannot see: in high D the spec's inliers
+            lie nearer the centre than its outliers (|x|^2 about D / 12 + s^2 against D / 3; for 32-D lines the
+            radial feature alone ranks them with AP 0.85).
 
     Returns:
         NetworkInput with ``grid_points`` float64 [N, D] = ``points * 32`` (voxel 1/32) and ``features``
-        float32 ones [N, 1] (occupancy: position is the only information).
+        float32 [N, in_channels].
 
     Raises:
-        ValueError: points not [N, D] (N >= 1, D >= 2) or not finite.
+        ValueError: points not [N, D] (N >= 1, D >= 2) or not finite; in_channels not 1, 2 or 1 + D.
     """
     points = _check_points(points).astype(np.float64, copy=False)
-    return NetworkInput(
-        grid_points=points * GRID_SCALE, features=np.ones((points.shape[0], 1), dtype=np.float32)
-    )
+    n, d = points.shape
+    ones = np.ones((n, 1), dtype=np.float32)
+    if in_channels == 1:
+        features = ones
+    elif in_channels == 2:
+        radial = 3.0 * np.einsum("nd,nd->n", points, points) / d
+        features = np.concatenate([ones, radial[:, None].astype(np.float32)], axis=1)
+    elif in_channels == 1 + d:
+        features = np.concatenate([ones, points.astype(np.float32)], axis=1)
+    else:
+        raise ValueError(f"in_channels must be 1 (ones), 2 (ones, radial) or 1 + D = {1 + d} (ones, coordinates), "
+                         f"got {in_channels!r}")
+    return NetworkInput(grid_points=points * GRID_SCALE, features=features)
 
 
 def fit_subspace(
@@ -138,5 +158,5 @@ def detect(points: np.ndarray, kind: str, predictor, *, threshold: float = 0.5) 
     """
     if kind not in SUBSPACE_RANK:
         raise ValueError(f"kind must be one of {sorted(SUBSPACE_RANK)}, got {kind!r}")
-    probability = predictor.predict([subspace_input(points)])[0]
+    probability = predictor.predict([subspace_input(points, predictor.in_channels)])[0]
     return Detection(probability, fit_subspace(points, probability, k=SUBSPACE_RANK[kind], threshold=threshold))

@@ -39,12 +39,16 @@ def default_architecture(kind: str, dimension: int, method: str = "ours") -> dic
         norm = "instance" if inliers / total < 0.01 else "batch"
         arch = {"type": "unet", "dimension": dimension, "in_channels": 1, "channels": channels, "blocks": 1,
                 "kernel_size": 3, "region": region, "down": "pool", "up": "unpool", "norm": norm}
-        if norm == "instance" and (kind, dimension) != ("line", 24):
+        if norm == "instance":
             # Nearly every voxel is isolated at the finest levels: with eps 1e-5 the first backward pass of the
             # 32-D line net overflowed (gradient norm inf at step 0) and 16-D planes scored every point > 0.5;
-            # eps 0.1 trains both (validation F1 0.86 and 0.32 after 15 steps). The committed 24-D line
-            # checkpoint predates this and keeps eps 1e-5, which trained fine there.
+            # eps 0.1 trains both (validation F1 0.86 and 0.32 after 15 steps).
             arch["norm_eps"] = 0.1
+            # For the same reason occupancy alone says little about a voxel there, while the spec's inliers sit
+            # nearer the centre of the cube than its outliers: a radial feature joins the ones as input (see
+            # ``subspace_input``; 32-D lines: validation AP 0.95 against 0.72). Raw coordinates instead
+            # (1 + D channels) learned no better than ones in 150 steps (AP 0.67).
+            arch["in_channels"] = 2
         return arch
     # Baselines at CPU-sized widths (the originals are 2-8x wider; documented in the checkpoint metadata).
     # They see the coordinates scaled back to the cube [-1, 1]^D.
@@ -58,20 +62,26 @@ def default_architecture(kind: str, dimension: int, method: str = "ours") -> dic
 
 
 def subspace_batches(kind: str, dimension: int, batch_size: int, *, seed: int = TRAIN_SEED,
-                     world_size: int = 1, num_points: int | None = None, num_inliers: int | None = None):
-    """``batches(step, rank) -> (SparseTensor, voxel labels)`` drawing sample ``(step * W + rank) * B + j``."""
+                     world_size: int = 1, num_points: int | None = None, num_inliers: int | None = None,
+                     in_channels: int = 1):
+    """``batches(step, rank) -> (SparseTensor, voxel labels)`` drawing sample ``(step * W + rank) * B + j``.
+
+    ``in_channels`` is the network's (1: ones; 2: ones and radial; 1 + D: ones and coordinates; see
+    ``subspace_input``).
+    """
     dataset = SubspaceDataset(kind, dimension, seed, num_points=num_points, num_inliers=num_inliers)
 
     def batches(step: int, rank: int):
         first = (step * world_size + rank) * batch_size
         samples = [dataset.sample(first + j) for j in range(batch_size)]
-        x, voxels = prepare_batch([subspace_input(s.points) for s in samples])
+        x, voxels = prepare_batch([subspace_input(s.points, in_channels) for s in samples])
         return x, voxel_labels([s.labels for s in samples], voxels)
 
     return batches
 
 
-def subspace_validator(kind: str, dimension: int, samples: int = 8, *, seed: int = VALIDATION_SEED):
+def subspace_validator(kind: str, dimension: int, samples: int = 8, *, seed: int = VALIDATION_SEED,
+                       in_channels: int = 1):
     """``validate(model) -> {precision, recall, f1, ap, val_s}`` averaged over fixed validation samples."""
     dataset = SubspaceDataset(kind, dimension, seed)
     fixed = [dataset.sample(i) for i in range(samples)]
@@ -80,7 +90,7 @@ def subspace_validator(kind: str, dimension: int, samples: int = 8, *, seed: int
         began = time.monotonic()
         rows = []
         for s in fixed:
-            x, voxels = prepare_batch([subspace_input(s.points)])
+            x, voxels = prepare_batch([subspace_input(s.points, in_channels)])
             p = torch.sigmoid(model(x)).numpy()[voxels[0].inverse.numpy()]
             rows.append((*precision_recall_f1(s.labels, p), average_precision(s.labels, p)))
         m = np.mean(rows, axis=0)
@@ -94,7 +104,7 @@ CALIBRATION_FIRST_SAMPLE = 1000  # validation-stream samples from here on calibr
 
 
 def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samples: int = 16, *,
-                         seed: int = VALIDATION_SEED) -> dict[str, float]:
+                         seed: int = VALIDATION_SEED, in_channels: int = 1) -> dict[str, float]:
     """Shift the model's final logit so that F1 at probability 0.5 is best on held-out validation samples.
 
     The balanced loss weighs both classes equally, so its logit estimates a likelihood ratio, not a posterior:
@@ -108,6 +118,7 @@ def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samp
         model: ends in an ``nn.Linear(_, 1)`` (the U-Net's head, every baseline's classifier); modified in place.
         kind, dimension: the task.
         samples: validation samples to calibrate on, from index :data:`CALIBRATION_FIRST_SAMPLE` of ``seed``.
+        in_channels: the model's input channels (see ``subspace_input``).
     Returns:
         ``{"method", "bias", "f1_before", "f1_after", "samples", "seed", "first_sample"}`` for the checkpoint
         metadata.
@@ -121,7 +132,7 @@ def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samp
     with torch.no_grad():
         for i in range(CALIBRATION_FIRST_SAMPLE, CALIBRATION_FIRST_SAMPLE + samples):
             s = dataset.sample(i)
-            x, voxels = prepare_batch([subspace_input(s.points)])
+            x, voxels = prepare_batch([subspace_input(s.points, in_channels)])
             rows.append((s.labels, model(x).double().numpy()[voxels[0].inverse.numpy()]))
 
     def mean_f1(bias: float) -> float:

@@ -42,7 +42,7 @@ async def detect(body: SubspaceDetectRequest, request: Request, registry: Regist
         raise InputError(f"points: a {body.kind} needs dimension D >= {k + 1}, got D={points.shape[1]}", field="points")
     model = registry.select(body.kind, name=body.model, dimension=points.shape[1])
     with pipeline_errors("points"):
-        item = subspace_input(points)
+        item = subspace_input(points, model.predictor.in_channels)
     timer.mark("prepare")
     result = await run_network(request, model, item, timer)
     with pipeline_errors("points"):

@@ -1,4 +1,4 @@
-"""hdcore.geometry.rigid: weighted Procrustes against known transforms and a brute-force optimum."""
+"""hdcore.geometry.rigid: weighted and robust Procrustes against known transforms and a brute-force optimum."""
 
 from __future__ import annotations
 
@@ -13,8 +13,10 @@ from hdcore.geometry.rigid import (
     make_transform,
     random_rotation,
     random_transform,
+    robust_procrustes,
     weighted_procrustes,
 )
+from hdcore.geometry.errors import rotation_error_deg, translation_error
 
 
 def _cost(R: np.ndarray, source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> float:
@@ -100,6 +102,54 @@ class TestWeightedProcrustes:
         arguments = {"source": np.ones((5, 3)), "target": np.ones((5, 3)), "weights": np.ones(5), **kwargs}
         with pytest.raises(ValueError, match=name):
             weighted_procrustes(**arguments)
+
+
+def _contaminated(seed: int, n: int, outlier_fraction: float, noise: float = 0.005):
+    """n correspondences of a known transform; a fraction of targets replaced by uniform points (outliers)."""
+    rng = np.random.default_rng(seed)
+    T = random_transform(rng, 2.0)
+    source = rng.uniform(-1, 1, (n, 3))
+    target = apply_transform(T, source) + rng.normal(0, noise, (n, 3))
+    outlier = rng.random(n) < outlier_fraction
+    target[outlier] = rng.uniform(-3, 3, (outlier.sum(), 3))
+    return T, source, target, outlier
+
+
+class TestRobustProcrustes:
+    @pytest.mark.parametrize("seed", range(5))
+    def test_recovers_the_transform_where_least_squares_fails(self, seed):
+        T, source, target, outlier = _contaminated(seed, 1000, 0.8)
+        estimate, inlier = robust_procrustes(source, target, np.ones(len(source)), 0.03)
+        assert rotation_error_deg(estimate[:3, :3], T[:3, :3]) < 0.5
+        assert translation_error(estimate[:3, 3], T[:3, 3]) < 0.01
+        np.testing.assert_array_equal(inlier, ~outlier)
+        plain = weighted_procrustes(source, target)
+        assert rotation_error_deg(plain[:3, :3], T[:3, :3]) > 5  # the outliers do break least squares
+
+    def test_prior_weights_steer_it_through_more_outliers(self):
+        T, source, target, outlier = _contaminated(7, 2000, 0.95)
+        prior = np.where(outlier, 0.05, 0.9)  # a filter that ranks inliers higher, as the network does
+        estimate, _ = robust_procrustes(source, target, prior, 0.03)
+        assert rotation_error_deg(estimate[:3, :3], T[:3, :3]) < 0.5
+
+    def test_outlier_free_input_gives_weighted_procrustes(self):
+        T, source, target, _ = _contaminated(3, 200, 0.0)
+        weights = np.random.default_rng(0).uniform(0.1, 1, 200)
+        estimate, inlier = robust_procrustes(source, target, weights, 0.1)
+        np.testing.assert_allclose(estimate, weighted_procrustes(source, target, weights), atol=1e-12)
+        assert inlier.all()
+
+    @pytest.mark.parametrize(
+        "kwargs,name",
+        [({"inlier_distance": 0.0}, "inlier_distance"), ({"inlier_distance": np.nan}, "inlier_distance"),
+         ({"mu_factor": 1.0}, "mu_factor"), ({"max_iterations": 0}, "max_iterations"),
+         ({"weights": -np.ones(10)}, "weights"), ({"weights": np.zeros(10)}, "weights")],
+    )
+    def test_bad_input_raises_naming_the_argument(self, kwargs, name):
+        _, source, target, _ = _contaminated(0, 10, 0.0)
+        arguments = {"source": source, "target": target, "weights": np.ones(10), "inlier_distance": 0.05, **kwargs}
+        with pytest.raises(ValueError, match=name):
+            robust_procrustes(**arguments)
 
 
 class TestApplyTransform:

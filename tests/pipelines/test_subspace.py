@@ -19,6 +19,26 @@ class TestSubspaceInput:
         assert item.features.dtype == np.float32
         np.testing.assert_array_equal(item.features, np.ones((2, 1), np.float32))
 
+    def test_coordinate_features_are_ones_then_the_points(self):
+        points = np.array([[-1.0, 0.0, 0.5], [0.999, -0.03125, 0.25]])
+        item = subspace_input(points, in_channels=4)
+        assert item.features.dtype == np.float32
+        np.testing.assert_array_equal(item.features[:, 0], [1.0, 1.0])
+        np.testing.assert_allclose(item.features[:, 1:], points, rtol=1e-7)
+        np.testing.assert_array_equal(item.grid_points, points * 32)
+
+    def test_radial_feature_is_one_on_average_over_the_cube(self):
+        points = np.random.default_rng(0).uniform(-1, 1, size=(20_000, 16))
+        features = subspace_input(points, in_channels=2).features
+        np.testing.assert_array_equal(features[:, 0], 1.0)
+        np.testing.assert_allclose(features[:, 1], 3 * (points**2).sum(1) / 16, rtol=1e-6)
+        assert abs(features[:, 1].mean() - 1.0) < 0.01
+
+    @pytest.mark.parametrize("in_channels", [0, 3, 5])
+    def test_other_widths_raise(self, in_channels):
+        with pytest.raises(ValueError, match="in_channels"):
+            subspace_input(np.zeros((2, 3)), in_channels=in_channels)
+
     def test_cube_quantizes_to_64_cells_per_axis(self):
         points = np.linspace(-1, 1, 10_001, endpoint=False)[:, None].repeat(2, axis=1)
         cells = np.unique(np.floor(subspace_input(points).grid_points[:, 0]))

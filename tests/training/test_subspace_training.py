@@ -24,8 +24,10 @@ def test_large_eps_keeps_the_first_32d_backward_finite():
     from hdcore.training.subspace import subspace_batches
 
     torch.manual_seed(0)
-    model = build_model(default_architecture("line", 32))
-    x, labels = subspace_batches("line", 32, 1, num_points=2000, num_inliers=7)(0, 0)
+    architecture = default_architecture("line", 32)
+    model = build_model(architecture)
+    x, labels = subspace_batches("line", 32, 1, num_points=2000, num_inliers=7,
+                                 in_channels=architecture["in_channels"])(0, 0)
     balanced_bce(model(x), labels).backward()
     norm = torch.nn.utils.clip_grad_norm_(model.parameters(), float("inf"))
     assert torch.isfinite(norm)
