@@ -25,12 +25,13 @@ REPO = Path(__file__).resolve().parents[2]
 API_KEY = "test-key-5f0c2a9e7d"
 STARTUP_TIMEOUT_S = 120.0  # generous: the CI machine has two cores shared with other jobs
 
-# name -> (task, dimension, input channels); no "plane" on purpose: its routes must answer 503.
+# name -> (task, dimension, input channels); no "plane" on purpose: its routes must answer 503. The 4-D line
+# model takes ones and the radial feature (2 channels), as the committed 24-32-D subspace nets do.
 TEST_MODELS = {
     "registration-test": ("registration", 6, 1),
     "essential-test": ("essential", 4, 4),
     "line-d3-test": ("line", 3, 1),
-    "line-d4-test": ("line", 4, 1),
+    "line-d4-test": ("line", 4, 2),
 }
 
 
