@@ -62,8 +62,11 @@ class Safeguard:
         min_weight_sum: absolute lower bound on the summed probabilities of those inliers.
         min_weight_fraction: relative lower bound: the sum must also reach this fraction of N.
         min_support: fewer of those inliers within the inlier distance of the robust Procrustes solution than
-            this triggers RANSAC. Chosen on 120 training pairs: successful registrations had a median support
-            of 422 (10th percentile 146), failed ones 46; below 100 caught 20 of the 24 failures.
+            ``min(min_support, min_support_fraction * inliers)`` triggers RANSAC. Chosen on 120 training pairs:
+            successful registrations had a median support of 422 (10th percentile 146), failed ones 46; below 100
+            caught 20 of the 24 failures.
+        min_support_fraction: the relative part of that bound, so that a small, clean input (a few dozen
+            correspondences that all agree) is not sent to RANSAC.
         ransac_iterations: iterations of the fallback RANSAC, run on *all* correspondences (as DGR).
     """
 
@@ -71,6 +74,7 @@ class Safeguard:
     min_weight_sum: float = 5.0
     min_weight_fraction: float = 0.005
     min_support: int = 100
+    min_support_fraction: float = 0.5
     ransac_iterations: int = RANSAC_ITERATIONS
 
 
@@ -449,9 +453,12 @@ def estimate_transform(
             trigger = "collinear inliers"
         if trigger is None:
             T, support = robust_procrustes(source[inliers], target[inliers], weights, distance)
-            if safeguard is None or support.sum() >= safeguard.min_support:
+            if safeguard is None:
                 return result(T)
-            trigger = f"{support.sum()} inliers within {distance:.3g} m of the fit < {safeguard.min_support}"
+            bound = min(safeguard.min_support, safeguard.min_support_fraction * k)
+            if support.sum() >= bound:
+                return result(T)
+            trigger = f"{support.sum()} inliers within {distance:.3g} m of the fit < {bound:.3g}"
         # Safeguard: RANSAC on every correspondence, as DGR does.
         if n < MIN_POINTS_RANSAC:
             return result(None, f"safeguard ({trigger}) but only {n} correspondences", "ransac", trigger)

@@ -101,6 +101,32 @@ class TestEstimateTransform:
         assert estimate.num_inliers == 0 and "0 inliers < 10" in estimate.safeguard_reason
         assert _within(estimate, T)
 
+    def test_procrustes_survives_a_filter_that_keeps_mostly_outliers(self):
+        # 1,000 correspondences, 15 % inliers; the filter passes every inlier and 60 % of the outliers, so 3 in 4
+        # of its inliers are wrong: plain weighted Procrustes would be pulled far off, GNC-TLS is not.
+        source, target, labels, T = _correspondences(6, inlier_fraction=0.15)
+        keep = labels | (np.random.default_rng(6).random(len(labels)) < 0.6)
+        probability = np.where(keep, 0.8, 0.1)
+        estimate = estimate_transform(source, target, probability, voxel_size=VOXEL)
+        assert estimate.estimator == "procrustes" and not estimate.safeguard_triggered
+        assert _within(estimate, T)
+
+    def test_a_small_clean_input_keeps_procrustes(self):
+        # 40 correspondences that all agree: support 40 is below min_support (100) but not below half the inliers.
+        source, target, _, T = _correspondences(7, count=40, inlier_fraction=1.0)
+        estimate = estimate_transform(source, target, np.ones(40), voxel_size=VOXEL)
+        assert estimate.estimator == "procrustes" and not estimate.safeguard_triggered
+        assert _within(estimate, T)
+
+    def test_a_fit_that_few_inliers_agree_with_falls_back_to_ransac(self):
+        # The filter passes 30 inliers among 400 outliers: the robust fit finds support far below the bound.
+        source, target, labels, T = _correspondences(8, count=3000, inlier_fraction=0.01)
+        keep = labels | (np.random.default_rng(8).random(len(labels)) < 0.14)
+        probability = np.where(keep, 0.9, 0.0)
+        estimate = estimate_transform(source, target, probability, voxel_size=VOXEL, seed=0)
+        assert estimate.safeguard_triggered and estimate.estimator == "ransac"
+        assert "of the fit" in estimate.safeguard_reason
+
     def test_ransac_without_any_consistent_hypothesis_gives_a_reason(self):
         source = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         # Edge lengths doubled: no rigid motion explains any triple, so every hypothesis fails the checker.
