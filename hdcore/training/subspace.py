@@ -44,12 +44,10 @@ def default_architecture(kind: str, dimension: int, method: str = "ours") -> dic
             # 32-D line net overflowed (gradient norm inf at step 0) and 16-D planes scored every point > 0.5;
             # eps 0.1 trains both (validation F1 0.86 and 0.32 after 15 steps).
             arch["norm_eps"] = 0.1
-        if dimension >= 24:
             # For the same reason occupancy alone says little about a voxel there, while the spec's inliers sit
             # nearer the centre of the cube than its outliers: a radial feature joins the ones as input (see
-            # ``subspace_input``; 32-D lines: validation AP 0.95 against 0.72). Raw coordinates instead
-            # (1 + D channels) learned no better than ones in 150 steps (AP 0.67). Below 24-D the radial
-            # feature alone ranks 16-D plane inliers with AP 0.30 only, against the convolutions' 0.90.
+            # ``subspace_input``; validation AP 0.95 against 0.72 for 32-D lines, 0.97 against 0.90 for 16-D
+            # planes). Raw coordinates instead (1 + D channels) learned no better than ones (32-D line AP 0.67).
             arch["in_channels"] = 2
         return arch
     # Baselines at CPU-sized widths (the originals are 2-8x wider; documented in the checkpoint metadata).
