@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
+from hdcore.geometry.checks import positive as _positive
+from hdcore.geometry.checks import transform4 as _transform
 from hdcore.geometry.features import compute_fpfh, match_features, voxel_downsample
 from hdcore.geometry.rigid import robust_procrustes, weighted_procrustes
 from hdcore.inference import NetworkInput
-from hdcore.geometry.checks import positive as _positive
-from hdcore.geometry.checks import transform4 as _transform
 
 __all__ = [
     "ESTIMATORS",

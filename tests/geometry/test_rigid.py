@@ -7,6 +7,7 @@ import pytest
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
+from hdcore.geometry.errors import rotation_error_deg, translation_error
 from hdcore.geometry.rigid import (
     apply_transform,
     invert_transform,
@@ -16,7 +17,6 @@ from hdcore.geometry.rigid import (
     robust_procrustes,
     weighted_procrustes,
 )
-from hdcore.geometry.errors import rotation_error_deg, translation_error
 
 
 def _cost(R: np.ndarray, source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> float:
@@ -133,7 +133,7 @@ class TestRobustProcrustes:
         assert rotation_error_deg(estimate[:3, :3], T[:3, :3]) < 0.5
 
     def test_outlier_free_input_gives_weighted_procrustes(self):
-        T, source, target, _ = _contaminated(3, 200, 0.0)
+        _, source, target, _ = _contaminated(3, 200, 0.0)
         weights = np.random.default_rng(0).uniform(0.1, 1, 200)
         estimate, inlier = robust_procrustes(source, target, weights, 0.1)
         np.testing.assert_allclose(estimate, weighted_procrustes(source, target, weights), atol=1e-12)

@@ -120,7 +120,7 @@ class TestEstimateTransform:
 
     def test_a_fit_that_few_inliers_agree_with_falls_back_to_ransac(self):
         # The filter passes 30 inliers among 400 outliers: the robust fit finds support far below the bound.
-        source, target, labels, T = _correspondences(8, count=3000, inlier_fraction=0.01)
+        source, target, labels, _ = _correspondences(8, count=3000, inlier_fraction=0.01)
         keep = labels | (np.random.default_rng(8).random(len(labels)) < 0.14)
         probability = np.where(keep, 0.9, 0.0)
         estimate = estimate_transform(source, target, probability, voxel_size=VOXEL, seed=0)

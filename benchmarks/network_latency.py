@@ -1,0 +1,90 @@
+"""Network latency (not in CI): ``Predictor.predict`` on N registration correspondences or N image matches.
+
+Inputs are real samples of the synthetic test splits, with no two samples sharing a voxel:
+
+- ``registration`` (default N = 5,000 and 50,000): FPFH correspondences of ``data_cache/registration/test.npz``,
+  the room pairs at voxel 0.05 m, each pair shifted 50 m further along x.
+- ``essential`` (default N = 2,000): SIFT matches of ``data_cache/essential/test.npz`` in normalized coordinates,
+  each pair shifted 10 units further (the 4-D grid is 0.01).
+
+The samples are concatenated and cut to N. Voxelization is included (it is part of ``predict``). Reported: the
+median of ``--repeats`` calls after one warm-up.
+
+    python benchmarks/network_latency.py [--task registration|essential] [--model NAME] [--sizes N ...]
+        [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hdcore.checkpoints import load_checkpoint
+
+VOXEL = 0.05  # registration: the room pairs' voxel size, metres
+DEFAULTS = {"registration": ("registration", [5000, 50000]), "essential": ("essential-sc", [2000])}
+
+
+def registration_item(n: int):
+    """The first ``n`` test correspondences at voxel 0.05 m, each pair shifted 50 m further along x."""
+    from hdcore.data.registration import load_pairs
+    from hdcore.pipelines.registration import correspondence_input
+
+    sources, targets, total = [], [], 0
+    for index, pair in enumerate(p for p in load_pairs("data_cache/registration/test.npz") if p.voxel_size == VOXEL):
+        shift = np.array([50.0 * index, 0.0, 0.0])
+        sources.append(pair.source + shift)
+        targets.append(pair.target + shift)
+        total += len(pair.source)
+        if total >= n:
+            return correspondence_input(np.concatenate(sources)[:n], np.concatenate(targets)[:n], VOXEL)
+    raise SystemExit(f"the test split has only {total} correspondences at voxel {VOXEL} m")
+
+
+def essential_item(n: int):
+    """The first ``n`` test matches (normalized coordinates), each pair shifted 10 units further."""
+    from hdcore.data.essential import load_pairs
+    from hdcore.pipelines.essential import correspondence_input
+
+    first, second, total = [], [], 0
+    for index, pair in enumerate(load_pairs("data_cache/essential/test.npz")):
+        first.append(pair.x1 + 10.0 * index)
+        second.append(pair.x2 + 10.0 * index)
+        total += len(pair.x1)
+        if total >= n:
+            return correspondence_input(np.concatenate(first)[:n], np.concatenate(second)[:n])
+    raise SystemExit(f"the test split has only {total} matches")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--task", choices=sorted(DEFAULTS), default="registration")
+    parser.add_argument("--checkpoints", type=Path, default=Path("checkpoints"))
+    parser.add_argument("--model", default=None, help="checkpoint name (default: the task's served model)")
+    parser.add_argument("--sizes", type=int, nargs="*", default=None)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    model, sizes = DEFAULTS[args.task]
+    model, sizes = args.model or model, args.sizes or sizes
+    predictor = load_checkpoint(args.checkpoints / f"{model}.json").predictor
+    make_item = registration_item if args.task == "registration" else essential_item
+    for n in sizes:
+        item = make_item(n)
+        predictor.predict([item])
+        times = []
+        for _ in range(args.repeats):
+            began = time.perf_counter()
+            predictor.predict([item])
+            times.append(time.perf_counter() - began)
+        print(f"{model} threads={args.threads} N={n}: {statistics.median(times) * 1e3:.0f} ms", flush=True)
+
+
+if __name__ == "__main__":
+    main()
