@@ -13,30 +13,21 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import poselib
 import torch
 
 from hdcore.checkpoints import load_checkpoint
 from hdcore.data.essential import load_pairs, load_real_pairs
 from hdcore.geometry.epipolar import pose_errors, pose_map
-from hdcore.pipelines.essential import (
-    _IDENTITY_CAMERA,
-    RANSAC_ITERATIONS,
-    RANSAC_THRESHOLDS,
-    correspondence_input,
-)
+from hdcore.pipelines.essential import RANSAC_THRESHOLDS, correspondence_input
+from hdcore.pipelines.essential import _poselib as poselib_pose
 
 
 def _poselib(x1: np.ndarray, x2: np.ndarray, progressive: bool):
-    """(R, unit t) or None; ``progressive`` samples in the given row order (PROSAC)."""
+    """(R, unit t) or None, from the pipeline's PoseLib call; ``progressive`` samples in row order (PROSAC)."""
     if len(x1) < 5:
         return None
-    options = {"max_epipolar_error": RANSAC_THRESHOLDS["poselib"], "max_iterations": RANSAC_ITERATIONS,
-               "success_prob": 0.9999, "progressive_sampling": progressive}
-    pose, info = poselib.estimate_relative_pose(x1, x2, _IDENTITY_CAMERA, _IDENTITY_CAMERA, options, {})
-    if info["num_inliers"] < 5:
-        return None
-    return np.asarray(pose.R), np.asarray(pose.t) / np.linalg.norm(pose.t)
+    R, t, _ = poselib_pose(x1, x2, RANSAC_THRESHOLDS["poselib"], progressive)
+    return None if R is None else (R, t)
 
 
 def main() -> None:

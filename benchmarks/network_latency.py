@@ -30,11 +30,12 @@ VOXEL = 0.05  # registration: the room pairs' voxel size, metres
 DEFAULTS = {"registration": ("registration", [5000, 50000]), "essential": ("essential-sc", [2000])}
 
 
-def registration_item(n: int):
-    """The first ``n`` test correspondences at voxel 0.05 m, each pair shifted 50 m further along x."""
+def registration_items(sizes: list[int]) -> list:
+    """Per N: the first N test correspondences at voxel 0.05 m, each pair shifted 50 m further along x."""
     from hdcore.data.registration import load_pairs
     from hdcore.pipelines.registration import correspondence_input
 
+    n = max(sizes)
     sources, targets, total = [], [], 0
     for index, pair in enumerate(p for p in load_pairs("data_cache/registration/test.npz") if p.voxel_size == VOXEL):
         shift = np.array([50.0 * index, 0.0, 0.0])
@@ -42,22 +43,25 @@ def registration_item(n: int):
         targets.append(pair.target + shift)
         total += len(pair.source)
         if total >= n:
-            return correspondence_input(np.concatenate(sources)[:n], np.concatenate(targets)[:n], VOXEL)
+            source, target = np.concatenate(sources), np.concatenate(targets)
+            return [correspondence_input(source[:m], target[:m], VOXEL) for m in sizes]
     raise SystemExit(f"the test split has only {total} correspondences at voxel {VOXEL} m")
 
 
-def essential_item(n: int):
-    """The first ``n`` test matches (normalized coordinates), each pair shifted 10 units further."""
+def essential_items(sizes: list[int]) -> list:
+    """Per N: the first N test matches (normalized coordinates), each pair shifted 10 units further."""
     from hdcore.data.essential import load_pairs
     from hdcore.pipelines.essential import correspondence_input
 
+    n = max(sizes)
     first, second, total = [], [], 0
     for index, pair in enumerate(load_pairs("data_cache/essential/test.npz")):
         first.append(pair.x1 + 10.0 * index)
         second.append(pair.x2 + 10.0 * index)
         total += len(pair.x1)
         if total >= n:
-            return correspondence_input(np.concatenate(first)[:n], np.concatenate(second)[:n])
+            x1, x2 = np.concatenate(first), np.concatenate(second)
+            return [correspondence_input(x1[:m], x2[:m]) for m in sizes]
     raise SystemExit(f"the test split has only {total} matches")
 
 
@@ -74,9 +78,8 @@ def main() -> None:
     model, sizes = DEFAULTS[args.task]
     model, sizes = args.model or model, args.sizes or sizes
     predictor = load_checkpoint(args.checkpoints / f"{model}.json").predictor
-    make_item = registration_item if args.task == "registration" else essential_item
-    for n in sizes:
-        item = make_item(n)
+    make_items = registration_items if args.task == "registration" else essential_items
+    for n, item in zip(sizes, make_items(sizes)):
         predictor.predict([item])
         times = []
         for _ in range(args.repeats):

@@ -217,7 +217,7 @@ def evaluate(
         times: dict[str, list[float]] = {name: [] for name in active}
         for index in tqdm(range(samples), desc=f"{kind} {dimension}D", disable=not progress):
             sample = generate_sample(kind, dimension, np.random.default_rng([seed, index]))
-            items = {}  # per input width: ones, or ones and coordinates (see subspace_input)
+            items = {}  # one network input per input width (see subspace_input), shared by the methods
             probabilities: dict[str, np.ndarray] = {}
             for name, predictor in active.items():
                 channels = getattr(predictor, "in_channels", 1)

@@ -202,9 +202,11 @@ def _refine(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inlier
     return R, t
 
 
-def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float):
+def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool = False):
     # Identity-K cameras on normalized points: PoseLib's epipolar threshold is then in normalized units too.
-    options = {"max_epipolar_error": threshold, "max_iterations": RANSAC_ITERATIONS, "success_prob": 0.9999}
+    # ``progressive``: PROSAC, sampling in the given row order (best matches first).
+    options = {"max_epipolar_error": threshold, "max_iterations": RANSAC_ITERATIONS, "success_prob": 0.9999,
+               "progressive_sampling": progressive}
     pose, info = poselib.estimate_relative_pose(x1, x2, _IDENTITY_CAMERA, _IDENTITY_CAMERA, options, {})
     inliers = np.asarray(info["inliers"], dtype=bool)
     if info["num_inliers"] < 5:

@@ -359,8 +359,8 @@ def estimate_transform(
       bound ``distance_threshold``): deterministic, no sampling. Safeguard (Deep Global Registration): when the
       support is too small (fewer than ``safeguard.min_inliers`` inliers, summed probability below
       ``max(min_weight_sum, min_weight_fraction * N)``, collinear inliers, or fewer than
-      ``safeguard.min_support`` inliers within the inlier distance of the fit), RANSAC runs on *all* N
-      correspondences instead.
+      ``min(safeguard.min_support, safeguard.min_support_fraction * K)`` of the K inliers within the inlier
+      distance of the fit), RANSAC runs on *all* N correspondences instead.
     - ``"ransac"``: Open3D ``registration_ransac_based_on_correspondence`` on the inliers (3-point
       samples, edge-length 0.9 and distance checkers, inlier distance ``distance_threshold``), its
       winner refitted by least squares on the correspondences it explains.
