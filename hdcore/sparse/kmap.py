@@ -8,6 +8,7 @@ offset, so a convolution is one gather-GEMM-scatter per offset and memory is O(N
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import torch
 from torch import Tensor
@@ -59,9 +60,24 @@ class KernelMap:
         return self.in_index[lo:hi], self.out_index[lo:hi]
 
     def transpose(self) -> "KernelMap":
-        """The same pairs with inputs and outputs swapped (the map of the transposed convolution)."""
-        return KernelMap(self.out_index, self.in_index, self.bounds, self.num_out, self.num_in, self.identity,
-                         tuple(b.transpose() for b in self.buckets))
+        """The same pairs with inputs and outputs swapped (the map of the transposed convolution).
+
+        Built once per map and kept, so the backward pass and transposed convolutions reuse its reduction plan;
+        the transpose of the transpose is this map.
+        """
+        return self._transposed
+
+    @cached_property
+    def _transposed(self) -> "KernelMap":
+        t = KernelMap(self.out_index, self.in_index, self.bounds, self.num_out, self.num_in, self.identity,
+                      tuple(b.transpose() for b in self.buckets))
+        t.__dict__["_transposed"] = self  # cached_property storage; the dataclass is frozen, not slotted
+        return t
+
+    @cached_property
+    def reductions(self) -> tuple["Reduction", ...]:
+        """How the buckets' products are summed into output rows: consecutive bucket groups, built on first use."""
+        return _plan_reductions(self.buckets, self.num_in, self.num_out)
 
     @property
     def num_pairs(self) -> int:
@@ -99,6 +115,57 @@ class Bucket:
     def transpose(self) -> "Bucket":
         """The same slots with input and output rows swapped (for the transposed map)."""
         return Bucket(self.offsets, self.out_rows, self.in_rows, self.padding, self.rows)
+
+
+# A reduction group holds at most this many product rows per input / output row, so the products buffer of a
+# layer stays O(N * C) floats (a bucket larger than that forms a group of its own, as it always ran alone).
+_GROUP_ROWS_PER_POINT = 4
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """Sum of one group of consecutive buckets' products into output rows, as one ``embedding_bag``.
+
+    The group's products are laid out bucket after bucket, slot by slot (padding included), in a buffer of
+    ``slots`` rows; output row r is the sum of buffer rows ``order[starts[r]:starts[r + 1]]`` (an empty bag is 0).
+    A sum over pre-sorted segments needs neither atomics nor the sort that ``index_add_`` does on every call.
+
+    Attributes:
+        first, stop: the group is ``buckets[first:stop]``.
+        slots: buffer rows of the group.
+        order: int64 [P_g] buffer rows of the group's real pairs, sorted by output row (padding never listed).
+        starts: int64 [M] where each output row's segment starts in ``order``.
+    """
+
+    first: int
+    stop: int
+    slots: int
+    order: Tensor
+    starts: Tensor
+
+
+def _plan_reductions(buckets: tuple[Bucket, ...], num_in: int, num_out: int) -> tuple[Reduction, ...]:
+    budget = _GROUP_ROWS_PER_POINT * max(num_in, num_out, 1)
+    groups, first = [], 0
+    while first < len(buckets):
+        stop, slots = first + 1, buckets[first].out_rows.numel()
+        while stop < len(buckets) and slots + buckets[stop].out_rows.numel() <= budget:
+            slots += buckets[stop].out_rows.numel()
+            stop += 1
+        members = buckets[first:stop]
+        out_rows = torch.cat([b.out_rows for b in members])
+        valid = torch.ones(slots, dtype=torch.bool, device=out_rows.device)
+        base = 0
+        for b in members:
+            valid[base + b.padding] = False
+            base += b.out_rows.numel()
+        slot = valid.nonzero().squeeze(1)
+        rows = out_rows[slot]
+        sort = torch.argsort(rows, stable=True)
+        counts = torch.bincount(rows, minlength=num_out)
+        groups.append(Reduction(first, stop, slots, slot[sort], torch.cumsum(counts, 0) - counts))
+        first = stop
+    return tuple(groups)
 
 
 def _plan_buckets(in_index: Tensor, out_index: Tensor, bounds: tuple[int, ...],

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import importlib
+
 import pytest
 import torch
 import torch.nn.functional as TF
@@ -82,9 +84,16 @@ class TestConvMatchesDense:
         assert_close(up.features, _at(ref, coords.to(device), 1))
 
 
-    def test_large_offsets_match_dense_with_gradients(self, device):
+    @pytest.mark.parametrize("chunk_rows,rows_per_point", [(16384, 4), (500, 1)])
+    def test_large_offsets_match_dense_with_gradients(self, device, monkeypatch, chunk_rows, rows_per_point):
         # ~5.6k of 24^3 voxels: offsets with > 2048 pairs run alone (the path dense 3-D scans take) and the rest share
-        # one padded bmm; the forward and both gradients must equal dense conv3d's autograd.
+        # one padded bmm; the forward and both gradients must equal dense conv3d's autograd. The second case gathers
+        # in many row chunks and sums the products in many reduction groups.
+        conv_module = importlib.import_module("hdcore.nn.functional.conv")  # the package re-exports conv()
+        kmap_module = importlib.import_module("hdcore.sparse.kmap")
+
+        monkeypatch.setattr(conv_module, "_CHUNK_ROWS", chunk_rows)
+        monkeypatch.setattr(kmap_module, "_GROUP_ROWS_PER_POINT", rows_per_point)
         extent, c_in, c_out = 24, 3, 2
         coords = random_coordinates(7000, 3, extent, seed=11)
         x = _sparse(coords, c_in, device=device)
@@ -107,6 +116,20 @@ class TestConvMatchesDense:
         assert_close(y.features, _at(ref, coords.to(device), 1))
         assert_close(feats.grad, _at(dense_in.grad, coords.to(device), 1))
         assert_close(dense_weight(weight.grad, region.offsets(), 3), dense_w.grad)
+        assert (len(kmap.reductions) > 2) == (rows_per_point == 1)
+
+    def test_reused_scratch_leaves_earlier_outputs_intact(self, device):
+        # Products live in a per-thread buffer reused by every call; outputs must not alias it.
+        coords = random_coordinates(300, 3, 10, seed=5)
+        region = KernelRegion.cube(3, 3)
+        small, large = _sparse(coords, 2, device=device), _sparse(coords, 7, device=device, seed=1)
+        w_small = torch.randn(region.volume, 2, 3, dtype=torch.float64, device=device)
+        w_large = torch.randn(region.volume, 7, 9, dtype=torch.float64, device=device)
+        first = F.conv(small, w_small, region).features.clone()
+        kept = F.conv(small, w_small, region).features
+        F.conv(large, w_large, region)
+        assert_close(kept, first)
+        assert_close(F.conv(small, w_small, region).features, first)
 
 
 HIGH_D = [

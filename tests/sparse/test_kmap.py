@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import importlib
+
 import pytest
 import torch
 
@@ -74,6 +76,41 @@ class TestBuildKernelMap:
         t = kmap.transpose()
         assert t.num_in == kmap.num_out and t.num_out == kmap.num_in
         torch.testing.assert_close(t.in_index, kmap.out_index)
+
+    def test_transpose_is_built_once(self):
+        coords = random_coordinates(100, 3, 6)
+        kmap = build_kernel_map(coords, coords, KernelRegion.cube(3, 3), 1, same_coordinates=True)
+        assert kmap.transpose() is kmap.transpose()
+        assert kmap.transpose().transpose() is kmap
+
+    @pytest.mark.parametrize("rows_per_point", [1, 4])
+    def test_reductions_list_every_real_pair_once_sorted_by_output(self, monkeypatch, rows_per_point):
+        kmap_module = importlib.import_module("hdcore.sparse.kmap")
+
+        monkeypatch.setattr(kmap_module, "_GROUP_ROWS_PER_POINT", rows_per_point)
+        coords = random_coordinates(400, 4, 7, seed=2)  # alone and padded buckets both occur
+        kmap = build_kernel_map(coords, coords, KernelRegion.cube(4, 3), 1, same_coordinates=True)
+        assert any(b.padding.numel() for b in kmap.buckets)
+        seen = []
+        assert kmap.reductions[0].first == 0 and kmap.reductions[-1].stop == len(kmap.buckets)
+        for group, following in zip(kmap.reductions, kmap.reductions[1:] + (None,)):
+            members = kmap.buckets[group.first:group.stop]
+            assert following is None or following.first == group.stop
+            slot_in = torch.cat([b.in_rows for b in members])
+            slot_out = torch.cat([b.out_rows for b in members])
+            assert group.slots == slot_out.numel()
+            padding, base = [], 0
+            for b in members:
+                padding += (b.padding + base).tolist()
+                base += b.out_rows.numel()
+            assert not set(padding) & set(group.order.tolist())
+            rows = slot_out[group.order]
+            assert (rows[1:] >= rows[:-1]).all()
+            counts = torch.bincount(rows, minlength=kmap.num_out)
+            torch.testing.assert_close(group.starts, torch.cumsum(counts, 0) - counts)
+            seen += list(zip(slot_in[group.order].tolist(), rows.tolist()))
+        real = [(int(i), int(o)) for k in range(kmap.volume) if not kmap.identity[k] for i, o in zip(*kmap.pairs(k))]
+        assert sorted(seen) == sorted(real)
 
     def test_empty_and_single(self):
         region = KernelRegion.cube(3, 3)

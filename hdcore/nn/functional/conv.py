@@ -8,7 +8,10 @@ and reused by the backward pass, by every later layer with the same geometry and
 
 from __future__ import annotations
 
+import threading
+
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from ...sparse.kernels import KernelRegion
@@ -18,30 +21,82 @@ from ...sparse.tensor import SparseTensor
 __all__ = ["conv", "conv_transpose", "kernel_map_gemm"]
 
 
+# Scratch buffers up to this size are kept per thread and reused (see _scratch_buffer).
+_KEEP_BYTES = 256 << 20
+# A bucket of one offset is gathered and multiplied this many rows at a time, so the gathered rows are still in
+# cache when the GEMM reads them (measured 15-20 % faster on 3-D scans than one gather per offset).
+_CHUNK_ROWS = 16384
+
+
+class _Scratch(threading.local):
+    def __init__(self) -> None:
+        self.buffers: dict[tuple[str, torch.dtype], Tensor] = {}
+
+
+_scratch = _Scratch()
+
+
+def _scratch_buffer(name: str, rows: int, cols: int, like: Tensor) -> Tensor:
+    """Uninitialized [rows, cols] buffer, called ``name``, whose contents are consumed before the caller returns.
+
+    On CPU a fresh allocation this large is a new mmap that page-faults on first touch on every call, which
+    measured as slow as the GEMMs writing into it; so one buffer per thread, name and dtype is kept and reused (up
+    to ``_KEEP_BYTES``). CUDA's caching allocator already reuses memory, so there it is a plain allocation.
+    """
+    if like.device.type != "cpu":
+        return like.new_empty(rows, cols)
+    need = rows * cols
+    key = (name, like.dtype)
+    buffer = _scratch.buffers.get(key)
+    if buffer is None or buffer.numel() < need:
+        buffer = like.new_empty(need)
+        if need * buffer.element_size() <= _KEEP_BYTES:
+            _scratch.buffers[key] = buffer
+    return buffer[:need].view(rows, cols)
+
+
 def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, transpose_weight: bool) -> Tensor:
     """sum_k scatter(out_k, gather(in_k, features) @ W_k) over offsets; W_k^T when ``transpose_weight``.
 
-    The identity offset is one plain matmul that also initializes the output; every other bucket is one
-    ``index_select``, one GEMM (``bmm`` over its padded slabs) and one ``index_add_``. Each of these is a single
-    vectorized, multi-threaded kernel; advanced indexing (``x[idx]``, ``x[idx] = y``) measured 2-6x slower here.
+    Every non-identity bucket is gathered (``index_select``) and multiplied (``mm`` in row chunks for a bucket of
+    one offset, ``bmm`` over the padded slabs otherwise) into a products buffer; each reduction group of buckets
+    is then summed into the output rows by one ``embedding_bag`` over its pre-sorted segments, and the identity
+    offset is one ``addmm_`` on top. That replaced one ``index_add_`` per bucket, which sorts its indices on every
+    call on CPU (the sum is 3-4x faster on 3-D scans); the buffer holds at most a few rows per point
+    (``kmap.reductions``), so memory stays O(N * C) floats.
     """
+    c_in = features.shape[1]
     c_out = weight.shape[1] if transpose_weight else weight.shape[2]
     out = None
+    buckets = kmap.buckets
+    for group in kmap.reductions:
+        products = _scratch_buffer("products", group.slots, c_out, features)
+        row = 0
+        for bucket in buckets[group.first:group.stop]:
+            slabs, size = bucket.offsets.numel(), bucket.in_rows.numel()
+            if slabs == 1:
+                w = weight[int(bucket.offsets[0])]
+                w = w.t() if transpose_weight else w
+                gathered = _scratch_buffer("gathered", min(size, _CHUNK_ROWS), c_in, features)
+                for lo in range(0, size, _CHUNK_ROWS):
+                    hi = min(size, lo + _CHUNK_ROWS)
+                    x = torch.index_select(features, 0, bucket.in_rows[lo:hi], out=gathered[:hi - lo])
+                    torch.mm(x, w, out=products[row + lo:row + hi])
+            else:
+                w = weight[bucket.offsets]
+                w = w.transpose(1, 2) if transpose_weight else w
+                x = features.index_select(0, bucket.in_rows)
+                torch.bmm(x.view(slabs, bucket.rows, c_in), w,
+                          out=products[row:row + size].view(slabs, bucket.rows, c_out))
+            row += size
+        summed = F.embedding_bag(group.order, products, group.starts, mode="sum")
+        out = summed if out is None else out.add_(summed)
     for k in range(kmap.volume):
         if kmap.identity[k]:
-            out = features @ (weight[k].t() if transpose_weight else weight[k])
+            w = weight[k].t() if transpose_weight else weight[k]
+            out = features @ w if out is None else out.addmm_(features, w)
     if out is None:
         out = features.new_zeros(kmap.num_out, c_out)
-    for bucket in kmap.buckets:
-        slabs = bucket.offsets.numel()
-        w = weight[bucket.offsets]
-        if transpose_weight:
-            w = w.transpose(1, 2)
-        x = features.index_select(0, bucket.in_rows)
-        products = torch.bmm(x.view(slabs, bucket.rows, -1), w).view(-1, c_out)
-        if bucket.padding.numel():
-            products.index_fill_(0, bucket.padding, 0.0)  # padding slots add nothing to output row 0
-        out.index_add_(0, bucket.out_rows, products)
     return out
 
 
