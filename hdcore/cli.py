@@ -135,7 +135,8 @@ def _eval_subspace(args: argparse.Namespace) -> None:
             else:
                 print(f"no checkpoint {path}: {method} left out at D={d}")
     command = "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    result = evaluate(args.task, dims, predictors, samples=args.samples, out_dir=args.out, command=command)
+    result = evaluate(args.task, dims, predictors, samples=args.samples, out_dir=args.out, command=command,
+                      merge=args.merge)
     print(f"wrote {result.markdown_path}")
     if logs:
         path = Path(args.out) / f"{args.task}_fig4_training_d{args.curve_dim}.png"
@@ -205,6 +206,8 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--data", default=None, help="test data folder (registration / essential)")
     ev.add_argument("--checkpoints", default="checkpoints")
     ev.add_argument("--out", default="docs/results")
+    ev.add_argument("--merge", action="store_true",
+                    help="line / plane: re-evaluate only --dims and keep the other dimensions of <out>/<task>.json")
     ev.set_defaults(run=lambda a: _eval_subspace(a) if a.task in ("line", "plane")
                     else _task_module(a.task).eval_cli(a))
 

@@ -112,6 +112,13 @@ class MethodResult:
             "time_ms_mean": self.time_ms_mean,
         }
 
+    @classmethod
+    def from_dict(cls, values: Mapping[str, object]) -> "MethodResult":
+        """Inverse of :meth:`to_dict` (reads a written ``<kind>.json``)."""
+        values = dict(values)
+        median, mean = float(values.pop("time_ms_median")), float(values.pop("time_ms_mean"))
+        return cls(AggregateMetrics(**values), median, mean)
+
 
 @dataclass(frozen=True)
 class SubspaceEvaluation:
@@ -168,6 +175,7 @@ def evaluate(
     threshold: float = 0.5,
     command: str | None = None,
     progress: bool = True,
+    merge: bool = False,
 ) -> SubspaceEvaluation:
     """Evaluate line or plane detectors on a fixed synthetic test set; write Tables 1-2 and Fig. 3.
 
@@ -187,6 +195,9 @@ def evaluate(
         threshold: inlier decision threshold for F1 / precision / recall / MSE.
         command: the command line that produced the results, printed in the Markdown.
         progress: show a tqdm bar per D.
+        merge: keep the other dimensions of an existing ``<kind>.json`` in ``out_dir`` (written with the same
+            samples, seed and threshold) and re-evaluate only ``dims``, e.g. after retraining one checkpoint;
+            the tables then list every command that contributed and the dimensions each one evaluated.
 
     Returns:
         :class:`SubspaceEvaluation`.
@@ -250,9 +261,24 @@ def evaluate(
     markdown_path = out_dir / f"{kind}.md"
     json_path = out_dir / f"{kind}.json"
     methods = _ordered_methods(predictors)
-    markdown_path.write_text(_markdown(kind, dims, methods, results, samples, seed, threshold, command))
+    commands = [{"command": command, "dims": dims}]
+    if merge and json_path.exists():
+        previous = json.loads(json_path.read_text())
+        for key, value in (("samples", samples), ("seed", seed), ("threshold", threshold)):
+            if previous.get(key) != value:
+                raise ValueError(f"cannot merge into {json_path}: its {key} is {previous.get(key)!r}, not {value!r}")
+        kept = {int(d): per for d, per in previous["results"].items() if int(d) not in results}
+        for d, per in kept.items():
+            results[d] = {m: MethodResult.from_dict(v) for m, v in per.items()}
+        earlier = previous.get("commands") or [{"command": previous.get("command"), "dims": sorted(kept)}]
+        commands = [{"command": c["command"], "dims": [d for d in c["dims"] if d in kept]} for c in earlier]
+        commands = [c for c in commands if c["dims"]] + [{"command": command, "dims": dims}]
+        methods += [m for per in results.values() for m in per if m not in methods]
+        methods = [m for m in METHOD_NAMES if m in methods] + [m for m in methods if m not in METHOD_NAMES]
+        dims = sorted(results)
+    markdown_path.write_text(_markdown(kind, dims, methods, results, samples, seed, threshold, commands))
     json_path.write_text(
-        json.dumps(_json(kind, dims, results, samples, seed, threshold, command), indent=2) + "\n"
+        json.dumps(_json(kind, dims, results, samples, seed, threshold, commands), indent=2) + "\n"
     )
     figure_path = None
     if figure_inputs is not None:
@@ -297,7 +323,7 @@ def _markdown(
     samples: int,
     seed: int,
     threshold: float,
-    command: str | None,
+    commands: list[dict],
 ) -> str:
     name = METHOD_NAMES.get
     lines = [
@@ -323,8 +349,12 @@ def _markdown(
             "and the paper's MSE and AP could not be found in our references and show as *n/s* (not sourced)."
         ),
     ]
-    if command:
-        lines += ["", f"Reproduce: `{command}`"]
+    shown = [c for c in commands if c["command"]]
+    if len(shown) == 1 and len(commands) == 1:
+        lines += ["", f"Reproduce: `{shown[0]['command']}`"]
+    elif shown:
+        lines += ["", "Reproduce (run in this order; each later run re-evaluated only its dimensions):"]
+        lines += [f"- `{c['command']}`: " + ", ".join(f"{d}D" for d in c["dims"]) for c in shown]
     lines += ["", "## F1 by dimension (ours / paper)", ""]
     lines += ["| Method | " + " | ".join(f"{d}D" for d in dims) + " |", "| --- |" + " --- |" * len(dims)]
     for method in methods:
@@ -374,7 +404,7 @@ def _json(
     samples: int,
     seed: int,
     threshold: float,
-    command: str | None,
+    commands: list[dict],
 ) -> dict:
     paper = PAPER_RESULTS.get(kind, {})
     return {
@@ -383,7 +413,8 @@ def _json(
         "samples": samples,
         "seed": seed,
         "threshold": threshold,
-        "command": command,
+        "command": commands[0]["command"],
+        "commands": commands,
         "hardware": _hardware(),
         "counts": {
             str(d): {"inliers": SUBSPACE_COUNTS[kind][d][0], "points": SUBSPACE_COUNTS[kind][d][1]}

@@ -53,6 +53,21 @@ class TestEvaluate:
         assert set(result.results[4]) == {"ours"} and result.results[8] == {}
         assert result.figure_path is None
 
+    def test_merge_reevaluates_only_the_given_dimensions(self, tmp_path):
+        oracle = _Oracle("plane", 8, 2, TEST_SEED)
+        evaluate("plane", [4, 8], {"ours": {4: _Null(4), 8: _Null(8)}}, samples=2, out_dir=tmp_path,
+                 command="first", progress=False)
+        result = evaluate("plane", [8], {"ours": oracle}, samples=2, out_dir=tmp_path, command="second",
+                          progress=False, merge=True)
+        assert result.results[4]["ours"].metrics.f1 == 0.0 and result.results[8]["ours"].metrics.f1 == 1.0
+        saved = json.loads(result.json_path.read_text())
+        assert sorted(saved["results"]) == ["4", "8"]
+        assert saved["commands"] == [{"command": "first", "dims": [4]}, {"command": "second", "dims": [8]}]
+        text = result.markdown_path.read_text()
+        assert "- `first`: 4D" in text and "- `second`: 8D" in text and "## 4D" in text
+        with pytest.raises(ValueError, match="samples"):
+            evaluate("plane", [8], {"ours": oracle}, samples=1, out_dir=tmp_path, progress=False, merge=True)
+
     @pytest.mark.parametrize(
         "kwargs,match",
         [(dict(kind="cube"), "kind"), (dict(dims=[5]), "dims"), (dict(samples=0), "samples"), (dict(predictors={}), "predictors")],
