@@ -107,8 +107,15 @@ def load_checkpoint(json_path: str | Path, device: str | torch.device = "cpu") -
     except Exception as error:  # noqa: BLE001 - any failure here means the checkpoint is unusable
         raise CheckpointError(f"{weights}: cannot be loaded into {meta['architecture'].get('type')}: {error}") from error
     in_channels = int(meta["architecture"].get("in_channels", 1))
-    predictor = Predictor(model, task=meta["task"], dimension=int(meta["dimension"]), in_channels=in_channels,
-                          device=device)
+    inference = meta.get("inference", {})
+    if not isinstance(inference, dict):
+        raise CheckpointError(f"{json_path}: inference must be an object, got {inference!r}")
+    try:
+        predictor = Predictor(model, task=meta["task"], dimension=int(meta["dimension"]), in_channels=in_channels,
+                              device=device, grid_shifts=inference.get("grid_shifts", 1),
+                              shift_span=inference.get("shift_span", 16.0))
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{json_path}: bad inference settings {inference}: {error}") from error
     return LoadedModel(name=meta["name"], meta=meta, predictor=predictor)
 
 

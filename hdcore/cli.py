@@ -43,6 +43,7 @@ def _train_subspace(args: argparse.Namespace) -> None:
         calibrate_logit_bias,
         checkpoint_name,
         default_architecture,
+        default_inference,
         spec_counts,
         subspace_batches,
         subspace_validator,
@@ -66,7 +67,9 @@ def _train_subspace(args: argparse.Namespace) -> None:
     history = train(model, batches, validate, config, out)
     if rank:
         return
-    calibration = calibrate_logit_bias(model, args.task, args.dim, in_channels=architecture["in_channels"])
+    inference = _inference_settings(args, default_inference(args.task, args.dim, args.method))
+    calibration = calibrate_logit_bias(model, args.task, args.dim, in_channels=architecture["in_channels"],
+                                       **inference)
     print(f"calibrated the logit bias by {calibration['bias']:+.2f}: validation F1 {calibration['f1_before']:.3f}"
           f" -> {calibration['f1_after']:.3f}")
     meta = {
@@ -85,6 +88,7 @@ def _train_subspace(args: argparse.Namespace) -> None:
         "metrics": {"validation": history[-1] if history else None},
         # The validation metrics above are before calibration; "calibration" has F1 before and after.
         "calibration": calibration,
+        "inference": inference,
         "reproduce": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
     }
     path = save_checkpoint(model, meta, _subspace_checkpoint_dir(args.checkpoints, args.method), name)
@@ -95,29 +99,49 @@ def _train_subspace(args: argparse.Namespace) -> None:
         plot_training_curves({args.method: history}, out / "curves.png")
 
 
+def _inference_settings(args: argparse.Namespace, default: dict) -> dict:
+    """The Predictor settings to store: ``default_inference`` unless ``--grid-shifts`` overrides it."""
+    if args.grid_shifts is None:
+        return dict(default)
+    return {"grid_shifts": args.grid_shifts, "shift_span": default.get("shift_span", 16.0)}
+
+
 def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:
-    """Calibrate a committed checkpoint trained before calibration was part of training; other metadata kept."""
+    """Calibrate a committed checkpoint after training; other metadata kept.
+
+    Without ``--grid-shifts`` it calibrates a checkpoint trained before calibration was part of training (and
+    refuses a calibrated one). With it, the checkpoint's inference switches to that many grids and the bias is
+    calibrated again for the ensemble, on top of the earlier one (kept under ``calibration.previous``).
+    """
     from .checkpoints import load_checkpoint, save_checkpoint
     from .training.subspace import calibrate_logit_bias, checkpoint_name
 
     name = checkpoint_name(args.task, args.dim, args.method)
     directory = _subspace_checkpoint_dir(args.checkpoints, args.method)
     loaded = load_checkpoint(directory / f"{name}.json")
-    if "calibration" in loaded.meta:
-        raise SystemExit(f"{name} is already calibrated (bias {loaded.meta['calibration']['bias']:+.2f})")
+    if "calibration" in loaded.meta and args.grid_shifts is None:
+        raise SystemExit(f"{name} is already calibrated (bias {loaded.meta['calibration']['bias']:+.2f}); "
+                         "pass --grid-shifts to recalibrate for a grid-shift ensemble")
+    inference = _inference_settings(args, loaded.meta.get("inference", {"grid_shifts": 1}))
     model = loaded.predictor.model
-    calibration = calibrate_logit_bias(model, args.task, args.dim, in_channels=loaded.predictor.in_channels)
+    calibration = calibrate_logit_bias(model, args.task, args.dim, in_channels=loaded.predictor.in_channels,
+                                       **inference)
     keep = {k: v for k, v in loaded.meta.items()
             if k not in ("name", "weights", "num_parameters", "architecture", "kernel", "channels", "sha256")}
     keep["calibration"] = {**calibration,
                            "applied_after_training_by": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:])}
+    if "calibration" in loaded.meta:
+        keep["calibration"]["previous"] = loaded.meta["calibration"]
+    keep["inference"] = inference
     print(f"{name}: logit bias {calibration['bias']:+.2f}, validation F1 {calibration['f1_before']:.3f} -> "
-          f"{calibration['f1_after']:.3f}; saved {save_checkpoint(model, keep, directory, name)}")
+          f"{calibration['f1_after']:.3f} with {inference['grid_shifts']} grid(s); "
+          f"saved {save_checkpoint(model, keep, directory, name)}")
 
 
 def _eval_subspace(args: argparse.Namespace) -> None:
     from .checkpoints import load_checkpoint
     from .eval.subspace import evaluate, plot_training_curves
+    from .inference import Predictor
     from .training.subspace import checkpoint_name
 
     dims = args.dims or SUBSPACE_DIMS
@@ -128,7 +152,12 @@ def _eval_subspace(args: argparse.Namespace) -> None:
             name = checkpoint_name(args.task, d, method)
             path = _subspace_checkpoint_dir(args.checkpoints, method) / f"{name}.json"
             if path.exists():
-                predictors.setdefault(method, {})[d] = load_checkpoint(path).predictor
+                predictor = load_checkpoint(path).predictor
+                predictors.setdefault(method, {})[d] = predictor
+                if predictor.grid_shifts > 1:  # the same network on the plain grid, to show what the ensemble adds
+                    predictors.setdefault(f"{method}_1grid", {})[d] = Predictor(
+                        predictor.model, task=predictor.task, dimension=predictor.dimension,
+                        in_channels=predictor.in_channels, device=predictor.device)
                 log = Path("runs") / name / "log.json"
                 if d == args.curve_dim and log.exists():
                     logs[method] = json.loads(log.read_text())
@@ -195,6 +224,10 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--checkpoints", default="checkpoints")
     train.add_argument("--calibrate-only", action="store_true",
                        help="line / plane: calibrate the logit bias of the committed checkpoint, no training")
+    train.add_argument("--grid-shifts", type=int, default=None,
+                       help="line / plane: quantization grids the checkpoint's predictor averages "
+                            "(default: 4 below 1 %% inliers for ours, else 1); with --calibrate-only, switch a "
+                            "committed checkpoint to it and recalibrate")
     train.set_defaults(run=lambda a: _train_subspace(a) if a.task in ("line", "plane")
                        else _task_module(a.task).train_cli(a))
 

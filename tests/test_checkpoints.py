@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from hdcore.checkpoints import CheckpointError, find_checkpoints, load_checkpoint, save_checkpoint
-from hdcore.inference import NetworkInput
+from hdcore.inference import NetworkInput, Predictor, grid_offsets
 from hdcore.models import build_model
 
 ARCH = {"type": "unet", "dimension": 4, "channels": [4, 8]}
@@ -95,3 +95,48 @@ class TestPredictor:
     def test_non_finite(self):
         with pytest.raises(ValueError, match="finite"):
             NetworkInput(np.array([[np.nan, 0, 0, 0]]), np.ones((1, 4), np.float32))
+
+
+class TestGridShifts:
+    def test_offsets_are_fixed_zero_first_and_inside_the_span(self):
+        shifts = grid_offsets(5, 8, 16.0)
+        assert shifts.shape == (5, 8) and not shifts[0].any()
+        assert ((shifts[1:] >= 0) & (shifts[1:] < 16.0)).all() and len({tuple(r) for r in shifts}) == 5
+        np.testing.assert_array_equal(shifts, grid_offsets(5, 8, 16.0))
+        np.testing.assert_array_equal(shifts[:3], grid_offsets(3, 8, 16.0))  # more grids keep the first ones
+
+    @pytest.mark.parametrize("count,span,match", [(0, 16.0, "grid_shifts"), (2.5, 16.0, "grid_shifts"),
+                                                  (2, 0.0, "shift_span")])
+    def test_bad_settings_raise(self, count, span, match):
+        with pytest.raises(ValueError, match=match):
+            grid_offsets(count, 4, span)
+
+    def test_ensemble_is_the_mean_logit_of_the_shifted_single_grids(self, saved):
+        single = load_checkpoint(saved[1]).predictor
+        ensemble = Predictor(single.model, task="essential", dimension=4, in_channels=1, grid_shifts=3, shift_span=4.0)
+        rng = np.random.default_rng(1)
+        items = [NetworkInput(rng.uniform(0, 12, (n, 4)), np.ones((n, 1), np.float32)) for n in (300, 40)]
+        expected = []
+        for item in items:
+            logits = [single.point_logits([NetworkInput(item.grid_points + s, item.features)])[0]
+                      for s in grid_offsets(3, 4, 4.0)]
+            expected.append(1 / (1 + np.exp(-np.mean(logits, axis=0))))
+        for got, want in zip(ensemble.predict(items), expected):
+            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        assert not np.allclose(ensemble.predict(items[:1])[0], single.predict(items[:1])[0])
+
+    def test_checkpoint_inference_settings_reach_the_predictor(self, saved):
+        _, path = saved
+        meta = json.loads(path.read_text())
+        meta["inference"] = {"grid_shifts": 3, "shift_span": 8.0}
+        path.write_text(json.dumps(meta))
+        predictor = load_checkpoint(path).predictor
+        assert (predictor.grid_shifts, predictor.shift_span) == (3, 8.0)
+        meta["inference"] = {"grid_shifts": 0}
+        path.write_text(json.dumps(meta))
+        with pytest.raises(CheckpointError, match="inference"):
+            load_checkpoint(path)
+        meta["inference"] = [4]
+        path.write_text(json.dumps(meta))
+        with pytest.raises(CheckpointError, match="inference"):
+            load_checkpoint(path)

@@ -47,6 +47,7 @@ __all__ = [
 METHOD_NAMES: Mapping[str, str] = MappingProxyType(
     {
         "ours": "Ours (HD ConvNet)",
+        "ours_1grid": "Ours, one grid (no shift ensemble)",
         "pointnet": "PointNet",
         "deepsets_bn": "DeepSets + BN",
         "deepsets_in": "DeepSets + IN",
@@ -349,6 +350,12 @@ def _markdown(
             "and the paper's MSE and AP could not be found in our references and show as *n/s* (not sourced)."
         ),
     ]
+    ensembled = [d for d in dims if "ours_1grid" in results[d]]
+    if ensembled:
+        lines += ["", (
+            "At " + ", ".join(f"{d}D" for d in ensembled) + " our checkpoints average the logits of 4 shifted "
+            "quantization grids (checkpoint metadata `inference`, `Predictor(grid_shifts=4)`); the row *Ours, one "
+            "grid* is the same network on the plain grid only, as the paper runs it.")]
     shown = [c for c in commands if c["command"]]
     if len(shown) == 1 and len(commands) == 1:
         lines += ["", f"Reproduce: `{shown[0]['command']}`"]

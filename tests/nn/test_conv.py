@@ -244,3 +244,20 @@ class TestConvProperties:
         x = _sparse(random_coordinates(10, 3, 4), 3)
         with pytest.raises(ValueError, match="stride"):
             ConvTranspose(3, 3, 2, dimension=3, stride=2).double()(x)
+
+
+def test_scratch_allocated_in_inference_mode_serves_training():
+    # The per-thread products buffer outlives the call that allocated it: one first allocated under
+    # torch.inference_mode (the Predictor) must still be writable by a later autograd forward and backward.
+    conv_module = importlib.import_module("hdcore.nn.functional.conv")
+    conv_module._scratch.buffers.clear()
+    coords = random_coordinates(200, 3, 8, seed=9)
+    region = KernelRegion.cube(3, 3)
+    x = _sparse(coords, 3, dtype=torch.float32)
+    weight = torch.randn(region.volume, 3, 4, requires_grad=True)
+    with torch.inference_mode():
+        expected = F.conv(x, weight, region).features.clone()
+    y = F.conv(x, weight, region)
+    y.features.sum().backward()
+    assert_close(y.features.detach(), expected)
+    assert weight.grad is not None and torch.isfinite(weight.grad).all()

@@ -8,7 +8,7 @@ import torch
 
 from hdcore.models import build_model
 from hdcore.models.config import UNetConfig
-from hdcore.training.subspace import calibrate_logit_bias, default_architecture
+from hdcore.training.subspace import calibrate_logit_bias, default_architecture, default_inference
 
 
 def test_sparse_high_d_nets_use_a_large_instance_norm_eps():
@@ -53,3 +53,17 @@ def test_calibration_undoes_a_known_logit_offset(shift):
 def test_calibration_needs_a_linear_head():
     with pytest.raises(ValueError, match="final nn.Linear"):
         calibrate_logit_bias(torch.nn.Identity(), "line", 4, samples=1)
+
+
+def test_ensembles_only_our_nets_below_one_percent_inliers():
+    assert default_inference("plane", 16) == {"grid_shifts": 4, "shift_span": 16.0}
+    assert default_inference("line", 24)["grid_shifts"] == 4
+    assert default_inference("line", 16) == {"grid_shifts": 1} and default_inference("plane", 8) == {"grid_shifts": 1}
+    assert default_inference("plane", 16, "yi") == {"grid_shifts": 1}
+
+
+def test_calibration_of_an_ensemble_reports_its_grids():
+    torch.manual_seed(0)
+    model = build_model(default_architecture("line", 4))
+    result = calibrate_logit_bias(model, "line", 4, samples=1, grid_shifts=2, shift_span=4.0)
+    assert result["grid_shifts"] == 2 and 0.0 <= result["f1_after"] <= 1.0 and result["f1_after"] >= result["f1_before"]

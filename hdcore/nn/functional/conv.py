@@ -49,7 +49,8 @@ def _scratch_buffer(name: str, rows: int, cols: int, like: Tensor) -> Tensor:
     key = (name, like.dtype)
     buffer = _scratch.buffers.get(key)
     if buffer is None or buffer.numel() < need:
-        buffer = like.new_empty(need)
+        with torch.inference_mode(False):  # a normal tensor: an inference tensor could not be written outside it
+            buffer = like.new_empty(need)
         if need * buffer.element_size() <= _KEEP_BYTES:
             _scratch.buffers[key] = buffer
     return buffer[:need].view(rows, cols)
