@@ -8,8 +8,9 @@ filter (none, or a network's probabilities thresholded at 0.5) and the estimator
 | SIFT + RANSAC / MAGSAC / PoseLib | - | OpenCV RANSAC, OpenCV USAC MAGSAC, PoseLib LO-RANSAC on all matches |
 | SIFT + <net> + weighted 8-point | net | weighted eight-point on the network's probabilities (>= 0.5) |
 | SIFT + <net> + MAGSAC / PoseLib | net | MAGSAC / PoseLib on the network's inliers |
+| SIFT + <net> + PoseLib PROSAC by p | net, p >= 0.05 | PoseLib, PROSAC sampling in order of decreasing probability |
 
-(every predictor gets the three network rows; the best of them is marked, which gives the paper's
+(every predictor gets the four network rows; the best of them is marked, which gives the paper's
 "Ours + SC + best estimator" row). All estimators then run ``cv2.recoverPose``; OpenCV's are polished by a
 Sampson refinement (``hdcore.pipelines.essential.estimate_essential``, default ``refine=True``).
 
@@ -44,14 +45,17 @@ from tqdm import tqdm
 from hdcore.data.essential import REAL_ROOT, SPLITS, EssentialPair, load_pairs, load_real_pairs, render_pair
 from hdcore.geometry.epipolar import pose_errors, pose_map
 from hdcore.inference import NetworkInput
-from hdcore.pipelines.essential import correspondence_input, estimate_essential
+from hdcore.pipelines.essential import PROSAC_THRESHOLD, correspondence_input, estimate_essential
 
 __all__ = ["Row", "SupportsPredict", "classification_scores", "evaluate", "main"]
 
 PROBABILITY_THRESHOLD = 0.5  # predicted inlier: probability >= this (Table 4)
 MAP_THRESHOLDS = (5, 10, 20)  # degrees
 CLASSICAL = (("SIFT + RANSAC", "ransac"), ("SIFT + MAGSAC", "magsac"), ("SIFT + PoseLib", "poselib"))
-NETWORK_ESTIMATORS = (("weighted 8-point", "weighted8pt"), ("MAGSAC", "magsac"), ("PoseLib", "poselib"))
+# (row label, estimator, probability threshold of the matches it gets)
+NETWORK_ESTIMATORS = (("weighted 8-point", "weighted8pt", PROBABILITY_THRESHOLD), ("MAGSAC", "magsac", PROBABILITY_THRESHOLD),
+                      ("PoseLib", "poselib", PROBABILITY_THRESHOLD),
+                      ("PoseLib PROSAC by p, p >= 0.05", "poselib_prosac", PROSAC_THRESHOLD))
 FIGURE_PAIRS = 4  # pairs drawn in the Fig. 7-like picture
 FIGURE_WIDTH = 1000  # pixels: the picture is scaled down to this width
 
@@ -143,12 +147,12 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
             network_times.append(time.perf_counter() - started)
         probabilities[name] = outputs
         scores = [classification_scores(p >= PROBABILITY_THRESHOLD, pair.labels) for p, pair in zip(outputs, pairs)]
-        for label, estimator in NETWORK_ESTIMATORS:
+        for label, estimator, selection in NETWORK_ESTIMATORS:
             errors, times = [], []
             for pair, probability, network_time in zip(pairs, outputs, network_times):
                 started = time.perf_counter()
                 estimate = estimate_essential(pair.x1, pair.x2, probability, estimator=estimator,
-                                              threshold=PROBABILITY_THRESHOLD)
+                                              threshold=selection)
                 times.append(network_time + time.perf_counter() - started)
                 errors.append(_pose(pair, estimate))
             rows.append(_row(f"SIFT + {name} + {label}", name, estimator, scores, errors, times))

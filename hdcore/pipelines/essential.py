@@ -30,6 +30,7 @@ from hdcore.inference import NetworkInput
 
 __all__ = [
     "ESTIMATORS",
+    "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
     "EssentialEstimate",
@@ -40,14 +41,17 @@ __all__ = [
     "normalize_matches",
 ]
 
-ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib")
-MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5}  # minimal matches of each estimator
+ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac")
+MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
+# Probability threshold that suits PROSAC ordering (see estimate_essential): keep every match the network does not
+# clearly reject and let the ordering put the confident ones first.
+PROSAC_THRESHOLD = 0.05
 QUANTIZATION = 0.01  # normalized-coordinate voxel of the 4D network (seed paper, Sec. 4.3)
 # Sampson-distance thresholds in normalized units (1e-3 ~ 0.5 px at f = 500), per robust estimator: the best
 # pose mAP@10 on 60 synthetic test pairs among MAGSAC {2.5e-4, 5e-4, 1e-3, 2e-3, 4e-3}, RANSAC {5e-4, 1e-3,
 # 2e-3}, PoseLib {1e-3, 2e-3, 4e-3} (OpenCV's MAGSAC marginalizes over noise scales up to its threshold, so
 # it wants a smaller one).
-RANSAC_THRESHOLDS = {"magsac": 5e-4, "ransac": 2e-3, "poselib": 2e-3}
+RANSAC_THRESHOLDS = {"magsac": 5e-4, "ransac": 2e-3, "poselib": 2e-3, "poselib_prosac": 2e-3}
 RANSAC_CONFIDENCE = 0.999  # OpenCV's early-exit confidence
 RANSAC_ITERATIONS = 10_000  # hypotheses at most (OpenCV, PoseLib)
 OPENCV_ATTEMPTS = 3  # calls of cv2.findEssentialMat before giving up when its five-point solver asserts
@@ -236,6 +240,11 @@ def estimate_essential(
       classic solver asserts, as it does on pure sideways stereo motion); both polished by a robust Sampson
       refinement (``poselib.refine_relative_pose``) on their consensus set unless ``refine=False``;
     - ``"poselib"``: ``poselib.estimate_relative_pose`` (LO-RANSAC + non-linear refinement) with identity-K cameras;
+    - ``"poselib_prosac"``: the same with PROSAC sampling, the predicted inliers ordered by decreasing probability.
+      It is meant for a low ``threshold`` (:data:`PROSAC_THRESHOLD`): the network's hard decision at 0.5 drops
+      true matches PoseLib could use, while the ordering still spends the early hypotheses on confident ones
+      (``benchmarks/essential_selection.py``: pose mAP@10 0.827 at p >= 0.05 against 0.748 at p >= 0.5 and
+      PoseLib alone 0.800 on the synthetic test; 0.750 / 0.708 / 0.729 on the real pairs);
 
     then ``cv2.recoverPose`` (cheirality) on the model's inliers for ``R`` and ``t``. A classical baseline is
     ``probability = ones`` (every match a predicted inlier).
@@ -277,10 +286,14 @@ def estimate_essential(
         return failure(f"{len(inliers)} predicted inliers (probability >= {threshold}); "
                        f"{estimator} needs at least {MIN_SAMPLE[estimator]}")
     y1, y2 = x1[inliers], x2[inliers]
-    if estimator == "poselib":
-        R, t, mask = _poselib(y1, y2, ransac_threshold)
+    if estimator in ("poselib", "poselib_prosac"):
+        progressive = estimator == "poselib_prosac"
+        order = np.argsort(-probability[inliers], kind="stable") if progressive else np.arange(len(inliers))
+        R, t, ordered_mask = _poselib(y1[order], y2[order], ransac_threshold, progressive)
         if R is None:
             return failure("PoseLib found no relative pose with at least 5 inliers")
+        mask = np.zeros(len(inliers), dtype=bool)
+        mask[order] = ordered_mask
         essential = essential_from_pose(R, t)
     else:
         if estimator == "weighted8pt":

@@ -29,9 +29,10 @@ __all__ = [
     "EssentialImagesResponse",
 ]
 
-EssentialEstimator = Literal["weighted8pt", "magsac", "ransac", "poselib"]
+EssentialEstimator = Literal["weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac"]
 _ESTIMATOR_HELP = (
-    "weighted eight-point on the probabilities, MAGSAC++ on the inliers (default), RANSAC, or PoseLib LO-RANSAC"
+    "weighted eight-point on the probabilities, MAGSAC++ on the inliers (default), RANSAC, PoseLib LO-RANSAC, or "
+    "PoseLib with PROSAC sampling in order of decreasing probability (use it with threshold 0.05)"
 )
 
 

@@ -69,7 +69,7 @@ class TestCorrespondenceInput:
 
 
 class TestEstimateEssential:
-    @pytest.mark.parametrize("estimator", ["magsac", "ransac", "poselib"])
+    @pytest.mark.parametrize("estimator", ["magsac", "ransac", "poselib", "poselib_prosac"])
     def test_robust_estimators_recover_a_known_pose_at_50_percent_outliers(self, estimator):
         scene = two_view_scene(seed=4, n=400, outlier_ratio=0.5, noise_px=0.3)
         estimate = estimate_essential(scene.x1, scene.x2, np.ones(400), estimator=estimator, threshold=0.0)
@@ -90,6 +90,17 @@ class TestEstimateEssential:
         assert direction_angle_deg(estimate.translation, scene.t) < 1.0
         np.testing.assert_array_equal(estimate.inliers, np.flatnonzero(scene.inlier))
         assert estimate.num_inliers == scene.inlier.sum()
+
+    def test_prosac_maps_its_consensus_set_back_to_the_input_rows(self):
+        # 70 % outliers, the true matches ranked first by the probabilities: the consensus set, reported in the
+        # caller's row order, is the true inliers although PoseLib saw the matches reordered.
+        scene = two_view_scene(seed=8, n=400, outlier_ratio=0.7, noise_px=0.3)
+        rng = np.random.default_rng(0)
+        probability = np.where(scene.inlier, rng.uniform(0.5, 1.0, 400), rng.uniform(0.05, 0.6, 400))
+        estimate = estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac", threshold=0.05)
+        assert rotation_angle_deg(estimate.rotation, scene.R) < 1.0
+        assert np.mean(scene.inlier[estimate.model_inliers]) > 0.95
+        assert scene.inlier[estimate.model_inliers].sum() > 0.9 * scene.inlier.sum()
 
     def test_weighted_eight_point_is_exact_on_exact_matches(self):
         scene = two_view_scene(seed=6, n=100)
