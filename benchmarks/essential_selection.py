@@ -5,7 +5,10 @@ pair of the synthetic test split (or the real ``pairs2d``), the committed networ
 PoseLib's ``estimate_relative_pose`` (identity cameras on normalized coordinates, the pipeline's threshold and
 iteration budget) then runs on each selection, and the YFCC-style pose mAP is reported per selection.
 
-    python benchmarks/essential_selection.py [--data synthetic|real] [--pairs 300] [--model essential-sc]
+    python benchmarks/essential_selection.py [--data synthetic|validation|real] [--pairs 300] [--model essential-sc]
+
+``validation`` is the last pairs of the training split that training holds out (never trained on), the split on
+which a selection should be chosen; ``synthetic`` is the test split.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from hdcore.data.essential import load_pairs, load_real_pairs
 from hdcore.geometry.epipolar import pose_errors, pose_map
 from hdcore.pipelines.essential import RANSAC_THRESHOLDS, correspondence_input
 from hdcore.pipelines.essential import _poselib as poselib_pose
+from hdcore.training.essential import VALIDATION_PAIRS
 
 
 def _poselib(x1: np.ndarray, x2: np.ndarray, progressive: bool):
@@ -32,14 +36,19 @@ def _poselib(x1: np.ndarray, x2: np.ndarray, progressive: bool):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--data", choices=["synthetic", "real"], default="synthetic")
+    parser.add_argument("--data", choices=["synthetic", "validation", "real"], default="synthetic")
     parser.add_argument("--pairs", type=int, default=300, help="first N synthetic test pairs")
     parser.add_argument("--model", default="essential-sc")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    pairs = (load_pairs("data_cache/essential/test.npz")[: args.pairs] if args.data == "synthetic"
-             else load_real_pairs())
+    if args.data == "synthetic":
+        pairs = load_pairs("data_cache/essential/test.npz")[: args.pairs]
+    elif args.data == "validation":
+        train = load_pairs("data_cache/essential/train.npz")
+        pairs = train[-min(VALIDATION_PAIRS, max(1, len(train) // 8)):]  # as hdcore.training.essential holds out
+    else:
+        pairs = load_real_pairs()
     predictor = load_checkpoint(f"checkpoints/{args.model}.json").predictor
     # "ground-truth inliers" is an oracle, not a method: the best any inlier classifier could hand PoseLib.
     selections = ("all", "p >= 0.5", "p >= 0.2", "p >= 0.05", "all, PROSAC by p", "p >= 0.05, PROSAC by p",
