@@ -76,7 +76,7 @@ def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, tran
         for bucket in buckets[group.first:group.stop]:
             slabs, size = bucket.offsets.numel(), bucket.in_rows.numel()
             if slabs == 1:
-                w = weight[int(bucket.offsets[0])]
+                w = weight[bucket.offsets][0]  # tensor indexing: no host sync on CUDA
                 w = w.t() if transpose_weight else w
                 gathered = _scratch_buffer("gathered", min(size, _CHUNK_ROWS), c_in, features)
                 for lo in range(0, size, _CHUNK_ROWS):
