@@ -7,7 +7,8 @@ the same total work, and, where the PyPI package ``spconv`` imports (CPU build, 
 
 Like for like, both ways: ``forward_ratio_vs_spconv`` / ``forward_backward_ratio_vs_spconv`` compare our forward
 (+ backward) on the cached kernel map with spconv's on cached index pairs (two SubM layers sharing an
-``indice_key``: the second layer, timed alone, reuses the first one's pairs); the ``..._with_map_...`` ratios
+``indice_key``: the second layer, timed alone, reuses the first one's pairs), as the median over rounds in which
+the two run back to back (``interleaved_ratio``); the ``..._with_map_...`` ratios
 compare our kernel-map build + forward (+ backward) with spconv's layer call on a fresh ``SparseConvTensor``, which
 builds its pairs inside. spconv 2.3's CPU backward needs a one-line shim (see ``_spconv_cpu_backward``).
 
@@ -104,8 +105,27 @@ def ours(coords: torch.Tensor, region: KernelRegion, channels: int, repeats: int
     flops = 2.0 * kmap.num_pairs * channels * channels
     a, b = torch.randn(kmap.num_pairs, channels), torch.randn(channels, channels)
     mm = timed(lambda: a @ b, repeats)
-    return {"kernel_map_s": build, "forward_s": fwd, "forward_backward_s": fwd_bwd, "pairs": kmap.num_pairs,
-            "gflops": flops / fwd / 1e9, "torch_mm_gflops": flops / mm / 1e9}
+    return ({"kernel_map_s": build, "forward_s": fwd, "forward_backward_s": fwd_bwd, "pairs": kmap.num_pairs,
+             "gflops": flops / fwd / 1e9, "torch_mm_gflops": flops / mm / 1e9},
+            {"forward": forward, "forward_backward": forward_backward})
+
+
+def interleaved_ratio(ours_fn, theirs_fn, repeats: int) -> float:
+    """Median over rounds of (our time / their time), the two called back to back in every round.
+
+    On this shared VM the speed drifts by up to 1.5x between seconds; timing each side in its own phase let the
+    ratio of one case swing from 0.76 to 1.25 between two runs. Pairing the calls cancels the drift.
+    """
+    ours_fn()
+    theirs_fn()
+    ratios = []
+    for _ in range(repeats):
+        began = time.perf_counter()
+        ours_fn()
+        mid = time.perf_counter()
+        theirs_fn()
+        ratios.append((mid - began) / (time.perf_counter() - mid))
+    return statistics.median(ratios)
 
 
 def lookup_strategies(coords: torch.Tensor, region: KernelRegion, repeats: int) -> dict:
@@ -174,18 +194,22 @@ def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: i
     # (Timing two layers minus one measured the same thing but varied 2x between runs.)
     second = layer(channels, channels, 3, bias=False, indice_key="bench")
 
-    def cached(backward: bool) -> float:
+    def cached(backward: bool):
         with torch.set_grad_enabled(backward):
             first = conv(spconv.SparseConvTensor(features, indices, shape, 1))
         if not backward:
-            with torch.no_grad():
-                return timed(lambda: second(first), repeats)
+            def call():
+                with torch.no_grad():
+                    second(first)
+            return call
         leaf = first.replace_feature(first.features.detach().requires_grad_(True))  # backward of `second` only
-        return timed(lambda: second(leaf).features.sum().backward(), repeats)
+        return lambda: second(leaf).features.sum().backward()
 
+    calls = {"forward": cached(False), "forward_backward": cached(True)}
     result = {"forward_s": fresh(False), "forward_backward_s": fresh(True),
-              "forward_cached_s": cached(False), "forward_backward_cached_s": cached(True)}
-    return result
+              "forward_cached_s": timed(calls["forward"], repeats),
+              "forward_backward_cached_s": timed(calls["forward_backward"], repeats)}
+    return result, calls
 
 
 def main() -> None:
@@ -209,19 +233,26 @@ def main() -> None:
     results = []
     for name, make, n, region, channels in cases:
         coords = make(int(n * scale))
-        row = {"case": name, "n": len(coords), **ours(coords, region, channels, args.repeats)}
+        numbers, our_calls = ours(coords, region, channels, args.repeats)
+        row = {"case": name, "n": len(coords), **numbers}
         if region.dimension in (3, 6):
             row["lookup"] = lookup_strategies(coords, region, args.repeats)
             if row["lookup"]:
                 print(f"  lookup of {row['lookup']['queries']} queries: hash table "
                       f"{row['lookup']['hash_table_s']*1e3:.1f} ms, sort + searchsorted "
                       f"{row['lookup']['sort_searchsorted_s']*1e3:.1f} ms", flush=True)
-        ref = spconv_layer(coords, region.dimension, channels, args.repeats)
-        if ref is not None:
+        measured = spconv_layer(coords, region.dimension, channels, args.repeats)
+        ref = None
+        if measured is not None:
+            ref, their_calls = measured
             row["spconv"] = ref
-            row["forward_ratio_vs_spconv"] = row["forward_s"] / ref["forward_cached_s"]
+            # Cached-map ratios from back-to-back calls (interleaved_ratio); the ratios with the map / index
+            # build are of medians timed apart and carry the machine's drift.
+            row["forward_ratio_vs_spconv"] = interleaved_ratio(our_calls["forward"], their_calls["forward"],
+                                                               args.repeats)
             row["forward_with_map_ratio_vs_spconv"] = (row["kernel_map_s"] + row["forward_s"]) / ref["forward_s"]
-            row["forward_backward_ratio_vs_spconv"] = row["forward_backward_s"] / ref["forward_backward_cached_s"]
+            row["forward_backward_ratio_vs_spconv"] = interleaved_ratio(
+                our_calls["forward_backward"], their_calls["forward_backward"], args.repeats)
             row["forward_backward_with_map_ratio_vs_spconv"] = (
                 (row["kernel_map_s"] + row["forward_backward_s"]) / ref["forward_backward_s"])
         results.append(row)
