@@ -114,7 +114,7 @@ class MethodResult:
         }
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, object]) -> "MethodResult":
+    def from_dict(cls, values: Mapping[str, object]) -> MethodResult:
         """Inverse of :meth:`to_dict` (reads a written ``<kind>.json``)."""
         values = dict(values)
         median, mean = float(values.pop("time_ms_median")), float(values.pop("time_ms_mean"))

@@ -68,14 +68,14 @@ class KernelMap:
         return self._transposed
 
     @cached_property
-    def _transposed(self) -> "KernelMap":
+    def _transposed(self) -> KernelMap:
         t = KernelMap(self.out_index, self.in_index, self.bounds, self.num_out, self.num_in, self.identity,
                       tuple(b.transpose() for b in self.buckets))
         t.__dict__["_transposed"] = self  # cached_property storage; the dataclass is frozen, not slotted
         return t
 
     @cached_property
-    def reductions(self) -> tuple["Reduction", ...]:
+    def reductions(self) -> tuple[Reduction, ...]:
         """How the buckets' products are summed into output rows: consecutive bucket groups, built on first use."""
         return _plan_reductions(self.buckets, self.num_in, self.num_out)
 
