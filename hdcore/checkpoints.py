@@ -16,7 +16,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from .inference import Predictor
+from .inference import DEFAULT_SHIFT_SPAN, Predictor
 from .models import build_model, model_config
 
 __all__ = ["CheckpointError", "LoadedModel", "save_checkpoint", "load_checkpoint", "find_checkpoints",
@@ -113,7 +113,7 @@ def load_checkpoint(json_path: str | Path, device: str | torch.device = "cpu") -
     try:
         predictor = Predictor(model, task=meta["task"], dimension=int(meta["dimension"]), in_channels=in_channels,
                               device=device, grid_shifts=inference.get("grid_shifts", 1),
-                              shift_span=inference.get("shift_span", 16.0))
+                              shift_span=inference.get("shift_span", DEFAULT_SHIFT_SPAN))
     except (TypeError, ValueError) as error:
         raise CheckpointError(f"{json_path}: bad inference settings {inference}: {error}") from error
     return LoadedModel(name=meta["name"], meta=meta, predictor=predictor)

@@ -103,7 +103,9 @@ def _inference_settings(args: argparse.Namespace, default: dict) -> dict:
     """The Predictor settings to store: ``default_inference`` unless ``--grid-shifts`` overrides it."""
     if args.grid_shifts is None:
         return dict(default)
-    return {"grid_shifts": args.grid_shifts, "shift_span": default.get("shift_span", 16.0)}
+    from .inference import DEFAULT_SHIFT_SPAN
+
+    return {"grid_shifts": args.grid_shifts, "shift_span": default.get("shift_span", DEFAULT_SHIFT_SPAN)}
 
 
 def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:

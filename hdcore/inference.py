@@ -12,7 +12,7 @@ from .sparse.batch import collate, split
 from .sparse.quantize import Voxelized, voxelize
 from .sparse.tensor import SparseTensor
 
-__all__ = ["NetworkInput", "Predictor", "grid_offsets", "prepare_batch"]
+__all__ = ["DEFAULT_SHIFT_SPAN", "NetworkInput", "Predictor", "grid_offsets", "prepare_batch"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,8 @@ class NetworkInput:
 
 # Seed of the fixed grid shifts (see grid_offsets); never a data seed.
 SHIFT_SEED = 20201111
+# Default extent of the shifts, in grid units (voxels): half a cell at tensor stride 32.
+DEFAULT_SHIFT_SPAN = 16.0
 
 
 def grid_offsets(count: int, dimension: int, span: float) -> np.ndarray:
@@ -75,7 +77,8 @@ class Predictor:
     """
 
     def __init__(self, model: nn.Module, *, task: str, dimension: int, in_channels: int,
-                 device: str | torch.device = "cpu", grid_shifts: int = 1, shift_span: float = 16.0) -> None:
+                 device: str | torch.device = "cpu", grid_shifts: int = 1,
+                 shift_span: float = DEFAULT_SHIFT_SPAN) -> None:
         self.model = model.to(device).eval()
         self.task, self.dimension, self.in_channels = task, dimension, in_channels
         self.device = torch.device(device)

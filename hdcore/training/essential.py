@@ -15,7 +15,8 @@ import numpy as np
 from ..pipelines.essential import correspondence_input
 from .correspondence import Sample, fit
 
-__all__ = ["default_architecture", "essential_sample", "train_cli", "eval_cli", "DATA_DIR", "CHECKPOINT_NAMES"]
+__all__ = ["default_architecture", "essential_sample", "split_validation", "train_cli", "eval_cli", "DATA_DIR",
+           "CHECKPOINT_NAMES"]
 
 DATA_DIR = Path("data_cache/essential")
 MAX_TRAIN_MATCHES = 2000
@@ -59,12 +60,18 @@ def _load(path: Path):
     return load_pairs(path)
 
 
+def split_validation(pairs: list) -> tuple[list, list]:
+    """(training pairs, validation pairs): the last ``min(VALIDATION_PAIRS, max(1, len // 8))`` are held out."""
+    held_out = min(VALIDATION_PAIRS, max(1, len(pairs) // 8))
+    return pairs[:-held_out], pairs[-held_out:]
+
+
 def train_cli(args) -> None:
     """``hdconv train essential [--method ours|ours-sc|yi] [--data DIR]``."""
     data = Path(args.data) if args.data else DATA_DIR
     pairs = _load(data / "train.npz")
-    held_out = min(VALIDATION_PAIRS, max(1, len(pairs) // 8))
-    train_pairs, val_pairs = pairs[:-held_out], pairs[-held_out:]
+    train_pairs, val_pairs = split_validation(pairs)
+    held_out = len(val_pairs)
     val = [essential_sample(p, None) for p in val_pairs]
     name = CHECKPOINT_NAMES.get(args.method, f"essential-{args.method}")
     ratios = [p.inlier_ratio for p in train_pairs]

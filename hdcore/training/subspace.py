@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from ..data.subspace import SUBSPACE_COUNTS, SubspaceDataset
-from ..inference import Predictor, prepare_batch
+from ..inference import DEFAULT_SHIFT_SPAN, Predictor, prepare_batch
 from ..pipelines.subspace import subspace_input
 from .correspondence import voxel_labels
 from .metrics import average_precision, precision_recall_f1
@@ -20,6 +20,12 @@ __all__ = ["TRAIN_SEED", "VALIDATION_SEED", "calibrate_logit_bias", "default_arc
 
 TRAIN_SEED = 1  # training stream; hdcore.eval.subspace.TEST_SEED is reserved for the test set
 VALIDATION_SEED = 2
+
+
+def _below_one_percent(kind: str, dimension: int) -> bool:
+    """The spec's regime below 1 % inliers (24-32-D lines, 16-32-D planes), where our nets change recipe."""
+    inliers, total = SUBSPACE_COUNTS[kind][dimension]
+    return inliers / total < 0.01
 
 
 def default_architecture(kind: str, dimension: int, method: str = "ours") -> dict[str, Any]:
@@ -35,8 +41,7 @@ def default_architecture(kind: str, dimension: int, method: str = "ours") -> dic
         # Below 1 % inliers (24-D lines, 16-D planes on) batch-norm running statistics do not transfer
         # from training batches to single test samples (eval-mode AP fell to chance while train-mode AP was 0.97);
         # instance norm computes the same per-item statistics in training and at test time.
-        inliers, total = SUBSPACE_COUNTS[kind][dimension]
-        norm = "instance" if inliers / total < 0.01 else "batch"
+        norm = "instance" if _below_one_percent(kind, dimension) else "batch"
         arch = {"type": "unet", "dimension": dimension, "in_channels": 1, "channels": channels, "blocks": 1,
                 "kernel_size": 3, "region": region, "down": "pool", "up": "unpool", "norm": norm}
         if norm == "instance":
@@ -112,15 +117,14 @@ def default_inference(kind: str, dimension: int, method: str = "ours") -> dict[s
     4x the inference time. Denser regimes are already at F1 >= 0.99 with one grid, and the baselines do not
     quantize, so they keep one.
     """
-    inliers, total = SUBSPACE_COUNTS[kind][dimension]
-    if method == "ours" and inliers / total < 0.01:
-        return {"grid_shifts": 4, "shift_span": 16.0}
+    if method == "ours" and _below_one_percent(kind, dimension):
+        return {"grid_shifts": 4, "shift_span": DEFAULT_SHIFT_SPAN}
     return {"grid_shifts": 1}
 
 
 def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samples: int = 16, *,
                          seed: int = VALIDATION_SEED, in_channels: int = 1, grid_shifts: int = 1,
-                         shift_span: float = 16.0) -> dict[str, float]:
+                         shift_span: float = DEFAULT_SHIFT_SPAN) -> dict[str, float]:
     """Shift the model's final logit so that F1 at probability 0.5 is best on held-out validation samples.
 
     The balanced loss weighs both classes equally, so its logit estimates a likelihood ratio, not a posterior:

@@ -10,6 +10,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
+from hdcore.pipelines.essential import ESTIMATORS
 from service.arrays import Array1D, Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
@@ -29,7 +30,7 @@ __all__ = [
     "EssentialImagesResponse",
 ]
 
-EssentialEstimator = Literal["weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac"]
+EssentialEstimator = Literal[ESTIMATORS]  # the pipeline's names, so the two cannot drift apart
 _ESTIMATOR_HELP = (
     "weighted eight-point on the probabilities, MAGSAC++ on the inliers (default), RANSAC, PoseLib LO-RANSAC, or "
     "PoseLib with PROSAC sampling in order of decreasing probability (use it with threshold 0.05)"
