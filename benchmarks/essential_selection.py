@@ -23,7 +23,7 @@ from hdcore.data.essential import load_pairs, load_real_pairs
 from hdcore.geometry.epipolar import pose_errors, pose_map
 from hdcore.pipelines.essential import RANSAC_THRESHOLDS, correspondence_input
 from hdcore.pipelines.essential import _poselib as poselib_pose
-from hdcore.training.essential import split_validation
+from hdcore.training.essential import load_training_pairs, split_validation
 
 
 def _poselib(x1: np.ndarray, x2: np.ndarray, progressive: bool):
@@ -45,7 +45,7 @@ def main() -> None:
     if args.data == "synthetic":
         pairs = load_pairs("data_cache/essential/test.npz")[: args.pairs]
     elif args.data == "validation":
-        pairs = split_validation(load_pairs("data_cache/essential/train.npz"))[1]
+        pairs = split_validation(load_training_pairs())[1]
     else:
         pairs = load_real_pairs()
     predictor = load_checkpoint(f"checkpoints/{args.model}.json").predictor

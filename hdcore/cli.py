@@ -224,6 +224,10 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", default=None, help="run folder (default runs/<name>)")
     train.add_argument("--checkpoints", default="checkpoints")
+    train.add_argument("--init", default=None,
+                       help="registration / essential: checkpoint JSON whose weights start the run (fine-tuning)")
+    train.add_argument("--essential-loss", type=float, default=0.0,
+                       help="essential: weight of Yi et al.'s essential-matrix loss beside the balanced BCE")
     train.add_argument("--calibrate-only", action="store_true",
                        help="line / plane: calibrate the logit bias of the committed checkpoint, no training")
     train.add_argument("--grid-shifts", type=int, default=None,

@@ -21,17 +21,24 @@ from ..checkpoints import save_checkpoint
 from ..inference import NetworkInput, prepare_batch
 from ..models import build_model
 from .loop import TrainConfig, distributed_context, train
+from .losses import BceWithEssentialLoss, EpipolarTarget, balanced_bce
 from .metrics import average_precision, precision_recall_f1
 
-__all__ = ["Sample", "correspondence_batches", "correspondence_validator", "voxel_labels", "fit"]
+__all__ = ["Sample", "correspondence_batches", "correspondence_validator", "epipolar_target", "voxel_labels",
+           "fit"]
 
 
 @dataclass(frozen=True)
 class Sample:
-    """One network input with its ground-truth labels bool [N] (row order of the input)."""
+    """One network input with its ground-truth labels bool [N] (row order of the input).
+
+    ``epipolar`` is ``(x1 [N, 2], x2 [N, 2], E [3, 3])`` for image matches (the essential-matrix loss needs
+    them), else None.
+    """
 
     network_input: NetworkInput
     labels: np.ndarray
+    epipolar: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 def voxel_labels(labels: Sequence[np.ndarray], voxels) -> torch.Tensor:
@@ -45,9 +52,26 @@ def voxel_labels(labels: Sequence[np.ndarray], voxels) -> torch.Tensor:
     return torch.cat(out)
 
 
+def epipolar_target(samples: Sequence[Sample], voxels, labels: torch.Tensor) -> EpipolarTarget:
+    """The EpipolarTarget of a batch: each match's batch voxel (its item's voxel + the items before)."""
+    index, first = [], 0
+    for v in voxels:
+        index.append(v.inverse + first)
+        first += v.coordinates.shape[0]
+    geometry = [s.epipolar for s in samples]
+    if any(g is None for g in geometry):
+        raise ValueError("samples: the essential-matrix loss needs every sample's epipolar geometry")
+    as_tensor = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64))  # noqa: E731
+    return EpipolarTarget(labels, index, [as_tensor(g[0]) for g in geometry], [as_tensor(g[1]) for g in geometry],
+                          [as_tensor(g[2]) for g in geometry])
+
+
 def correspondence_batches(pairs: Sequence[Any], make_sample: Callable[[Any, np.random.Generator], Sample],
-                           batch_size: int, *, seed: int, world_size: int = 1):
-    """``batches(step, rank)``: ``batch_size`` pairs drawn with a generator seeded by (seed, step, rank)."""
+                           batch_size: int, *, seed: int, world_size: int = 1, epipolar: bool = False):
+    """``batches(step, rank)``: ``batch_size`` pairs drawn with a generator seeded by (seed, step, rank).
+
+    The target is the voxel labels float [M], or with ``epipolar`` an EpipolarTarget around them.
+    """
     if not pairs:
         raise ValueError("pairs: need at least one training pair")
 
@@ -56,7 +80,8 @@ def correspondence_batches(pairs: Sequence[Any], make_sample: Callable[[Any, np.
         chosen = rng.choice(len(pairs), size=batch_size, replace=len(pairs) < batch_size)
         samples = [make_sample(pairs[i], rng) for i in chosen]
         x, voxels = prepare_batch([s.network_input for s in samples])
-        return x, voxel_labels([s.labels for s in samples], voxels)
+        labels = voxel_labels([s.labels for s in samples], voxels)
+        return x, (epipolar_target(samples, voxels, labels) if epipolar else labels)
 
     return batches
 
@@ -84,17 +109,27 @@ def fit(*, task: str, name: str, dimension: int, architecture: dict[str, Any], t
         extra_meta: dict[str, Any] | None = None) -> Path | None:
     """Train ``architecture`` on ``train_pairs`` with the shared loop and save ``checkpoints/[baselines/]name``.
 
-    ``args`` carries steps, lr, batch_size, steps_per_epoch, seed, out, checkpoints, method (the CLI's).
+    ``args`` carries steps, lr, batch_size, steps_per_epoch, seed, out, checkpoints, method (the CLI's), and
+    optionally ``init`` (a checkpoint JSON whose weights start the run: fine-tuning) and ``essential_loss`` (the
+    weight of the essential-matrix loss beside the balanced BCE; 0 or absent: BCE alone).
     Returns the checkpoint's JSON path (None on ranks other than 0).
     """
     rank, world = distributed_context()
     model = build_model(architecture)
+    init = getattr(args, "init", None)
+    if init:
+        from ..checkpoints import load_checkpoint
+
+        start = load_checkpoint(init).predictor.model
+        model.load_state_dict(start.state_dict())
+    essential_weight = float(getattr(args, "essential_loss", 0.0) or 0.0)
+    loss_fn = BceWithEssentialLoss(essential_weight) if essential_weight > 0 else balanced_bce
     config = TrainConfig(steps=args.steps, lr=args.lr, steps_per_epoch=args.steps_per_epoch, seed=args.seed)
     out = Path(args.out or f"runs/{name}")
     batches = correspondence_batches(train_pairs, make_sample, args.batch_size, seed=args.seed + 1,
-                                     world_size=world)
+                                     world_size=world, epipolar=essential_weight > 0)
     began = time.monotonic()
-    history = train(model, batches, correspondence_validator(val_samples), config, out)
+    history = train(model, batches, correspondence_validator(val_samples), config, out, loss_fn=loss_fn)
     if rank:
         return None
     meta = {
@@ -106,7 +141,10 @@ def fit(*, task: str, name: str, dimension: int, architecture: dict[str, Any], t
             "steps": args.steps, "batch_size": args.batch_size, "world_size": world, "lr": args.lr,
             "seed": args.seed, "wall_s_this_run": round(time.monotonic() - began, 1),
             "wall_s_total": round(history[-1]["wall_s"], 1) if history else None,
-            "loss": "balanced binary cross-entropy", "optimizer": "AdamW, cosine decay",
+            "loss": "balanced binary cross-entropy" + (f" + {essential_weight:g} x essential-matrix loss (Yi et al.)"
+                                                       if essential_weight > 0 else ""),
+            "optimizer": "AdamW, cosine decay",
+            **({"init": str(init)} if init else {}),
         },
         "metrics": {"validation": history[-1] if history else None},
         "reproduce": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:]),

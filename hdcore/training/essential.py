@@ -2,7 +2,8 @@
 
 A match u <-> u' of normalized coordinates is the 4-D point (u, u') quantized at 0.01, with the four normalized
 coordinates as features; the true matches lie on the hyper-conic u'^T E u = 0. Augmentation swaps the two images
-(labels are symmetric: so is the epipolar distance) and subsamples the matches.
+(labels are symmetric: so is the epipolar distance; E becomes E^T) and subsamples the matches. Training data is
+``train.npz`` followed by its chunks ``train_NNNNN.npz`` (``python -m hdcore.data.essential --start N``).
 """
 
 from __future__ import annotations
@@ -12,15 +13,16 @@ from typing import Any
 
 import numpy as np
 
+from ..geometry.epipolar import essential_from_pose
 from ..pipelines.essential import correspondence_input
 from .correspondence import Sample, fit
 
-__all__ = ["default_architecture", "essential_sample", "split_validation", "train_cli", "eval_cli", "DATA_DIR",
-           "CHECKPOINT_NAMES"]
+__all__ = ["default_architecture", "essential_sample", "load_training_pairs", "split_validation", "train_cli",
+           "eval_cli", "DATA_DIR", "CHECKPOINT_NAMES"]
 
 DATA_DIR = Path("data_cache/essential")
 MAX_TRAIN_MATCHES = 2000
-VALIDATION_PAIRS = 40
+VALIDATION_PAIRS = 200
 CHECKPOINT_NAMES = {"ours": "essential", "ours-sc": "essential-sc"}
 
 
@@ -38,17 +40,20 @@ def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = M
     """Network input + labels of one stored pair; with ``rng``, subsampled and randomly image-swapped.
 
     Args:
-        pair: a ``hdcore.data.essential.EssentialPair`` (normalized x1, x2 [N, 2], labels bool [N]).
+        pair: a ``hdcore.data.essential.EssentialPair`` (normalized x1, x2 [N, 2], labels bool [N], R, t).
         rng: augmentation generator, or None for the pair as stored.
+    Returns:
+        the Sample, with ``epipolar = (x1, x2, E)`` as the network sees them (E transposed when swapped).
     """
     x1, x2, labels = pair.x1, pair.x2, pair.labels
+    E = essential_from_pose(pair.R, pair.t)
     if rng is not None:
         if len(labels) > max_matches:
             keep = rng.choice(len(labels), size=max_matches, replace=False)
             x1, x2, labels = x1[keep], x2[keep], labels[keep]
         if rng.random() < 0.5:
-            x1, x2 = x2, x1
-    return Sample(correspondence_input(x1, x2), np.asarray(labels, dtype=bool))
+            x1, x2, E = x2, x1, E.T
+    return Sample(correspondence_input(x1, x2), np.asarray(labels, dtype=bool), (x1, x2, E))
 
 
 def _load(path: Path):
@@ -60,6 +65,15 @@ def _load(path: Path):
     return load_pairs(path)
 
 
+def load_training_pairs(data: Path = DATA_DIR) -> list:
+    """``data/train.npz`` then every chunk ``data/train_NNNNN.npz`` in index order, as one list."""
+    chunks = sorted(data.glob("train_[0-9][0-9][0-9][0-9][0-9].npz"))
+    pairs = _load(data / "train.npz")
+    for chunk in chunks:
+        pairs.extend(_load(chunk))
+    return pairs
+
+
 def split_validation(pairs: list) -> tuple[list, list]:
     """(training pairs, validation pairs): the last ``min(VALIDATION_PAIRS, max(1, len // 8))`` are held out."""
     held_out = min(VALIDATION_PAIRS, max(1, len(pairs) // 8))
@@ -69,7 +83,7 @@ def split_validation(pairs: list) -> tuple[list, list]:
 def train_cli(args) -> None:
     """``hdconv train essential [--method ours|ours-sc|yi] [--data DIR]``."""
     data = Path(args.data) if args.data else DATA_DIR
-    pairs = _load(data / "train.npz")
+    pairs = load_training_pairs(data)
     train_pairs, val_pairs = split_validation(pairs)
     held_out = len(val_pairs)
     val = [essential_sample(p, None) for p in val_pairs]
@@ -77,7 +91,7 @@ def train_cli(args) -> None:
     ratios = [p.inlier_ratio for p in train_pairs]
     fit(task="essential", name=name, dimension=4, architecture=default_architecture(args.method),
         train_pairs=train_pairs, val_samples=val, make_sample=essential_sample, args=args,
-        data_description=(f"{data / 'train.npz'}: {len(train_pairs)} rendered calibrated image pairs "
+        data_description=(f"{data / 'train*.npz'}: {len(train_pairs)} rendered calibrated image pairs "
                           f"(hdcore.data.essential), SIFT + ratio-test matches, median inlier ratio "
                           f"{np.median(ratios):.3f}; last {held_out} pairs held out for validation"))
 

@@ -29,7 +29,7 @@ __all__ = ["TrainConfig", "train", "distributed_context"]
 
 log = logging.getLogger(__name__)
 
-Batch = tuple[SparseTensor, Tensor]  # input tensor and labels float [N] per row
+Batch = tuple[SparseTensor, Any]  # input tensor and target: labels float [N] per row, or what loss_fn takes
 
 
 @dataclass(frozen=True)
@@ -86,13 +86,14 @@ def train(
 
     Args:
         model: maps a SparseTensor to logits [N].
-        batches: ``batches(step, rank) -> (SparseTensor, labels [N])``, a pure function of its arguments so that a
-            resumed run sees the same data.
+        batches: ``batches(step, rank) -> (SparseTensor, target)``, a pure function of its arguments so that a
+            resumed run sees the same data; the target (labels [N], or an object with ``.to(device)``) goes to
+            ``loss_fn``.
         validate: ``validate(model) -> metrics`` (model in eval mode, no grad), run on rank 0 every epoch.
         config: schedule.
         out_dir: holds ``state.pt`` (resumable), ``log.json`` and is created if needed.
         device: training device.
-        loss_fn: ``loss_fn(logits, labels)``.
+        loss_fn: ``loss_fn(logits, target)``.
     """
     rank, world = distributed_context()
     out_dir = Path(out_dir)
@@ -130,9 +131,9 @@ def train(
                desc=f"train {out_dir.name}", dynamic_ncols=True)
     for step in bar:
         net.train()
-        x, labels = batches(step, rank)
+        x, target = batches(step, rank)
         logits = net(x)
-        loss = loss_fn(logits, labels.to(logits.device))
+        loss = loss_fn(logits, target.to(logits.device))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
