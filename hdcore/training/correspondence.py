@@ -24,8 +24,14 @@ from .loop import TrainConfig, distributed_context, train
 from .losses import BceWithEssentialLoss, EpipolarTarget, balanced_bce
 from .metrics import average_precision, precision_recall_f1
 
-__all__ = ["Sample", "correspondence_batches", "correspondence_validator", "epipolar_target", "voxel_labels",
-           "fit"]
+__all__ = [
+    "Sample",
+    "correspondence_batches",
+    "correspondence_validator",
+    "epipolar_target",
+    "fit",
+    "voxel_labels",
+]
 
 
 @dataclass(frozen=True)
@@ -61,7 +67,7 @@ def epipolar_target(samples: Sequence[Sample], voxels, labels: torch.Tensor) -> 
     geometry = [s.epipolar for s in samples]
     if any(g is None for g in geometry):
         raise ValueError("samples: the essential-matrix loss needs every sample's epipolar geometry")
-    as_tensor = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64))  # noqa: E731
+    as_tensor = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64))
     return EpipolarTarget(labels, index, [as_tensor(g[0]) for g in geometry], [as_tensor(g[1]) for g in geometry],
                           [as_tensor(g[2]) for g in geometry])
 

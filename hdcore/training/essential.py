@@ -17,8 +17,16 @@ from ..geometry.epipolar import essential_from_pose
 from ..pipelines.essential import correspondence_input
 from .correspondence import Sample, fit
 
-__all__ = ["default_architecture", "essential_sample", "load_training_pairs", "split_validation", "train_cli",
-           "eval_cli", "DATA_DIR", "CHECKPOINT_NAMES"]
+__all__ = [
+    "CHECKPOINT_NAMES",
+    "DATA_DIR",
+    "default_architecture",
+    "essential_sample",
+    "eval_cli",
+    "load_training_pairs",
+    "split_validation",
+    "train_cli",
+]
 
 DATA_DIR = Path("data_cache/essential")
 MAX_TRAIN_MATCHES = 2000

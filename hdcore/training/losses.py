@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["balanced_bce", "EpipolarTarget", "essential_matrix_loss", "BceWithEssentialLoss"]
+__all__ = ["BceWithEssentialLoss", "EpipolarTarget", "balanced_bce", "essential_matrix_loss"]
 
 MIN_WEIGHTED_MATCHES = 8  # the eight-point system needs 8 matches with positive weight
 
@@ -56,7 +56,7 @@ class EpipolarTarget:
 
     def to(self, device) -> EpipolarTarget:
         """The same target on ``device``."""
-        move = lambda ts: [t.to(device) for t in ts]  # noqa: E731
+        move = lambda ts: [t.to(device) for t in ts]
         return EpipolarTarget(self.labels.to(device), move(self.voxel_index), move(self.x1), move(self.x2),
                               move(self.E))
 
