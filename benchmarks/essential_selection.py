@@ -5,10 +5,13 @@ pair of the synthetic test split (or the real ``pairs2d``), the committed networ
 PoseLib's ``estimate_relative_pose`` (identity cameras on normalized coordinates, the pipeline's threshold and
 iteration budget) then runs on each selection, and the YFCC-style pose mAP is reported per selection.
 
-    python benchmarks/essential_selection.py [--data synthetic|validation|real] [--pairs 300] [--model essential-sc]
+    python benchmarks/essential_selection.py [--data synthetic|validation|real] [--pairs 300]
+        [--model essential-sc | path/to/checkpoint.json]
 
-``validation`` is the last pairs of the training split that training holds out (never trained on), the split on
-which a selection should be chosen; ``synthetic`` is the test split.
+``validation`` is the last ``--val-pairs`` pairs of the training data (``train.npz`` and its chunks, see
+``hdcore.training.essential.load_training_pairs``); none of them was trained on by a net trained with at least that
+many held out, or by the bundled nets (trained on ``train.npz`` alone) when chunks exist. It is the split on which a
+selection should be chosen; ``synthetic`` is the test split.
 """
 
 from __future__ import annotations
@@ -38,17 +41,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", choices=["synthetic", "validation", "real"], default="synthetic")
     parser.add_argument("--pairs", type=int, default=300, help="first N synthetic test pairs")
-    parser.add_argument("--model", default="essential-sc")
+    parser.add_argument("--model", default="essential-sc", help="a name under checkpoints/, or a checkpoint JSON path")
+    parser.add_argument("--val-pairs", type=int, default=200,
+                        help="validation: the last N pairs of train.npz + its chunks (hdconv train --val-pairs)")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.data == "synthetic":
         pairs = load_pairs("data_cache/essential/test.npz")[: args.pairs]
     elif args.data == "validation":
-        pairs = split_validation(load_training_pairs())[1]
+        pairs = split_validation(load_training_pairs(), args.val_pairs)[1]
     else:
         pairs = load_real_pairs()
-    predictor = load_checkpoint(f"checkpoints/{args.model}.json").predictor
+    model = args.model if args.model.endswith(".json") else f"checkpoints/{args.model}.json"
+    predictor = load_checkpoint(model).predictor
     # "ground-truth inliers" is an oracle, not a method: the best any inlier classifier could hand PoseLib.
     selections = ("all", "p >= 0.5", "p >= 0.2", "p >= 0.05", "all, PROSAC by p", "p >= 0.05, PROSAC by p",
                   "ground-truth inliers (oracle)")

@@ -226,6 +226,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--checkpoints", default="checkpoints")
     train.add_argument("--init", default=None,
                        help="registration / essential: checkpoint JSON whose weights start the run (fine-tuning)")
+    train.add_argument("--val-pairs", type=int, default=40,
+                       help="essential: training pairs held out for validation, the last ones (at most 1/8)")
     train.add_argument("--essential-loss", type=float, default=0.0,
                        help="essential: weight of Yi et al.'s essential-matrix loss beside the balanced BCE")
     train.add_argument("--calibrate-only", action="store_true",

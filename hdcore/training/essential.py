@@ -30,7 +30,7 @@ __all__ = [
 
 DATA_DIR = Path("data_cache/essential")
 MAX_TRAIN_MATCHES = 2000
-VALIDATION_PAIRS = 200
+VALIDATION_PAIRS = 40  # default held-out count (the bundled checkpoints' split)
 CHECKPOINT_NAMES = {"ours": "essential", "ours-sc": "essential-sc"}
 
 
@@ -82,9 +82,11 @@ def load_training_pairs(data: Path = DATA_DIR) -> list:
     return pairs
 
 
-def split_validation(pairs: list) -> tuple[list, list]:
-    """(training pairs, validation pairs): the last ``min(VALIDATION_PAIRS, max(1, len // 8))`` are held out."""
-    held_out = min(VALIDATION_PAIRS, max(1, len(pairs) // 8))
+def split_validation(pairs: list, held_out: int = VALIDATION_PAIRS) -> tuple[list, list]:
+    """(training pairs, validation pairs): the last ``min(held_out, max(1, len // 8))`` are held out."""
+    if int(held_out) < 1:
+        raise ValueError(f"held_out must be >= 1, got {held_out}")
+    held_out = min(int(held_out), max(1, len(pairs) // 8))
     return pairs[:-held_out], pairs[-held_out:]
 
 
@@ -92,7 +94,7 @@ def train_cli(args) -> None:
     """``hdconv train essential [--method ours|ours-sc|yi] [--data DIR]``."""
     data = Path(args.data) if args.data else DATA_DIR
     pairs = load_training_pairs(data)
-    train_pairs, val_pairs = split_validation(pairs)
+    train_pairs, val_pairs = split_validation(pairs, args.val_pairs)
     held_out = len(val_pairs)
     val = [essential_sample(p, None) for p in val_pairs]
     name = CHECKPOINT_NAMES.get(args.method, f"essential-{args.method}")

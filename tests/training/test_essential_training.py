@@ -129,10 +129,15 @@ def test_training_data_is_the_split_followed_by_its_chunks(tmp_path, monkeypatch
     assert load_training_pairs(tmp_path) == ["train.npz", "train_01000.npz", "train_01700.npz"]
 
 
-@pytest.mark.parametrize("count, held_out", [(8, 1), (960, 120), (2400, 200)])
-def test_validation_is_the_last_pairs(count, held_out):
-    train, val = split_validation(list(range(count)))
+@pytest.mark.parametrize("count, asked, held_out", [(8, 40, 1), (1000, 40, 40), (960, 200, 120), (2400, 200, 200)])
+def test_validation_is_the_last_pairs(count, asked, held_out):
+    train, val = split_validation(list(range(count)), asked)
     assert len(val) == held_out and val == list(range(count - held_out, count)) and len(train) + held_out == count
+
+
+def test_validation_needs_a_pair():
+    with pytest.raises(ValueError, match="held_out"):
+        split_validation(list(range(10)), 0)
 
 
 def test_fine_tuning_with_the_essential_loss_starts_from_the_given_weights(tmp_path):
