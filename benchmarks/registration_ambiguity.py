@@ -15,7 +15,7 @@ upper bound on the success rate of any estimator that picks the best-supported t
 first. The network's summed probability over each transform's supporters is reported too: a filter that
 preferred the true plane would show it there.
 
-    python benchmarks/registration_ambiguity.py [--model runs/ckpt/registration-cube.json] [--pairs 200]
+    python benchmarks/registration_ambiguity.py [--model checkpoints/registration.json] [--pairs 200]
         [--out docs/results]
 """
 
@@ -89,7 +89,7 @@ def _table(rows: list[dict]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--model", default="runs/ckpt/registration-cube.json")
+    parser.add_argument("--model", default="checkpoints/registration.json", help="the bundled cross net by default")
     parser.add_argument("--data", default="data_cache/registration/test.npz")
     parser.add_argument("--pairs", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)

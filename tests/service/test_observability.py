@@ -27,8 +27,13 @@ class TestRequestId:
         response = client.post("/v1/subspace/detect", json={"points": [[0.0, 0.0]], "kind": "line"},
                                headers={"X-Request-ID": "bad-input-7"})
         assert response.status_code == 400 and response.json()["request_id"] == "bad-input-7"
+        def lines():
+            return [line for line in server.log().splitlines() if "bad-input-7" in line]
+
+        # The access line is written after the response is sent: wait for this request's own line (the shared
+        # server may already hold other requests' 400 lines for this route).
         deadline = time.monotonic() + 10
-        while "hdconv.access: POST /v1/subspace/detect 400" not in server.log() and time.monotonic() < deadline:
+        while not any("hdconv.access" in line for line in lines()) and time.monotonic() < deadline:
             time.sleep(0.05)
-        lines = [line for line in server.log().splitlines() if "bad-input-7" in line]
-        assert any("hdconv.service: 400" in line for line in lines) and any("hdconv.access" in line for line in lines)
+        assert any("hdconv.service: 400" in line for line in lines())
+        assert any("hdconv.access: POST /v1/subspace/detect 400" in line for line in lines())
