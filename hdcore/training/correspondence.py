@@ -126,8 +126,13 @@ def fit(*, task: str, name: str, dimension: int, architecture: dict[str, Any], t
     if init:
         from ..checkpoints import load_checkpoint
 
-        start = load_checkpoint(init).predictor.model
-        model.load_state_dict(start.state_dict())
+        start = load_checkpoint(init)
+        weights = start.predictor.model.state_dict()
+        shapes = lambda state: {k: tuple(v.shape) for k, v in state.items()}
+        if shapes(weights) != shapes(model.state_dict()):
+            raise SystemExit(f"--init {init}: its architecture {start.meta.get('architecture')} has other "
+                             f"weights than the one being trained, {architecture}")
+        model.load_state_dict(weights)
     essential_weight = float(getattr(args, "essential_loss", 0.0) or 0.0)
     loss_fn = BceWithEssentialLoss(essential_weight) if essential_weight > 0 else balanced_bce
     config = TrainConfig(steps=args.steps, lr=args.lr, steps_per_epoch=args.steps_per_epoch, seed=args.seed)

@@ -163,3 +163,9 @@ def test_fine_tuning_with_the_essential_loss_starts_from_the_given_weights(tmp_p
         if "running" not in name and "num_batches" not in name:  # batch-norm statistics move without lr
             assert torch.equal(p, q), name
     assert "essential-matrix loss" in b.meta["training"]["loss"] and b.meta["training"]["init"] == str(first)
+
+    with pytest.raises(SystemExit, match="architecture"):
+        fit(task="essential", name="third", dimension=4, architecture={**architecture, "channels": [8, 16]},
+            train_pairs=pairs, val_samples=val, make_sample=essential_sample, data_description="test pairs",
+            args=SimpleNamespace(steps=1, lr=0.0, batch_size=2, steps_per_epoch=1, seed=0, method="ours",
+                                 out=str(tmp_path / "third"), checkpoints=str(tmp_path / "ckpt"), init=str(first)))
