@@ -58,10 +58,9 @@ def analyse(pair, predictor) -> dict:
         candidates.append(estimate_transform(source, target, p, voxel_size=v, estimator=estimator,
                                              ransac_iterations=RANSAC_SEARCH, seed=0).transform)
     truth = _support(pair.T_target_source, source, target, v)
-    wrong = [T for T in candidates
+    wrong = [(T, _support(T, source, target, v)) for T in candidates
              if T is not None and not registration_success(T, pair.T_target_source, pair.rre_max, pair.rte_max)]
-    best = max(wrong, key=lambda T: _support(T, source, target, v).sum()) if wrong else None
-    best_support = _support(best, source, target, v) if best is not None else np.zeros_like(truth)
+    best, best_support = max(wrong, key=lambda c: c[1].sum()) if wrong else (None, np.zeros_like(truth))
     rre = float(rotation_error_deg(best[:3, :3], pair.T_target_source[:3, :3])) if best is not None else None
     ambiguous = bool(best is not None and best_support.sum() >= truth.sum())
     return {"pair": pair.name, "kind": pair.kind, "correspondences": len(source),

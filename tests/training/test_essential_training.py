@@ -32,7 +32,7 @@ def _pair(n=400, inlier_fraction=0.6, seed=0):
     return SimpleNamespace(x1=x1, x2=x2, labels=labels, R=R, t=t)
 
 
-def _target(pair, logits_per_match=None):
+def _target(pair):
     """A one-pair target where every match is its own voxel (voxel_index = identity)."""
     n = len(pair.labels)
     E = essential_from_pose(pair.R, pair.t)
