@@ -25,6 +25,8 @@ __all__ = [
     "pose_errors",
     "pose_map",
     "recover_pose",
+    "sampson_distance",
+    "sampson_distances",
     "symmetric_epipolar_distance",
     "weighted_eight_point",
 ]
@@ -142,6 +144,43 @@ def symmetric_epipolar_distance(x1, x2, E) -> np.ndarray:
             1.0 / (lines2[:, 0] ** 2 + lines2[:, 1] ** 2) + 1.0 / (lines1[:, 0] ** 2 + lines1[:, 1] ** 2)
         )
     return np.where(residual == 0, 0.0, distance)
+
+
+def sampson_distance(x1, x2, E) -> np.ndarray:
+    """Squared Sampson distance, the first-order geometric error of each match under ``E``.
+
+    ``d = (u2^T E u1)^2 / ((E u1)_1^2 + (E u1)_2^2 + (E^T u2)_1^2 + (E^T u2)_2^2)`` (Hartley & Zisserman, Eq.
+    11.9; OpenCV's ``cv2.sampsonDistance``): what RANSAC / MAGSAC / PoseLib thresholds in this package compare
+    with ``threshold^2``. Invariant to the scale and sign of ``E``.
+
+    Args:
+        x1: normalized coordinates [N, 2] in image 1.
+        x2: normalized coordinates [N, 2] in image 2.
+        E: essential matrix [3, 3].
+
+    Returns:
+        float64 [N], in normalized units squared; 0 where the residual vanishes.
+    """
+    x1, x2 = _as_point_pair(x1, x2)
+    return sampson_distances(x1, x2, _as_matrix(E, "E", (3, 3))[None])[0]
+
+
+def sampson_distances(x1: np.ndarray, x2: np.ndarray, essentials: np.ndarray) -> np.ndarray:
+    """``sampson_distance`` of N matches under M essential matrices at once, unchecked (inner loops).
+
+    Args:
+        x1, x2: float64 [N, 2] normalized coordinates (finite, not validated).
+        essentials: float64 [M, 3, 3].
+
+    Returns:
+        float64 [M, N].
+    """
+    u1, u2 = _homogeneous(x1), _homogeneous(x2)
+    lines2 = np.einsum("mij,nj->mni", essentials, u1)  # E u1: epipolar lines in image 2
+    lines1 = np.einsum("mji,nj->mni", essentials, u2)  # E^T u2: epipolar lines in image 1
+    residual = np.einsum("ni,mni->mn", u2, lines2)
+    norm = lines2[..., 0] ** 2 + lines2[..., 1] ** 2 + lines1[..., 0] ** 2 + lines1[..., 1] ** 2
+    return np.where(residual == 0, 0.0, residual**2 / np.maximum(norm, 1e-300))
 
 
 def normalize_points(points_px, K, dist=None, *, name: str = "points_px", k_name: str = "K") -> np.ndarray:

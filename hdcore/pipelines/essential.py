@@ -22,6 +22,7 @@ from hdcore.geometry.epipolar import (
     essential_from_pose,
     normalize_points,
     recover_pose,
+    sampson_distances,
     validate_intrinsics,
     weighted_eight_point,
 )
@@ -141,11 +142,7 @@ def correspondence_input(x1, x2) -> NetworkInput:
 
 
 def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
-    u1 = np.concatenate([x1, np.ones((len(x1), 1))], 1)
-    u2 = np.concatenate([x2, np.ones((len(x2), 1))], 1)
-    l2, l1 = u1 @ E.T, u2 @ E
-    residual = np.sum(u2 * l2, 1)
-    return residual**2 / np.maximum(l2[:, 0] ** 2 + l2[:, 1] ** 2 + l1[:, 0] ** 2 + l1[:, 1] ** 2, 1e-300)
+    return sampson_distances(x1, x2, E[None])[0]
 
 
 def _opencv(x1: np.ndarray, x2: np.ndarray, method: int, threshold: float):
@@ -206,11 +203,12 @@ def _refine(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inlier
     return R, t
 
 
-def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool = False):
+def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool = False, seed: int = 0):
     # Identity-K cameras on normalized points: PoseLib's epipolar threshold is then in normalized units too.
-    # ``progressive``: PROSAC, sampling in the given row order (best matches first).
+    # ``progressive``: PROSAC, sampling in the given row order (best matches first). ``seed``: PoseLib's RNG
+    # seed (its default is 0, so the pipeline is deterministic).
     options = {"max_epipolar_error": threshold, "max_iterations": RANSAC_ITERATIONS, "success_prob": 0.9999,
-               "progressive_sampling": progressive}
+               "progressive_sampling": progressive, "seed": seed}
     pose, info = poselib.estimate_relative_pose(x1, x2, _IDENTITY_CAMERA, _IDENTITY_CAMERA, options, {})
     inliers = np.asarray(info["inliers"], dtype=bool)
     if info["num_inliers"] < 5:

@@ -1,4 +1,4 @@
-"""hdcore.geometry.epipolar: E from a pose, Eq. 3 distance, normalization, weighted 8-point, pose recovery, mAP."""
+"""hdcore.geometry.epipolar: E from a pose, Eq. 3 and Sampson distances, normalization, weighted 8-point, pose recovery, mAP."""
 
 from __future__ import annotations
 
@@ -15,6 +15,8 @@ from hdcore.geometry.epipolar import (
     pose_errors,
     pose_map,
     recover_pose,
+    sampson_distance,
+    sampson_distances,
     symmetric_epipolar_distance,
     validate_intrinsics,
     weighted_eight_point,
@@ -130,6 +132,45 @@ class TestSymmetricEpipolarDistance:
             symmetric_epipolar_distance(np.zeros((3, 2)), np.zeros((4, 2)), np.eye(3))
         with pytest.raises(ValueError, match="E must have shape"):
             symmetric_epipolar_distance(np.zeros((3, 2)), np.zeros((3, 2)), np.eye(2))
+
+
+class TestSampsonDistance:
+    def test_matches_opencv_sampson_distance(self):
+        scene = two_view_scene(seed=4, n=40, outlier_ratio=0.5, noise_px=1.0)
+        expected = [cv2.sampsonDistance(np.r_[a, 1.0].reshape(3, 1), np.r_[b, 1.0].reshape(3, 1), scene.E)
+                    for a, b in zip(scene.x1, scene.x2)]
+        np.testing.assert_allclose(sampson_distance(scene.x1, scene.x2, scene.E), expected, rtol=1e-9, atol=1e-30)
+
+    def test_is_zero_for_true_matches_and_invariant_to_scale_and_sign(self):
+        scene = two_view_scene(seed=5, n=50, outlier_ratio=0.4)
+        d = sampson_distance(scene.x1, scene.x2, scene.E)
+        np.testing.assert_allclose(d[scene.inlier], 0.0, atol=1e-24)
+        assert np.median(d[~scene.inlier]) > 1e-4  # random outliers: far from their epipolar lines, mostly
+        np.testing.assert_allclose(sampson_distance(scene.x1, scene.x2, -3.0 * scene.E), d, rtol=1e-10, atol=1e-25)
+
+    def test_sideways_motion_gives_half_the_squared_vertical_offset(self):
+        # Horizontal epipolar lines: the first-order correction splits the offset dy between the two points.
+        E = essential_from_pose(np.eye(3), [1.0, 0.0, 0.0])
+        dy = np.array([0.0, 0.01, -0.02, 0.3])
+        x1 = np.column_stack([np.linspace(-0.5, 0.5, 4), np.full(4, 0.1)])
+        x2 = x1 + np.column_stack([np.full(4, 0.2), dy])
+        np.testing.assert_allclose(sampson_distance(x1, x2, E), dy**2 / 2, rtol=1e-12, atol=1e-30)
+
+    def test_batched_form_agrees_with_one_matrix_at_a_time(self):
+        scene = two_view_scene(seed=6, n=30, outlier_ratio=0.3)
+        Es = np.stack([scene.E, essential_from_pose(np.eye(3), [0.0, 1.0, 0.0]), np.random.default_rng(0).normal(size=(3, 3))])
+        batched = sampson_distances(scene.x1, scene.x2, Es)
+        assert batched.shape == (3, 30)
+        for row, E in zip(batched, Es):
+            np.testing.assert_allclose(row, sampson_distance(scene.x1, scene.x2, E), rtol=1e-12, atol=1e-30)
+
+    def test_errors_name_the_argument(self):
+        with pytest.raises(ValueError, match="E must have shape"):
+            sampson_distance(np.zeros((3, 2)), np.zeros((3, 2)), np.eye(2))
+        with pytest.raises(ValueError, match="x1 and x2 must have the same length"):
+            sampson_distance(np.zeros((3, 2)), np.zeros((4, 2)), np.eye(3))
+        with pytest.raises(ValueError, match="x2 must be finite"):
+            sampson_distance(np.zeros((3, 2)), np.full((3, 2), np.nan), np.eye(3))
 
 
 class TestNormalizePoints:
