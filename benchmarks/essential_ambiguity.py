@@ -24,6 +24,8 @@ geometry* (matches that a wrong motion explains at least as well, e.g. repeated 
 
     python benchmarks/essential_ambiguity.py [--model checkpoints/essential-sc.json] [--pairs 300] [--seeds 5]
         [--out docs/results]
+
+writes ``essential_ambiguity.md``, ``.json`` and ``.png`` under ``--out``.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from hdcore.checkpoints import load_checkpoint
@@ -156,6 +159,31 @@ def _report(rows: list[dict], command: str) -> str:
             "\n".join(spread) + "\n")
 
 
+def _plot(rows: list[dict], path: Path) -> None:
+    """Bar chart: mAP@10 of the best-scoring candidate per score, with and without the truth among the candidates,
+    against the seed means of the two pipelines and the target (PoseLib seed 0 + 5 points)."""
+    scores = list(rows[0]["best"])
+    bound = [_map10([r["best"][s]["error_deg"] for r in rows]) for s in scores]
+    practical = [_map10([r["best_estimated"][s] for r in rows]) for s in scores]
+    poselib = [_map10([r["poselib_errors"][k] for r in rows]) for k in range(len(rows[0]["poselib_errors"]))]
+    ours = [_map10([r["pipeline_errors"][k] for r in rows]) for k in range(len(rows[0]["pipeline_errors"]))]
+    fig = Figure(figsize=(9, 7.5), tight_layout=True)
+    ax = fig.add_subplot()
+    y = np.arange(len(scores))
+    ax.barh(y + 0.2, bound, 0.4, label="best-scoring candidate, truth among them (bound)", color="tab:blue")
+    ax.barh(y - 0.2, practical, 0.4, label="best-scoring estimated candidate", color="tab:gray")
+    ax.axvline(np.mean(poselib), color="tab:orange", ls="--", label=f"SIFT + PoseLib, 5-seed mean {np.mean(poselib):.3f}")
+    ax.axvline(np.mean(ours), color="tab:green", ls="--", label=f"Ours+SC + PROSAC, 5-seed mean {np.mean(ours):.3f}")
+    ax.axvline(poselib[0] + 0.05, color="tab:red", label=f"target: PoseLib (seed 0) + 0.05 = {poselib[0] + 0.05:.3f}")
+    ax.set_yticks(y, scores, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlim(0.7, 1.0)
+    ax.set_xlabel("pose mAP@10° on the synthetic test pairs")
+    ax.set_title("Essential matrices: the best-scoring pose per consensus score", fontsize=10)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.4, -0.08), ncol=2)
+    fig.savefig(path, dpi=110)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--model", default="checkpoints/essential-sc.json", help="the bundled Ours+SC by default")
@@ -174,6 +202,7 @@ def main() -> None:
     text = _report(rows, command)
     out = Path(args.out)
     (out / "essential_ambiguity.md").write_text(text)
+    _plot(rows, out / "essential_ambiguity.png")
     # Per pair, the JSON keeps the pipeline's two scores and the perfect classifier's (the table has them all).
     kept = (*PIPELINE_SCORES, LABEL_SCORE)
     slim = [{**r, "best": {s: r["best"][s] for s in kept}, "best_estimated": {s: r["best_estimated"][s] for s in kept}}
