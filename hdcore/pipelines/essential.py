@@ -37,6 +37,7 @@ __all__ = [
     "EssentialEstimate",
     "NetworkInput",
     "correspondence_input",
+    "default_threshold",
     "estimate_essential",
     "match_images",
     "normalize_matches",
@@ -217,13 +218,22 @@ def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool
     return R, t / np.linalg.norm(t), inliers
 
 
+def default_threshold(estimator: str) -> float:
+    """The probability threshold an estimator runs at unless told otherwise.
+
+    :data:`PROSAC_THRESHOLD` (0.05) for ``"poselib_prosac"``, whose ordering wants the doubtful matches kept;
+    0.5 for the others.
+    """
+    return PROSAC_THRESHOLD if estimator == "poselib_prosac" else 0.5
+
+
 def estimate_essential(
     x1,
     x2,
     probability,
     *,
     estimator: str = "magsac",
-    threshold: float = 0.5,
+    threshold: float | None = None,
     ransac_threshold: float | None = None,
     refine: bool = True,
 ) -> EssentialEstimate:
@@ -251,7 +261,8 @@ def estimate_essential(
         x1, x2: float [N, 2] normalized coordinates.
         probability: float [N] in [0, 1], e.g. ``Predictor.predict``'s output.
         estimator: one of ``ESTIMATORS``.
-        threshold: probability at or above which a match is a predicted inlier, in [0, 1].
+        threshold: probability at or above which a match is a predicted inlier, in [0, 1]; None:
+            ``default_threshold(estimator)``.
         ransac_threshold: Sampson-distance threshold of RANSAC / MAGSAC / PoseLib, normalized units (> 0);
             None: the estimator's default in ``RANSAC_THRESHOLDS``.
         refine: polish OpenCV's RANSAC / MAGSAC pose by a robust Sampson refinement on its inliers (PoseLib
@@ -269,6 +280,8 @@ def estimate_essential(
         raise ValueError("probability must be finite and in [0, 1]")
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {list(ESTIMATORS)}, got {estimator!r}")
+    if threshold is None:
+        threshold = default_threshold(estimator)
     if not 0.0 <= threshold <= 1.0:
         raise ValueError(f"threshold must be in [0, 1], got {threshold}")
     if ransac_threshold is None:

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from hdcore.pipelines.essential import ESTIMATORS
+from hdcore.pipelines.essential import ESTIMATORS, default_threshold
 from service.arrays import Array1D, Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
@@ -33,11 +33,30 @@ __all__ = [
 EssentialEstimator = Literal[ESTIMATORS]  # the pipeline's names, so the two cannot drift apart
 _ESTIMATOR_HELP = (
     "weighted eight-point on the probabilities, MAGSAC++ on the inliers (default), RANSAC, PoseLib LO-RANSAC, or "
-    "PoseLib with PROSAC sampling in order of decreasing probability (use it with threshold 0.05)"
+    "PoseLib with PROSAC sampling in order of decreasing probability (default threshold 0.05)"
 )
 
 
-class _Cameras(RequestModel):
+_THRESHOLD_HELP = (
+    "inlier probability threshold in [0, 1]; default 0.5, or 0.05 for poselib_prosac (its ordering wants the "
+    "doubtful matches kept)"
+)
+
+
+class _Estimation(RequestModel):
+    """Estimator options shared by both routes; a missing ``threshold`` becomes the estimator's default."""
+
+    estimator: EssentialEstimator = Field(default="magsac", description=_ESTIMATOR_HELP)
+    threshold: Threshold | None = Field(default=None, description=_THRESHOLD_HELP)
+
+    @model_validator(mode="after")
+    def _estimator_threshold(self):
+        if self.threshold is None:
+            self.threshold = default_threshold(self.estimator)
+        return self
+
+
+class _Cameras(_Estimation):
     K1: Array2D = Field(description="3x3 intrinsics of camera 1, pixels")
     K2: Array2D | None = Field(default=None, description="3x3 intrinsics of camera 2; default K1")
     dist1: Array1D | None = Field(default=None, description="OpenCV distortion coefficients (4, 5, 8, 12 or 14)")
@@ -49,8 +68,6 @@ class EssentialCorrespondencesRequest(_Cameras):
 
     points1: Array2D = Field(description="float [N, 2], pixels in image 1")
     points2: Array2D = Field(description="float [N, 2], pixels in image 2")
-    estimator: EssentialEstimator = Field(default="magsac", description=_ESTIMATOR_HELP)
-    threshold: Threshold = 0.5
     model: ModelName = None
     array_encoding: EncodingField = "list"
 
@@ -87,8 +104,6 @@ class EssentialImagesParams(_Cameras):
     """The ``params`` form field of ``/v1/essential/images`` (a JSON string)."""
 
     max_features: int = Field(default=2000, ge=8, le=100_000, description="SIFT keypoints per image at most")
-    estimator: EssentialEstimator = Field(default="magsac", description=_ESTIMATOR_HELP)
-    threshold: Threshold = 0.5
     model: ModelName = None
     array_encoding: EncodingField = "list"
 

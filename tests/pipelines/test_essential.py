@@ -8,7 +8,9 @@ import pytest
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.essential import (
     ESTIMATORS,
+    PROSAC_THRESHOLD,
     correspondence_input,
+    default_threshold,
     estimate_essential,
     match_images,
     normalize_matches,
@@ -101,6 +103,18 @@ class TestEstimateEssential:
         assert rotation_angle_deg(estimate.rotation, scene.R) < 1.0
         assert np.mean(scene.inlier[estimate.model_inliers]) > 0.95
         assert scene.inlier[estimate.model_inliers].sum() > 0.9 * scene.inlier.sum()
+
+    @pytest.mark.parametrize("estimator", ESTIMATORS)
+    def test_without_a_threshold_each_estimator_gets_its_default(self, estimator):
+        # PROSAC keeps the doubtful matches (p >= 0.05) and orders them; the others take the hard decision 0.5.
+        scene = two_view_scene(seed=9, n=200, outlier_ratio=0.3, noise_px=0.3)
+        probability = np.random.default_rng(1).uniform(0.0, 1.0, 200)
+        expected = PROSAC_THRESHOLD if estimator == "poselib_prosac" else 0.5
+        assert default_threshold(estimator) == expected
+        estimate = estimate_essential(scene.x1, scene.x2, probability, estimator=estimator)
+        np.testing.assert_array_equal(estimate.inliers, np.flatnonzero(probability >= expected))
+        explicit = estimate_essential(scene.x1, scene.x2, probability, estimator=estimator, threshold=0.3)
+        np.testing.assert_array_equal(explicit.inliers, np.flatnonzero(probability >= 0.3))
 
     def test_weighted_eight_point_is_exact_on_exact_matches(self):
         scene = two_view_scene(seed=6, n=100)

@@ -55,6 +55,16 @@ class TestCorrespondences:
         assert result["num_inliers"] == len(result["inliers"]) and result["model"] == "essential-test"
         assert {"parse", "prepare", "queue", "network", "estimate", "total"} <= set(result["timing_ms"])
 
+    @pytest.mark.parametrize("estimator, expected", [("magsac", 0.5), ("poselib_prosac", 0.05)])
+    def test_a_missing_threshold_is_the_estimators_default(self, client, estimator, expected):
+        scene = essential_scene(seed=3, n=120)
+        result = client.post(ROUTE, json=body(scene, estimator=estimator)).json()
+        probability = np.asarray(result["inlier_probability"])
+        assert np.any((probability >= 0.05) & (probability < 0.5)), "the two defaults must select differently"
+        assert result["inliers"] == np.flatnonzero(probability >= expected).tolist()
+        explicit = client.post(ROUTE, json=body(scene, estimator=estimator, threshold=0.3)).json()
+        assert explicit["inliers"] == np.flatnonzero(probability >= 0.3).tolist()
+
     def test_base64_arrays_give_the_list_result(self, client):
         scene = essential_scene(seed=4, n=200, outlier_ratio=0.0)
         listed = client.post(ROUTE, json=body(scene, estimator="weighted8pt", threshold=0.0)).json()
@@ -117,6 +127,16 @@ class TestImages:
         shift_ok = np.linalg.norm(points2 - points1 - [12, 5], axis=1) < 1.0
         assert shift_ok.mean() > 0.9
         assert {"decode", "matching", "total"} <= set(result["timing_ms"])
+
+    def test_prosac_without_a_threshold_keeps_the_doubtful_matches(self, client):
+        png = cv2.imencode(".png", _textured(2))[1].tobytes()
+        params = {"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]], "estimator": "poselib_prosac"}
+        result = client.post("/v1/essential/images", files={
+            "image1": ("a.png", png, "image/png"), "image2": ("b.png", png, "image/png"),
+            "params": (None, json.dumps(params))}).json()
+        probability = np.asarray(result["inlier_probability"])
+        assert np.any((probability >= 0.05) & (probability < 0.5)), "0.05 and 0.5 must select differently"
+        assert result["inliers"] == np.flatnonzero(probability >= 0.05).tolist()
 
     def test_jpeg_is_accepted(self, client):
         jpeg = cv2.imencode(".jpg", _textured(1))[1].tobytes()

@@ -301,8 +301,10 @@ class Client:
             points2: float [N, 2] pixels in image 2; row i matches ``points1[i]``.
             K1: float [3, 3] intrinsics of camera 1; K2: of camera 2 (None: same as K1).
             dist1, dist2: OpenCV distortion coefficients, or None.
-            estimator: ``"weighted8pt"``, ``"magsac"`` (server default) or ``"ransac"``.
-            threshold: inlier probability threshold in [0, 1].
+            estimator: ``"weighted8pt"``, ``"magsac"`` (server default), ``"ransac"``, ``"poselib"`` or
+                ``"poselib_prosac"`` (PROSAC in order of probability, the most accurate).
+            threshold: inlier probability threshold in [0, 1]; None: server default (0.5, or 0.05 for
+                ``"poselib_prosac"``).
             model: checkpoint name; None: the server's default.
 
         Returns:

@@ -118,7 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     essential.add_argument("--K2", type=_intrinsics, help="camera 2 intrinsics when they differ from --K")
     essential.add_argument("--max-features", type=int, help="SIFT keypoints per image")
-    essential.add_argument("--estimator", help="magsac (default) | weighted8pt | ransac")
+    essential.add_argument(
+        "--estimator", help="magsac (default) | weighted8pt | ransac | poselib | poselib_prosac"
+    )
     essential.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
     essential.add_argument("--model", help="checkpoint name (see `models`)")
 
@@ -137,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     corr.add_argument("--K2", type=_intrinsics, help="camera 2 intrinsics (essential)")
     corr.add_argument(
         "--estimator",
-        help="registration: procrustes | ransac | fgr | none; essential: magsac | weighted8pt | ransac",
+        help="registration: procrustes | ransac | fgr | none; "
+        "essential: magsac | weighted8pt | ransac | poselib | poselib_prosac",
     )
     corr.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
     corr.add_argument("--model", help="checkpoint name (see `models`)")

@@ -214,8 +214,10 @@ class EssentialPair:
         K1: float [3, 3] intrinsics of camera 1 (pixels).
         K2: float [3, 3] intrinsics of camera 2; None: the same as ``K1``.
         dist1, dist2: OpenCV distortion coefficients (4, 5, 8, 12 or 14), or None for none.
-        estimator: ``"weighted8pt"``, ``"magsac"`` (server default) or ``"ransac"``; None: server default.
-        threshold: inlier probability threshold in [0, 1]; None: server default.
+        estimator: ``"weighted8pt"``, ``"magsac"`` (server default), ``"ransac"``, ``"poselib"`` or
+            ``"poselib_prosac"`` (PROSAC in order of probability, the most accurate); None: server default.
+        threshold: inlier probability threshold in [0, 1]; None: server default (0.5, or 0.05 for
+            ``"poselib_prosac"``).
         model: checkpoint name; None: the server's essential model.
     """
 
