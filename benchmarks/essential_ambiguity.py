@@ -42,9 +42,14 @@ from tqdm import tqdm
 
 from hdcore.checkpoints import load_checkpoint
 from hdcore.data.essential import load_pairs
-from hdcore.geometry.epipolar import essential_from_pose, pose_errors, pose_map, sampson_distances
-from hdcore.pipelines.essential import PROSAC_THRESHOLD, RANSAC_THRESHOLDS, correspondence_input
-from hdcore.pipelines.essential import _poselib as poselib_pose
+from hdcore.eval.essential import estimate_pose_errors
+from hdcore.geometry.epipolar import essential_from_pose, pose_map, sampson_distances
+from hdcore.pipelines.essential import (
+    PROSAC_THRESHOLD,
+    RANSAC_THRESHOLDS,
+    correspondence_input,
+    estimate_essential,
+)
 
 THRESHOLD = RANSAC_THRESHOLDS["poselib"]  # the pipeline's Sampson threshold, normalized units
 SCORE_THRESHOLDS = (5e-4, 1e-3, 2e-3, 4e-3)
@@ -70,35 +75,27 @@ def _scores(sampson: np.ndarray, p: np.ndarray, labels: np.ndarray) -> dict[str,
     return scores
 
 
-def _pose(x1: np.ndarray, x2: np.ndarray, progressive: bool = False, seed: int = 0):
-    if len(x1) < 5:
-        return None
-    R, t, _ = poselib_pose(x1, x2, THRESHOLD, progressive, seed)
-    return None if R is None else (R, t)
-
-
-def _error(pose, pair) -> float:
-    """max(rotation, translation-direction) error in degrees; 180 for no pose."""
-    return 180.0 if pose is None else float(max(pose_errors(*pose, pair.R, pair.t)))
-
-
 def analyse(pair, predictor, seeds: int) -> dict:
     """One pair: candidate errors, the best-scoring candidate per score, and the seed spread of two pipelines."""
     x1, x2, labels = pair.x1, pair.x2, pair.labels
     p = np.asarray(predictor.predict([correspondence_input(x1, x2)])[0], np.float64)
-    order = np.argsort(-p, kind="stable")
-    confident = order[p[order] >= PROSAC_THRESHOLD]
+
+    def run(probability, estimator, threshold, seed=0):
+        return estimate_essential(x1, x2, probability, estimator=estimator, threshold=threshold, seed=seed)
+
     # Each pipeline once per seed: the first seeds are candidates, all of them give the seed spread.
-    poselib_runs = [_pose(x1, x2, seed=s) for s in range(max(seeds, 3))]
-    prosac_runs = [_pose(x1[confident], x2[confident], True, s) for s in range(max(seeds, 2))]
-    candidates = {"truth": (pair.R, pair.t), "PoseLib on the true inliers": _pose(x1[labels], x2[labels])}
-    candidates.update({f"PoseLib, seed {s}": poselib_runs[s] for s in range(3)})
-    candidates.update({f"PROSAC p >= 0.05, seed {s}": prosac_runs[s] for s in range(2)})
+    poselib_runs = [run(np.ones(len(x1)), "poselib", 0.0, s) for s in range(max(seeds, 3))]
+    prosac_runs = [run(p, "poselib_prosac", PROSAC_THRESHOLD, s) for s in range(max(seeds, 2))]
+    estimates = {"PoseLib on the true inliers": run(labels.astype(np.float64), "poselib", 0.5)}
+    estimates.update({f"PoseLib, seed {s}": poselib_runs[s] for s in range(3)})
+    estimates.update({f"PROSAC p >= 0.05, seed {s}": prosac_runs[s] for s in range(2)})
     for tau in (0.2, 0.5):
-        candidates[f"PoseLib p >= {tau}"] = _pose(x1[p >= tau], x2[p >= tau])
-    names = [name for name, pose in candidates.items() if pose is not None]
-    errors = np.array([_error(candidates[n], pair) for n in names])
-    sampson = sampson_distances(x1, x2, np.stack([essential_from_pose(*candidates[n]) for n in names]))
+        estimates[f"PoseLib p >= {tau}"] = run(p, "poselib", tau)
+    found = {name: e for name, e in estimates.items() if e.essential is not None}
+    names = ["truth", *found]
+    errors = np.array([0.0, *(max(estimate_pose_errors(pair, e)) for e in found.values())])
+    essentials = np.stack([essential_from_pose(pair.R, pair.t), *(e.essential for e in found.values())])
+    sampson = sampson_distances(x1, x2, essentials)
     fits = sampson < THRESHOLD**2
     true_fit = fits[0] & labels  # the true inliers that the truth itself fits
     estimated = np.array([n not in ORACLE_CANDIDATES for n in names])
@@ -116,27 +113,39 @@ def analyse(pair, predictor, seeds: int) -> dict:
             "candidates": dict(zip(names, errors.round(3).tolist())), "best": best,
             "best_estimated": best_estimated,
             # The seed spread of PoseLib alone and of the pipeline's best estimator (PROSAC by p on p >= 0.05).
-            "poselib_errors": [round(_error(pose, pair), 3) for pose in poselib_runs[:seeds]],
-            "pipeline_errors": [round(_error(pose, pair), 3) for pose in prosac_runs[:seeds]]}
+            "poselib_errors": [round(max(estimate_pose_errors(pair, e)), 3) for e in poselib_runs[:seeds]],
+            "pipeline_errors": [round(max(estimate_pose_errors(pair, e)), 3) for e in prosac_runs[:seeds]]}
 
 
 def _map10(errors) -> float:
     return pose_map(np.asarray(errors, float), (10,))[10]
 
 
-def _report(rows: list[dict], command: str) -> str:
-    scores = list(rows[0]["best"])
+def _summary(rows: list[dict]) -> dict:
+    """Per score: mAP of the best-scoring candidate, ambiguous / degenerate counts, mAP@10 among the estimated
+    candidates only; per pipeline: mAP@10 per seed."""
+    per_score = {}
+    for score in rows[0]["best"]:
+        wrong = [r for r in rows if r["best"][score]["error_deg"] > WRONG_DEG]
+        per_score[score] = {
+            "map": pose_map(np.array([r["best"][score]["error_deg"] for r in rows]), (5, 10, 20)),
+            "ambiguous": len(wrong),
+            "degenerate": sum(r["best"][score]["shared_true_inliers"] >= DEGENERATE_SHARE for r in wrong),
+            "estimated_map10": _map10([r["best_estimated"][score] for r in rows]),
+        }
+    seeds = {key: [_map10([r[key][s] for r in rows]) for s in range(len(rows[0][key]))]
+             for key in ("poselib_errors", "pipeline_errors")}
+    return {"scores": per_score, "seeds": seeds}
+
+
+def _report(rows: list[dict], summary: dict, command: str) -> str:
     lines = [("| score | mAP@5° | mAP@10° | mAP@20° | ambiguous (> 10°) | of which degenerate | "
              "mAP@10°, estimated candidates only |"),
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for score in scores:
-        errors = np.array([r["best"][score]["error_deg"] for r in rows])
-        m = pose_map(errors, (5, 10, 20))
-        wrong = [r for r in rows if r["best"][score]["error_deg"] > WRONG_DEG]
-        degenerate = sum(r["best"][score]["shared_true_inliers"] >= DEGENERATE_SHARE for r in wrong)
-        practical = _map10([r["best_estimated"][score] for r in rows])
-        lines.append(f"| {score} | {m[5]:.3f} | {m[10]:.3f} | {m[20]:.3f} | {len(wrong)} | {degenerate} | "
-                     f"{practical:.3f} |")
+    for score, v in summary["scores"].items():
+        m = v["map"]
+        lines.append(f"| {score} | {m[5]:.3f} | {m[10]:.3f} | {m[20]:.3f} | {v['ambiguous']} | {v['degenerate']} | "
+                     f"{v['estimated_map10']:.3f} |")
     kinds = Counter(r["kind"] for r in rows)
     by_kind = ["| scene kind | pairs | " + " | ".join(f"ambiguous, {s}" for s in PIPELINE_SCORES) + " |",
                "| --- | ---: | ---: | ---: |"]
@@ -147,7 +156,7 @@ def _report(rows: list[dict], command: str) -> str:
     spread = []
     for key, label in (("poselib_errors", "SIFT + PoseLib (all matches)"),
                        ("pipeline_errors", "SIFT + Ours+SC + PoseLib PROSAC by p, p >= 0.05")):
-        per_seed = [_map10([r[key][s] for r in rows]) for s in range(len(rows[0][key]))]
+        per_seed = summary["seeds"][key]
         spread.append(f"| {label} | {len(per_seed)} | {np.mean(per_seed):.3f} | {min(per_seed):.3f} | "
                       f"{max(per_seed):.3f} |")
     return (f"# Image correspondences: pairs where the best-scoring pose is wrong\n\nGenerated by `{command}` "
@@ -159,14 +168,13 @@ def _report(rows: list[dict], command: str) -> str:
             "\n".join(spread) + "\n")
 
 
-def _plot(rows: list[dict], path: Path) -> None:
+def _plot(summary: dict, path: Path) -> None:
     """Bar chart: mAP@10 of the best-scoring candidate per score, with and without the truth among the candidates,
     against the seed means of the two pipelines and the target (PoseLib seed 0 + 5 points)."""
-    scores = list(rows[0]["best"])
-    bound = [_map10([r["best"][s]["error_deg"] for r in rows]) for s in scores]
-    practical = [_map10([r["best_estimated"][s] for r in rows]) for s in scores]
-    poselib = [_map10([r["poselib_errors"][k] for r in rows]) for k in range(len(rows[0]["poselib_errors"]))]
-    ours = [_map10([r["pipeline_errors"][k] for r in rows]) for k in range(len(rows[0]["pipeline_errors"]))]
+    scores = list(summary["scores"])
+    bound = [summary["scores"][s]["map"][10] for s in scores]
+    practical = [summary["scores"][s]["estimated_map10"] for s in scores]
+    poselib, ours = summary["seeds"]["poselib_errors"], summary["seeds"]["pipeline_errors"]
     fig = Figure(figsize=(9, 7.5), tight_layout=True)
     ax = fig.add_subplot()
     y = np.arange(len(scores))
@@ -199,10 +207,11 @@ def main() -> None:
     rows = [analyse(pair, predictor, args.seeds) for pair in tqdm(pairs, desc="pairs")]
     command = "python benchmarks/essential_ambiguity.py " + " ".join(
         f"--{k} {v}" for k, v in (("model", args.model), ("pairs", args.pairs), ("seeds", args.seeds)))
-    text = _report(rows, command)
+    summary = _summary(rows)
+    text = _report(rows, summary, command)
     out = Path(args.out)
     (out / "essential_ambiguity.md").write_text(text)
-    _plot(rows, out / "essential_ambiguity.png")
+    _plot(summary, out / "essential_ambiguity.png")
     # Per pair, the JSON keeps the pipeline's two scores and the perfect classifier's (the table has them all).
     kept = (*PIPELINE_SCORES, LABEL_SCORE)
     slim = [{**r, "best": {s: r["best"][s] for s in kept}, "best_estimated": {s: r["best_estimated"][s] for s in kept}}

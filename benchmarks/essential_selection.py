@@ -2,8 +2,9 @@
 
 An experiment behind the essential-matrix issue's closing note, kept so its numbers can be reproduced. For every
 pair of the synthetic test split (or the real ``pairs2d``), the committed network scores the SIFT matches once;
-PoseLib's ``estimate_relative_pose`` (identity cameras on normalized coordinates, the pipeline's threshold and
-iteration budget) then runs on each selection, and the YFCC-style pose mAP is reported per selection.
+the pipeline's ``estimate_essential`` with estimator ``poselib`` or ``poselib_prosac`` (PoseLib on normalized
+coordinates, the pipeline's Sampson threshold and iteration budget) then runs on each selection, and the
+YFCC-style pose mAP is reported per selection.
 
     python benchmarks/essential_selection.py [--data synthetic|validation|real] [--pairs 300]
         [--model essential-sc | path/to/checkpoint.json]
@@ -23,18 +24,22 @@ import torch
 
 from hdcore.checkpoints import load_checkpoint
 from hdcore.data.essential import load_pairs, load_real_pairs
-from hdcore.geometry.epipolar import pose_errors, pose_map
-from hdcore.pipelines.essential import RANSAC_THRESHOLDS, correspondence_input
-from hdcore.pipelines.essential import _poselib as poselib_pose
+from hdcore.eval.essential import estimate_pose_errors
+from hdcore.geometry.epipolar import pose_map
+from hdcore.pipelines.essential import correspondence_input, estimate_essential
 from hdcore.training.essential import load_training_pairs, split_validation
 
-
-def _poselib(x1: np.ndarray, x2: np.ndarray, progressive: bool):
-    """(R, unit t) or None, from the pipeline's PoseLib call; ``progressive`` samples in row order (PROSAC)."""
-    if len(x1) < 5:
-        return None
-    R, t, _ = poselib_pose(x1, x2, RANSAC_THRESHOLDS["poselib"], progressive)
-    return None if R is None else (R, t)
+# name: (estimator, probability threshold). "ground-truth inliers" is an oracle, not a method: the labels stand in
+# for the network's probabilities, the best any inlier classifier could hand PoseLib.
+SELECTIONS = {
+    "all": ("poselib", 0.0),
+    "p >= 0.5": ("poselib", 0.5),
+    "p >= 0.2": ("poselib", 0.2),
+    "p >= 0.05": ("poselib", 0.05),
+    "all, PROSAC by p": ("poselib_prosac", 0.0),
+    "p >= 0.05, PROSAC by p": ("poselib_prosac", 0.05),
+    "ground-truth inliers (oracle)": ("poselib", 0.5),
+}
 
 
 def main() -> None:
@@ -55,27 +60,15 @@ def main() -> None:
         pairs = load_real_pairs()
     model = args.model if args.model.endswith(".json") else f"checkpoints/{args.model}.json"
     predictor = load_checkpoint(model).predictor
-    # "ground-truth inliers" is an oracle, not a method: the best any inlier classifier could hand PoseLib.
-    selections = ("all", "p >= 0.5", "p >= 0.2", "p >= 0.05", "all, PROSAC by p", "p >= 0.05, PROSAC by p",
-                  "ground-truth inliers (oracle)")
-    errors: dict[str, list[float]] = {name: [] for name in selections}
+    errors: dict[str, list[float]] = {name: [] for name in SELECTIONS}
     for pair in pairs:
         p = np.asarray(predictor.predict([correspondence_input(pair.x1, pair.x2)])[0], np.float64)
-        order = np.argsort(-p, kind="stable")
-        confident = order[p[order] >= 0.05]
-        estimates = {
-            "all": _poselib(pair.x1, pair.x2, False),
-            "p >= 0.5": _poselib(pair.x1[p >= 0.5], pair.x2[p >= 0.5], False),
-            "p >= 0.2": _poselib(pair.x1[p >= 0.2], pair.x2[p >= 0.2], False),
-            "p >= 0.05": _poselib(pair.x1[p >= 0.05], pair.x2[p >= 0.05], False),
-            "all, PROSAC by p": _poselib(pair.x1[order], pair.x2[order], True),
-            "p >= 0.05, PROSAC by p": _poselib(pair.x1[confident], pair.x2[confident], True),
-            "ground-truth inliers (oracle)": _poselib(pair.x1[pair.labels], pair.x2[pair.labels], False),
-        }
-        for name, estimate in estimates.items():
-            errors[name].append(180.0 if estimate is None else max(pose_errors(*estimate, pair.R, pair.t)))
+        for name, (estimator, threshold) in SELECTIONS.items():
+            probability = pair.labels.astype(np.float64) if "oracle" in name else p
+            estimate = estimate_essential(pair.x1, pair.x2, probability, estimator=estimator, threshold=threshold)
+            errors[name].append(max(estimate_pose_errors(pair, estimate)))
     print(f"{args.data}: {len(pairs)} pairs, model {args.model}")
-    for name in selections:
+    for name in SELECTIONS:
         m = pose_map(np.array(errors[name]), (5, 10, 20))
         print(f"  {name:24s} mAP@5 {m[5]:.3f}  mAP@10 {m[10]:.3f}  mAP@20 {m[20]:.3f}")
 

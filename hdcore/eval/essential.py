@@ -47,7 +47,7 @@ from hdcore.geometry.epipolar import pose_errors, pose_map
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.essential import PROSAC_THRESHOLD, correspondence_input, estimate_essential
 
-__all__ = ["Row", "SupportsPredict", "classification_scores", "evaluate", "main"]
+__all__ = ["Row", "SupportsPredict", "classification_scores", "estimate_pose_errors", "evaluate", "main"]
 
 PROBABILITY_THRESHOLD = 0.5  # predicted inlier: probability >= this (Table 4)
 MAP_THRESHOLDS = (5, 10, 20)  # degrees
@@ -120,7 +120,9 @@ def _row(method, predictor, estimator, scores, errors, times) -> Row:
                tuple(float(e) for e in worst))
 
 
-def _pose(pair: EssentialPair, estimate) -> tuple[float, float]:
+def estimate_pose_errors(pair: EssentialPair, estimate) -> tuple[float, float]:
+    """(rotation, translation-direction) error in degrees of an ``EssentialEstimate`` against the pair's pose;
+    (180, 90) when there is no estimate."""
     if estimate.essential is None:
         return 180.0, 90.0  # the worst possible errors: a failure under every threshold
     return pose_errors(estimate.rotation, estimate.translation, pair.R, pair.t)
@@ -137,7 +139,7 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
             predicted = np.zeros(len(pair), bool)
             predicted[estimate.model_inliers] = True
             scores.append(classification_scores(predicted, pair.labels))
-            errors.append(_pose(pair, estimate))
+            errors.append(estimate_pose_errors(pair, estimate))
         rows.append(_row(method, None, estimator, scores, errors, times))
     for name, predictor in predictors.items():
         network_times, outputs = [], []
@@ -154,7 +156,7 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
                 estimate = estimate_essential(pair.x1, pair.x2, probability, estimator=estimator,
                                               threshold=selection)
                 times.append(network_time + time.perf_counter() - started)
-                errors.append(_pose(pair, estimate))
+                errors.append(estimate_pose_errors(pair, estimate))
             rows.append(_row(f"SIFT + {name} + {label}", name, estimator, scores, errors, times))
     return rows, probabilities
 

@@ -206,8 +206,7 @@ def _refine(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inlier
 
 def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool = False, seed: int = 0):
     # Identity-K cameras on normalized points: PoseLib's epipolar threshold is then in normalized units too.
-    # ``progressive``: PROSAC, sampling in the given row order (best matches first). ``seed``: PoseLib's RNG
-    # seed (its default is 0, so the pipeline is deterministic).
+    # ``progressive``: PROSAC, sampling in the given row order (best matches first).
     options = {"max_epipolar_error": threshold, "max_iterations": RANSAC_ITERATIONS, "success_prob": 0.9999,
                "progressive_sampling": progressive, "seed": seed}
     pose, info = poselib.estimate_relative_pose(x1, x2, _IDENTITY_CAMERA, _IDENTITY_CAMERA, options, {})
@@ -236,6 +235,7 @@ def estimate_essential(
     threshold: float | None = None,
     ransac_threshold: float | None = None,
     refine: bool = True,
+    seed: int = 0,
 ) -> EssentialEstimate:
     """Essential matrix and relative pose from matches and their inlier probabilities.
 
@@ -267,6 +267,7 @@ def estimate_essential(
             None: the estimator's default in ``RANSAC_THRESHOLDS``.
         refine: polish OpenCV's RANSAC / MAGSAC pose by a robust Sampson refinement on its inliers (PoseLib
             refines on its own; weighted eight-point is already a least-squares fit).
+        seed: RNG seed of the PoseLib estimators (0 is PoseLib's own default); OpenCV's draw from its global RNG.
 
     Returns:
         EssentialEstimate; ``essential`` is None (with a ``reason``) when too few predicted inliers remain or
@@ -300,7 +301,7 @@ def estimate_essential(
     if estimator in ("poselib", "poselib_prosac"):
         progressive = estimator == "poselib_prosac"
         order = np.argsort(-probability[inliers], kind="stable") if progressive else np.arange(len(inliers))
-        R, t, ordered_mask = _poselib(y1[order], y2[order], ransac_threshold, progressive)
+        R, t, ordered_mask = _poselib(y1[order], y2[order], ransac_threshold, progressive, seed)
         if R is None:
             return failure("PoseLib found no relative pose with at least 5 inliers")
         mask = np.zeros(len(inliers), dtype=bool)

@@ -116,6 +116,18 @@ class TestEstimateEssential:
         explicit = estimate_essential(scene.x1, scene.x2, probability, estimator=estimator, threshold=0.3)
         np.testing.assert_array_equal(explicit.inliers, np.flatnonzero(probability >= 0.3))
 
+    def test_poselib_seed_is_deterministic_and_reaches_poselib(self):
+        # 60 % outliers and 1 px noise: different RANSAC seeds end in slightly different poses, one seed in one.
+        scene = two_view_scene(seed=10, n=200, outlier_ratio=0.6, noise_px=1.0)
+        ones = np.ones(200)
+
+        def essential(seed):
+            return estimate_essential(scene.x1, scene.x2, ones, estimator="poselib", threshold=0.0,
+                                      seed=seed).essential
+
+        np.testing.assert_array_equal(essential(1), essential(1))
+        assert any(essential_distance(essential(seed), essential(0)) > 1e-6 for seed in (1, 2, 3))
+
     def test_weighted_eight_point_is_exact_on_exact_matches(self):
         scene = two_view_scene(seed=6, n=100)
         estimate = estimate_essential(scene.x1, scene.x2, np.full(100, 0.7), estimator="weighted8pt")
