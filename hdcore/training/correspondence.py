@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..checkpoints import save_checkpoint
+from ..checkpoints import load_checkpoint, save_checkpoint
 from ..inference import NetworkInput, prepare_batch
 from ..models import build_model
 from .loop import TrainConfig, distributed_context, train
@@ -124,8 +124,6 @@ def fit(*, task: str, name: str, dimension: int, architecture: dict[str, Any], t
     model = build_model(architecture)
     init = getattr(args, "init", None)
     if init:
-        from ..checkpoints import load_checkpoint
-
         start = load_checkpoint(init)
         weights = start.predictor.model.state_dict()
         shapes = lambda state: {k: tuple(v.shape) for k, v in state.items()}
