@@ -110,7 +110,7 @@ def analyse(pair, predictor, seeds: int) -> dict:
         best[score] = {"candidate": names[k], "error_deg": round(float(errors[k]), 3),
                        "shared_true_inliers": round(shared, 3)}
     return {"pair": pair.name, "kind": pair.kind, "matches": len(x1), "true_inliers": int(labels.sum()),
-            "candidates": dict(zip(names, errors.round(3).tolist())), "best": best,
+            "candidates": dict(zip(names, errors.round(3).tolist(), strict=False)), "best": best,
             "best_estimated": best_estimated,
             # The seed spread of PoseLib alone and of the pipeline's best estimator (PROSAC by p on p >= 0.05).
             "poselib_errors": [round(max(estimate_pose_errors(pair, e)), 3) for e in poselib_runs[:seeds]],

@@ -79,7 +79,7 @@ def main() -> None:
     model, sizes = args.model or model, args.sizes or sizes
     predictor = load_checkpoint(args.checkpoints / f"{model}.json").predictor
     make_items = registration_items if args.task == "registration" else essential_items
-    for n, item in zip(sizes, make_items(sizes)):
+    for n, item in zip(sizes, make_items(sizes), strict=False):
         predictor.predict([item])
         times = []
         for _ in range(args.repeats):

@@ -92,7 +92,8 @@ def essential_body(n: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     X = np.column_stack([rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), rng.uniform(4, 8, n)])
     X2 = X + [0.5, 0.0, 0.0]
-    project = lambda P: P[:, :2] / P[:, 2:] * 500 + [320, 240]
+    def project(P):
+        return P[:, :2] / P[:, 2:] * 500 + [320, 240]
     p1, p2 = project(X), project(X2)
     outlier = rng.random(n) < 0.3
     p2[outlier] = rng.uniform([0, 0], [640, 480], (int(outlier.sum()), 2))

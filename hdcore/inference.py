@@ -113,7 +113,7 @@ class Predictor:
                 NetworkInput(np.asarray(item.grid_points, dtype=np.float64) + shift, item.features) for item in items]
             x, voxels = prepare_batch(shifted, self.device)
             logits = self.model(x).double()
-            for b, (logit, v) in enumerate(zip(split(x, logits), voxels)):
+            for b, (logit, v) in enumerate(zip(split(x, logits), voxels, strict=False)):
                 total[b] += logit[v.inverse].cpu().numpy()
         return [t / len(self.shifts) for t in total]
 

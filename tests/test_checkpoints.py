@@ -26,7 +26,7 @@ class TestCheckpoints:
         loaded = load_checkpoint(path)
         meta = json.loads(path.read_text())
         assert loaded.name == "m" and meta["num_parameters"] == sum(p.numel() for p in model.parameters())
-        for a, b in zip(model.state_dict().values(), loaded.predictor.model.state_dict().values()):
+        for a, b in zip(model.state_dict().values(), loaded.predictor.model.state_dict().values(), strict=False):
             torch.testing.assert_close(a, b)
 
     def test_tampered_weights_fail_sha256(self, saved):
@@ -121,7 +121,7 @@ class TestGridShifts:
             logits = [single.point_logits([NetworkInput(item.grid_points + s, item.features)])[0]
                       for s in grid_offsets(3, 4, 4.0)]
             expected.append(1 / (1 + np.exp(-np.mean(logits, axis=0))))
-        for got, want in zip(ensemble.predict(items), expected):
+        for got, want in zip(ensemble.predict(items), expected, strict=False):
             np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
         assert not np.allclose(ensemble.predict(items[:1])[0], single.predict(items[:1])[0])
 

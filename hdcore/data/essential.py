@@ -639,7 +639,7 @@ def _shade(scene: _Scene, raycaster, camera: Camera, ray: dict, volume, lighting
     order = hit_index[np.argsort(ray["ids"][hit_index], kind="stable")]
     ids = ray["ids"][order]
     starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]) if len(ids) else np.zeros(0, int)
-    slices = [(int(ids[i]), slice(i, j)) for i, j in zip(starts, np.r_[starts[1:], len(ids)])]
+    slices = [(int(ids[i]), slice(i, j)) for i, j in zip(starts, np.r_[starts[1:], len(ids)], strict=False)]
     depth = depth_all[order]
     directions = ray["directions"][order].astype(np.float32)
     unit = directions / np.sqrt(np.einsum("pi,pi->p", directions, directions))[:, None]
@@ -783,7 +783,7 @@ def _draw_cameras(scene: _Scene, raycaster, camera_sampler, rng, max_tries: int 
             continue
         intrinsics = [_sample_intrinsics(rng)]
         intrinsics.append(intrinsics[0] if same_camera else _sample_intrinsics(rng))
-        cameras = [Camera(K, w, h, R_cw, center) for (center, R_cw), (K, w, h) in zip(poses, intrinsics)]
+        cameras = [Camera(K, w, h, R_cw, center) for (center, R_cw), (K, w, h) in zip(poses, intrinsics, strict=False)]
         rays = [_cast(raycaster, camera, _LOWRES) for camera in cameras]
         if any(np.isfinite(ray["depth"]).mean() < 0.5 or np.median(ray["depth"]) < 0.5 for ray in rays):
             continue
@@ -826,7 +826,7 @@ def render_pair(seed: int, *, bank: int = 0, kind: str | None = None) -> Rendere
     for index, camera in enumerate((camera1, camera2)):
         # Objects seen in this view only (people, cars, bags) and this view's illumination.
         meshes, materials = _transients(scene, camera, raycaster, rng)
-        for mesh, material, (yaw, shift) in zip(*movers, moves):
+        for mesh, material, (yaw, shift) in zip(*movers, moves, strict=False):
             if index == 1:  # rigidly moved about its anchor, the texture going along
                 anchor = material["anchor"].astype(np.float64)
                 mesh = o3d.geometry.TriangleMesh(mesh).rotate(_yaw_matrix(yaw), center=anchor).translate([*shift, 0])
@@ -1111,9 +1111,9 @@ def summarize(pairs: list[EssentialPair]) -> dict:
         ratios = np.array([p.inlier_ratio for p in group])
         q = [5, 25, 50, 75, 95]
         return {"pairs": len(group), "matches_mean": float(counts.mean()),
-                "matches_quantiles": dict(zip(q, np.percentile(counts, q).round(1).tolist())),
+                "matches_quantiles": dict(zip(q, np.percentile(counts, q).round(1).tolist(), strict=False)),
                 "inlier_ratio_mean": float(ratios.mean()),
-                "inlier_ratio_quantiles": dict(zip(q, np.percentile(ratios, q).round(3).tolist()))}
+                "inlier_ratio_quantiles": dict(zip(q, np.percentile(ratios, q).round(3).tolist(), strict=False))}
 
     summary = {"all": stats(pairs)} if pairs else {}
     for kind in sorted({p.kind for p in pairs}):

@@ -207,7 +207,7 @@ class _Mesh:
         offsets = np.cumsum([0] + [len(v) for v in self.vertices[:-1]])
         mesh = o3d.t.geometry.TriangleMesh()
         mesh.vertex.positions = o3d.core.Tensor(np.concatenate(self.vertices).astype(np.float32))
-        triangles = np.concatenate([t + o for t, o in zip(self.triangles, offsets)])
+        triangles = np.concatenate([t + o for t, o in zip(self.triangles, offsets, strict=False)])
         mesh.triangle.indices = o3d.core.Tensor(triangles.astype(np.int32))
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(mesh)
@@ -305,7 +305,7 @@ def _sofa(rng):
     _box(mesh, (w, 0.2, back), (0, d / 2 - 0.1, seat + back / 2))
     for sx in (-1, 1):
         _box(mesh, (arm_w, d, 0.22), (sx * (w / 2 - arm_w / 2), 0, seat + 0.11))
-    for i in range(rng.integers(0, 3)):  # cushions
+    for _i in range(rng.integers(0, 3)):  # cushions
         _ellipsoid(mesh, (0.2, 0.08, 0.18), (rng.uniform(-w / 3, w / 3), d / 2 - 0.25, seat + 0.2))
     return mesh, (w / 2, d / 2), [(-w / 2 + arm_w, -d / 2 + 0.1, w / 2 - arm_w, d / 2 - 0.3, seat)]
 
@@ -776,7 +776,8 @@ def _room_pair(rng, config: ScanConfig):
         yaw, pitch = rng.uniform(0, 2 * np.pi), rng.uniform(-0.6, 0.1)
         return eye + np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
 
-    sensor = lambda: _sensor(rng, config, config.room_near, far, noise, quantize)
+    def sensor():
+        return _sensor(rng, config, config.room_near, far, noise, quantize)
     for _ in range(config.max_attempts):
         eye = free_position()
         if eye is None:
@@ -1045,7 +1046,8 @@ def save_pairs(pairs: list[CorrespondencePair], path, *, metadata: dict | None =
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     offsets = np.concatenate([[0], np.cumsum([len(p.labels) for p in pairs])]).astype(np.int64)
-    stack = lambda key, dtype: np.array([getattr(p, key) for p in pairs], dtype=dtype)
+    def stack(key, dtype):
+        return np.array([getattr(p, key) for p in pairs], dtype=dtype)
     np.savez(
         path,
         source=np.concatenate([p.source for p in pairs]).astype(np.float32)

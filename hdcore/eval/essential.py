@@ -148,10 +148,10 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
             outputs.append(np.asarray(predictor.predict([correspondence_input(pair.x1, pair.x2)])[0], np.float64))
             network_times.append(time.perf_counter() - started)
         probabilities[name] = outputs
-        scores = [classification_scores(p >= PROBABILITY_THRESHOLD, pair.labels) for p, pair in zip(outputs, pairs)]
+        scores = [classification_scores(p >= PROBABILITY_THRESHOLD, pair.labels) for p, pair in zip(outputs, pairs, strict=False)]
         for label, estimator, selection in NETWORK_ESTIMATORS:
             errors, times = [], []
-            for pair, probability, network_time in zip(pairs, outputs, network_times):
+            for pair, probability, network_time in zip(pairs, outputs, network_times, strict=False):
                 started = time.perf_counter()
                 estimate = estimate_essential(pair.x1, pair.x2, probability, estimator=estimator,
                                               threshold=selection)

@@ -649,7 +649,8 @@ def plot_filtering(
     target = pair.target.astype(np.float64)
     centre = target.mean(axis=0)
     _, _, axes = np.linalg.svd(target - centre, full_matrices=False)
-    view = lambda x: (x - centre) @ axes[:2].T  # project onto the target's two main axes
+    def view(x):
+        return (x - centre) @ axes[:2].T  # project onto the target's two main axes
     source_2d, target_2d = view(source), view(target)
     shift = np.array([target_2d[:, 0].max() - source_2d[:, 0].min() + 0.3 * np.ptp(target_2d[:, 0]), 0.0])
     source_2d = source_2d - shift

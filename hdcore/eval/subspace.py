@@ -464,7 +464,7 @@ def _plot_line_figure(
     )
     draw_truth(axes[0])
     axes[0].set_title("input + ground truth", fontsize=9)
-    for ax, method in zip(axes[1:], shown):
+    for ax, method in zip(axes[1:], shown, strict=False):
         probability = probabilities[method]
         predicted = probability >= threshold
         ax.scatter(projected[:, 0], projected[:, 1], s=1, color="0.8", linewidths=0)
@@ -535,7 +535,7 @@ def plot_training_curves(logs: Mapping[str, Sequence[Mapping[str, float]]], path
     figure = Figure(figsize=(11, 3.4), layout="constrained")
     axes = figure.subplots(1, 3, sharey=True)
     for ax, column, title in zip(
-        axes, (1, 2, 3), ("validation precision", "validation recall", "validation F1")
+        axes, (1, 2, 3), ("validation precision", "validation recall", "validation F1"), strict=False
     ):
         for method in _ordered_methods(curves):
             table = curves[method]

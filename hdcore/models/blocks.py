@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from torch import nn
 
-from ..nn.functional import instance_norm
-
 from .. import nn as snn
+from ..nn.functional import instance_norm
 from ..sparse.tensor import SparseTensor
 from .config import UNetConfig
 

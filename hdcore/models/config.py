@@ -64,7 +64,7 @@ class UNetConfig:
         return {"type": "unet", **asdict(self), "channels": list(self.channels)}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "UNetConfig":
+    def from_dict(cls, data: dict[str, Any]) -> UNetConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known - {"type"}
         if unknown:

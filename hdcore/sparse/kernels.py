@@ -70,12 +70,12 @@ class KernelRegion:
         object.__setattr__(self, "_offsets", tuple(rows))
 
     @classmethod
-    def cube(cls, dimension: int, size: int, dilation: int = 1) -> "KernelRegion":
+    def cube(cls, dimension: int, size: int, dilation: int = 1) -> KernelRegion:
         """Hypercubic region with size^dimension offsets."""
         return cls("cube", dimension, size, dilation)
 
     @classmethod
-    def cross(cls, dimension: int, size: int, dilation: int = 1) -> "KernelRegion":
+    def cross(cls, dimension: int, size: int, dilation: int = 1) -> KernelRegion:
         """Cross-shaped region with (size - 1) * dimension + 1 offsets."""
         return cls("cross", dimension, size, dilation)
 

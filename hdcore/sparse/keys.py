@@ -51,7 +51,7 @@ class KeyEncoder:
     multipliers: Tensor
 
     @classmethod
-    def for_coordinates(cls, *coordinate_sets: Tensor, margin: Tensor | None = None) -> "KeyEncoder":
+    def for_coordinates(cls, *coordinate_sets: Tensor, margin: Tensor | None = None) -> KeyEncoder:
         """Choose the encoding for rows drawn from the given sets, each shifted by at most ``margin``.
 
         Args:

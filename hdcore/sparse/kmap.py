@@ -42,7 +42,7 @@ class KernelMap:
     num_in: int
     num_out: int
     identity: tuple[bool, ...]
-    buckets: tuple["Bucket", ...] = field(default=(), compare=False, repr=False)
+    buckets: tuple[Bucket, ...] = field(default=(), compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if not self.buckets:
@@ -59,7 +59,7 @@ class KernelMap:
         lo, hi = self.bounds[k], self.bounds[k + 1]
         return self.in_index[lo:hi], self.out_index[lo:hi]
 
-    def transpose(self) -> "KernelMap":
+    def transpose(self) -> KernelMap:
         """The same pairs with inputs and outputs swapped (the map of the transposed convolution).
 
         Built once per map and kept, so the backward pass and transposed convolutions reuse its reduction plan;
@@ -112,7 +112,7 @@ class Bucket:
     padding: Tensor
     rows: int
 
-    def transpose(self) -> "Bucket":
+    def transpose(self) -> Bucket:
         """The same slots with input and output rows swapped (for the transposed map)."""
         return Bucket(self.offsets, self.out_rows, self.in_rows, self.padding, self.rows)
 

@@ -85,7 +85,7 @@ class SparseTensor:
     def __len__(self) -> int:
         return self.coordinates.shape[0]
 
-    def replace(self, features: Tensor) -> "SparseTensor":
+    def replace(self, features: Tensor) -> SparseTensor:
         """A tensor with new features [N, C'] on the same coordinates, stride and cache."""
         return SparseTensor(features, self.coordinates, self.stride, self.cache)
 

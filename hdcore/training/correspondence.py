@@ -50,7 +50,7 @@ class Sample:
 def voxel_labels(labels: Sequence[np.ndarray], voxels) -> torch.Tensor:
     """Per-voxel labels float [M] over the batch: a voxel is an inlier when any of its rows is."""
     out = []
-    for lab, v in zip(labels, voxels):
+    for lab, v in zip(labels, voxels, strict=False):
         t = torch.zeros(v.coordinates.shape[0])
         t.scatter_reduce_(0, v.inverse, torch.as_tensor(np.asarray(lab), dtype=torch.float32), "amax",
                           include_self=True)
@@ -67,7 +67,8 @@ def epipolar_target(samples: Sequence[Sample], voxels, labels: torch.Tensor) -> 
     geometry = [s.epipolar for s in samples]
     if any(g is None for g in geometry):
         raise ValueError("samples: the essential-matrix loss needs every sample's epipolar geometry")
-    as_tensor = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64))
+    def as_tensor(a):
+        return torch.as_tensor(np.asarray(a, dtype=np.float64))
     return EpipolarTarget(labels, index, [as_tensor(g[0]) for g in geometry], [as_tensor(g[1]) for g in geometry],
                           [as_tensor(g[2]) for g in geometry])
 
@@ -126,7 +127,8 @@ def fit(*, task: str, name: str, dimension: int, architecture: dict[str, Any], t
     if init:
         start = load_checkpoint(init)
         weights = start.predictor.model.state_dict()
-        shapes = lambda state: {k: tuple(v.shape) for k, v in state.items()}
+        def shapes(state):
+            return {k: tuple(v.shape) for k, v in state.items()}
         if shapes(weights) != shapes(model.state_dict()):
             raise SystemExit(f"--init {init}: its architecture {start.meta.get('architecture')} has other "
                              f"weights than the one being trained, {architecture}")

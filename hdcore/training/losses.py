@@ -56,7 +56,8 @@ class EpipolarTarget:
 
     def to(self, device) -> EpipolarTarget:
         """The same target on ``device``."""
-        move = lambda ts: [t.to(device) for t in ts]
+        def move(ts):
+            return [t.to(device) for t in ts]
         return EpipolarTarget(self.labels.to(device), move(self.voxel_index), move(self.x1), move(self.x2),
                               move(self.E))
 
@@ -85,7 +86,7 @@ def essential_matrix_loss(logits: Tensor, target: EpipolarTarget) -> Tensor:
         scalar: mean over the pairs with at least 8 positive weights (zero, with a gradient path, if none has).
     """
     losses = []
-    for index, x1, x2, E in zip(target.voxel_index, target.x1, target.x2, target.E):
+    for index, x1, x2, E in zip(target.voxel_index, target.x1, target.x2, target.E, strict=False):
         weights = torch.relu(torch.tanh(logits[index])).double()
         if int((weights > 0).sum()) < MIN_WEIGHTED_MATCHES:
             continue

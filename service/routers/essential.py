@@ -28,11 +28,11 @@ from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, MultipartBodyDep,
 from service.errors import ERROR_RESPONSES, InputError, TooLarge
 from service.registry import ModelRegistry, ServedModel
 from service.routers.common import (
-    run_batch_route,
     JsonRoute,
     StageTimer,
     json_response,
     pipeline_errors,
+    run_batch_route,
     run_in_worker,
     run_network,
 )

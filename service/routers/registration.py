@@ -20,11 +20,11 @@ from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, RegistryDep, Sett
 from service.errors import ERROR_RESPONSES, InputError
 from service.registry import ModelRegistry, ServedModel
 from service.routers.common import (
-    run_batch_route,
     JsonRoute,
     StageTimer,
     json_response,
     pipeline_errors,
+    run_batch_route,
     run_in_worker,
     run_network,
 )

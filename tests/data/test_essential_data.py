@@ -138,7 +138,7 @@ class TestSaveLoadPairs:
         pairs = [hand_made_pair("a", 5, 1), hand_made_pair("b", 0, 2), hand_made_pair("c", 9, 3)]
         loaded = load_pairs(save_pairs(pairs, tmp_path / "x.npz"))
         assert [p.name for p in loaded] == ["a", "b", "c"]
-        for original, copy in zip(pairs, loaded):
+        for original, copy in zip(pairs, loaded, strict=False):
             for key in ("points1", "points2", "x1", "x2", "labels", "epipolar_distance", "K1", "K2", "R", "t",
                         "ratios", "reprojection_error"):
                 np.testing.assert_array_equal(getattr(copy, key), getattr(original, key))

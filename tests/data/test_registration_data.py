@@ -180,7 +180,7 @@ class TestSaveLoadPairs:
         path = save_pairs(pairs, tmp_path / "x.npz", metadata={"note": "test"})
         loaded = load_pairs(path)
         assert [p.name for p in loaded] == ["a", "b"]
-        for before, after in zip(pairs, loaded):
+        for before, after in zip(pairs, loaded, strict=False):
             np.testing.assert_array_equal(after.source, before.source)
             np.testing.assert_array_equal(after.target, before.target)
             np.testing.assert_array_equal(after.labels, before.labels)

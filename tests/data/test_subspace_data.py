@@ -218,8 +218,8 @@ class TestSubspaceDataset:
 
     def test_iteration_starts_at_start_and_restarts(self):
         dataset = SubspaceDataset("plane", 4, seed=1, start=2, num_inliers=5, num_points=20)
-        first = [s.points for _, s in zip(range(3), dataset)]
-        again = [s.points for _, s in zip(range(3), dataset)]
+        first = [s.points for _, s in zip(range(3), dataset, strict=False)]
+        again = [s.points for _, s in zip(range(3), dataset, strict=False)]
         for i, points in enumerate(first):
             np.testing.assert_array_equal(points, dataset.sample(2 + i).points)
             np.testing.assert_array_equal(points, again[i])
@@ -230,15 +230,15 @@ class TestSubspaceDataset:
             for r in range(2)
         ]
         reference = SubspaceDataset("line", 4, seed=2, num_inliers=3, num_points=9)
-        rank0 = [s.origin for _, s in zip(range(2), shards[0])]
-        rank1 = [s.origin for _, s in zip(range(2), shards[1])]
-        for got, index in zip(rank0 + rank1, (2, 4, 1, 3)):
+        rank0 = [s.origin for _, s in zip(range(2), shards[0], strict=False)]
+        rank1 = [s.origin for _, s in zip(range(2), shards[1], strict=False)]
+        for got, index in zip(rank0 + rank1, (2, 4, 1, 3), strict=False):
             np.testing.assert_array_equal(got, reference.sample(index).origin)
 
     def test_dataloader_workers_reproduce_the_single_process_stream(self):
         dataset = SubspaceDataset("line", 4, seed=3, num_inliers=3, num_points=9)
         loader = torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=2)
-        got = [s.origin for _, s in zip(range(4), loader)]
+        got = [s.origin for _, s in zip(range(4), loader, strict=False)]
         for index, origin in enumerate(got):
             np.testing.assert_array_equal(origin, dataset.sample(index).origin)
 

@@ -104,7 +104,7 @@ class TestSymmetricEpipolarDistance:
         # ../shared/data/real/README.md: d = (x2^T E x1)^2 (1 / ((E x1)_1^2 + (E x1)_2^2) + 1 / ((E^T x2)_1^2 + ...)).
         scene = two_view_scene(seed=2, n=30, outlier_ratio=0.5)
         expected = []
-        for a, b in zip(scene.x1, scene.x2):
+        for a, b in zip(scene.x1, scene.x2, strict=False):
             u1, u2 = np.array([a[0], a[1], 1.0]), np.array([b[0], b[1], 1.0])
             line2, line1 = scene.E @ u1, scene.E.T @ u2
             expected.append((u2 @ scene.E @ u1) ** 2 * (1 / (line2[0] ** 2 + line2[1] ** 2)
@@ -138,7 +138,7 @@ class TestSampsonDistance:
     def test_matches_opencv_sampson_distance(self):
         scene = two_view_scene(seed=4, n=40, outlier_ratio=0.5, noise_px=1.0)
         expected = [cv2.sampsonDistance(np.r_[a, 1.0].reshape(3, 1), np.r_[b, 1.0].reshape(3, 1), scene.E)
-                    for a, b in zip(scene.x1, scene.x2)]
+                    for a, b in zip(scene.x1, scene.x2, strict=False)]
         np.testing.assert_allclose(sampson_distance(scene.x1, scene.x2, scene.E), expected, rtol=1e-9, atol=1e-30)
 
     def test_is_zero_for_true_matches_and_invariant_to_scale_and_sign(self):
@@ -161,7 +161,7 @@ class TestSampsonDistance:
         Es = np.stack([scene.E, essential_from_pose(np.eye(3), [0.0, 1.0, 0.0]), np.random.default_rng(0).normal(size=(3, 3))])
         batched = sampson_distances(scene.x1, scene.x2, Es)
         assert batched.shape == (3, 30)
-        for row, E in zip(batched, Es):
+        for row, E in zip(batched, Es, strict=False):
             np.testing.assert_allclose(row, sampson_distance(scene.x1, scene.x2, E), rtol=1e-12, atol=1e-30)
 
     def test_errors_name_the_argument(self):

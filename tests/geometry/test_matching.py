@@ -52,7 +52,7 @@ class TestMatchSift:
         plain = match_sift(image1, image2, max_features=800)
         mutual = match_sift(image1, image2, max_features=800, mutual=True)
         assert 0 < len(mutual) <= len(plain)
-        assert set(zip(mutual.index1, mutual.index2)) <= set(zip(plain.index1, plain.index2))
+        assert set(zip(mutual.index1, mutual.index2, strict=False)) <= set(zip(plain.index1, plain.index2, strict=False))
 
     def test_accepts_bgr_and_rejects_other_shapes_naming_the_argument(self):
         image1, image2 = warped_pair(seed=3)

@@ -190,7 +190,8 @@ class TestConvProperties:
         x = _sparse(coords, 2)
         weight = torch.randn(region.volume, 2, 3, dtype=torch.float64, requires_grad=True)
         features = x.features.clone().requires_grad_(True)
-        fn = lambda f, w: F.conv(SparseTensor(f, x.coordinates, cache=x.cache), w, region, stride=stride).features
+        def fn(f, w):
+            return F.conv(SparseTensor(f, x.coordinates, cache=x.cache), w, region, stride=stride).features
         assert torch.autograd.gradcheck(fn, (features, weight))
 
     def test_gradcheck_transposed(self):
@@ -199,7 +200,8 @@ class TestConvProperties:
         down = F.conv(x, torch.randn(region.volume, 2, 2, dtype=torch.float64), region, stride=2)
         weight = torch.randn(region.volume, 2, 3, dtype=torch.float64, requires_grad=True)
         features = down.features.detach().clone().requires_grad_(True)
-        fn = lambda f, w: F.conv_transpose(down.replace(f), w, region, stride=2).features
+        def fn(f, w):
+            return F.conv_transpose(down.replace(f), w, region, stride=2).features
         assert torch.autograd.gradcheck(fn, (features, weight))
 
     def test_batch_items_do_not_interact(self):

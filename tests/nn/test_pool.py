@@ -36,7 +36,7 @@ class TestPool:
         y = F.pool(x, stride, mode)
         expected = _naive_pool(x, stride, mode)
         assert y.stride == stride and len(y) == len(expected)
-        for row, f in zip(y.coordinates.tolist(), y.features):
+        for row, f in zip(y.coordinates.tolist(), y.features, strict=False):
             assert_close(f, expected[tuple(row)])
 
     def test_chained_pooling_equals_direct(self):

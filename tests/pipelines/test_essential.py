@@ -132,7 +132,10 @@ class TestEstimateEssential:
         scene = two_view_scene(seed=6, n=100)
         estimate = estimate_essential(scene.x1, scene.x2, np.full(100, 0.7), estimator="weighted8pt")
         assert essential_distance(estimate.essential, scene.E) < 1e-9
-        assert rotation_angle_deg(estimate.rotation, scene.R) < 1e-6
+        # Compare the matrices, not the angle: arccos of a float64 trace near 1 resolves only ~1.2e-6 deg (one ulp
+        # of the trace is an angle of sqrt(2 * 2.2e-16) rad), so an angle bound below ~1e-5 deg depends on the BLAS.
+        np.testing.assert_allclose(estimate.rotation, scene.R, atol=1e-9)
+        assert rotation_angle_deg(estimate.rotation, scene.R) < 1e-4
 
     @pytest.mark.parametrize("estimator", ESTIMATORS)
     def test_too_few_predicted_inliers_give_no_estimate_and_a_reason(self, estimator):

@@ -243,9 +243,9 @@ class TestMatchPointclouds:
         source_cloud, target_cloud, _ = scene
         every = match_pointclouds(source_cloud, target_cloud, 0.04)
         mutual = match_pointclouds(source_cloud, target_cloud, 0.04, mutual=True)
-        pairs = set(zip(every.source_voxel_index.tolist(), every.target_voxel_index.tolist()))
+        pairs = set(zip(every.source_voxel_index.tolist(), every.target_voxel_index.tolist(), strict=False))
         assert 0 < mutual.num_correspondences < every.num_correspondences
-        assert set(zip(mutual.source_voxel_index.tolist(), mutual.target_voxel_index.tolist())) <= pairs
+        assert set(zip(mutual.source_voxel_index.tolist(), mutual.target_voxel_index.tolist(), strict=False)) <= pairs
 
     @pytest.mark.parametrize(
         ("source", "target", "voxel", "name"),

@@ -79,7 +79,8 @@ def essential_scene(seed: int, n: int = 300, outlier_ratio: float = 0.1, noise_p
     t /= np.linalg.norm(t)
     X1 = np.column_stack([rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), rng.uniform(4, 8, n)])
     X2 = X1 @ R.T + 0.5 * t
-    project = lambda X: (X[:, :2] / X[:, 2:3]) * K_TEST[0, 0] + K_TEST[:2, 2]
+    def project(X):
+        return (X[:, :2] / X[:, 2:3]) * K_TEST[0, 0] + K_TEST[:2, 2]
     points1 = project(X1) + rng.normal(0, noise_px, (n, 2))
     points2 = project(X2) + rng.normal(0, noise_px, (n, 2))
     outlier = rng.random(n) < outlier_ratio

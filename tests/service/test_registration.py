@@ -97,7 +97,8 @@ class TestCorrespondences:
 def _batch_histogram(client) -> tuple[float, float]:
     """(forwards, items) of the registration model so far, from /metrics."""
     lines = client.get("/metrics").text.splitlines()
-    value = lambda name: float(next(l.split()[-1] for l in lines if l.startswith(name) and "registration-test" in l))
+    def value(name):
+        return float(next(line.split()[-1] for line in lines if line.startswith(name) and "registration-test" in line))
     return value("hdconv_batch_size_count"), value("hdconv_batch_size_sum")
 
 

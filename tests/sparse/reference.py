@@ -25,7 +25,7 @@ def brute_force_pairs(in_coords: Tensor, out_coords: Tensor, offsets: Tensor, sc
     for o in offsets.tolist():
         pairs = set()
         for j, u in enumerate(out_coords.tolist()):
-            v = (u[0],) + tuple(a + b * scale for a, b in zip(u[1:], o))
+            v = (u[0],) + tuple(a + b * scale for a, b in zip(u[1:], o, strict=False))
             if v in where:
                 pairs.add((where[v], j))
         result.append(pairs)

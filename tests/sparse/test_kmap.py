@@ -16,7 +16,7 @@ from .reference import brute_force_pairs, random_coordinates
 
 def _pairs(kmap, k):
     i, o = kmap.pairs(k)
-    return set(zip(i.tolist(), o.tolist()))
+    return set(zip(i.tolist(), o.tolist(), strict=False))
 
 
 CASES = [
@@ -93,7 +93,7 @@ class TestBuildKernelMap:
         assert any(b.padding.numel() for b in kmap.buckets)
         seen = []
         assert kmap.reductions[0].first == 0 and kmap.reductions[-1].stop == len(kmap.buckets)
-        for group, following in zip(kmap.reductions, kmap.reductions[1:] + (None,)):
+        for group, following in zip(kmap.reductions, kmap.reductions[1:] + (None,), strict=False):
             members = kmap.buckets[group.first:group.stop]
             assert following is None or following.first == group.stop
             slot_in = torch.cat([b.in_rows for b in members])
@@ -108,8 +108,8 @@ class TestBuildKernelMap:
             assert (rows[1:] >= rows[:-1]).all()
             counts = torch.bincount(rows, minlength=kmap.num_out)
             torch.testing.assert_close(group.starts, torch.cumsum(counts, 0) - counts)
-            seen += list(zip(slot_in[group.order].tolist(), rows.tolist()))
-        real = [(int(i), int(o)) for k in range(kmap.volume) if not kmap.identity[k] for i, o in zip(*kmap.pairs(k))]
+            seen += list(zip(slot_in[group.order].tolist(), rows.tolist(), strict=False))
+        real = [(int(i), int(o)) for k in range(kmap.volume) if not kmap.identity[k] for i, o in zip(*kmap.pairs(k), strict=False)]
         assert sorted(seen) == sorted(real)
 
     def test_empty_and_single(self):
@@ -136,7 +136,7 @@ class TestSplitCubePairs:
         pairs_in, pairs_out, k = _split_cube_pairs(coords, out, region, force=True)
         expected = brute_force_pairs(coords, out, region.offsets(), dilation)
         got = [set() for _ in range(region.volume)]
-        for i, o, kk in zip(pairs_in.tolist(), pairs_out.tolist(), k.tolist()):
+        for i, o, kk in zip(pairs_in.tolist(), pairs_out.tolist(), k.tolist(), strict=False):
             got[kk].add((i, o))
         assert got == expected
 

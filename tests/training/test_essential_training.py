@@ -104,7 +104,7 @@ class TestSamplesAndBatches:
         target = epipolar_target(samples, voxels, labels)
         rows = x.coordinates.shape[0]
         assert rows == sum(v.coordinates.shape[0] for v in voxels)
-        for b, (sample, index) in enumerate(zip(samples, target.voxel_index)):
+        for b, (sample, index) in enumerate(zip(samples, target.voxel_index, strict=False)):
             assert index.min() >= 0 and index.max() < rows
             assert torch.all(x.coordinates[index, 0] == b)  # the batch column of each match's voxel
             assert torch.all(labels[index][torch.as_tensor(sample.labels)] == 1)
@@ -159,7 +159,7 @@ def test_fine_tuning_with_the_essential_loss_starts_from_the_given_weights(tmp_p
     # Zero learning rate: the fine-tuned net must equal its start exactly (weights loaded, then untouched).
     second = run("second", lr=0.0, init=str(first), essential_loss=0.5)
     a, b = load_checkpoint(first), load_checkpoint(second)
-    for (name, p), q in zip(a.predictor.model.state_dict().items(), b.predictor.model.state_dict().values()):
+    for (name, p), q in zip(a.predictor.model.state_dict().items(), b.predictor.model.state_dict().values(), strict=False):
         if "running" not in name and "num_batches" not in name:  # batch-norm statistics move without lr
             assert torch.equal(p, q), name
     assert "essential-matrix loss" in b.meta["training"]["loss"] and b.meta["training"]["init"] == str(first)
