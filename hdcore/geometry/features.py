@@ -1,4 +1,4 @@
-"""Voxel downsampling, FPFH descriptors and feature-space matching (Open3D, SciPy).
+"""Voxel downsampling, FPFH descriptors and feature-space matching (Open3D, faiss, SciPy).
 
 The parameters follow the 3DMatch / Deep Global Registration FPFH baseline at voxel size v:
 normals from a hybrid search of radius 2v (at most 30 neighbours), FPFH from radius 5v (at most
@@ -11,12 +11,22 @@ the cloud's centroid, which moves with the cloud; the sensor position, the usual
 for a bare cloud. On our synthetic scans this doubles the FPFH inlier ratio of rooms (5 % -> 10 % mean
 over 6 pairs) and raises it on objects (5 % -> 9 %), the real LiDAR pair (7 % -> 28 %) and the bunny
 (31 % -> 38 %). ``orient="none"`` keeps Open3D's raw signs (the baselines' behaviour).
+
+Matching searches the 33-D descriptors exhaustively with a faiss flat L2 index (``IndexFlatL2``): in 33
+dimensions a k-d tree visits most of the leaves anyway, and the all-zero descriptors of isolated points (many
+exact ties) make it far slower still (8k x 8k with 3k zero rows: cKDTree 2.8 s, faiss 0.29 s). On CUDA
+(``device="cuda"``; faiss-gpu is not a dependency) a chunked torch matmul on the GPU does the same search.
+The measurement behind the choice is in docs/architecture.md.
 """
 
 from __future__ import annotations
 
+import os
+
+import faiss
 import numpy as np
 import open3d as o3d
+import torch
 from scipy.spatial import cKDTree
 
 from .checks import points3 as _points
@@ -29,6 +39,7 @@ __all__ = [
     "NORMAL_RADIUS",
     "compute_fpfh",
     "match_features",
+    "nearest_neighbours",
     "voxel_downsample",
 ]
 
@@ -36,6 +47,7 @@ NORMAL_RADIUS = 2.0  # voxel sizes: search radius of the normal estimation
 NORMAL_MAX_NN = 30  # neighbours at most for a normal
 FPFH_RADIUS = 5.0  # voxel sizes: search radius of the FPFH histogram
 FPFH_MAX_NN = 100  # neighbours at most for an FPFH histogram
+MAX_VOXELS_PER_AXIS = 2**31 - 1  # Open3D's voxel grid indexes cells with int
 
 
 def _voxel_size(value) -> float:
@@ -63,13 +75,20 @@ def voxel_downsample(points, voxel_size: float, *, return_index: bool = False):
         ``points``.
 
     Raises:
-        ValueError: if ``points`` is not [N, 3] or not finite, or ``voxel_size`` is not positive.
+        ValueError: if ``points`` is not [N, 3] or not finite, or ``voxel_size`` is not positive or so small
+            that the cloud's extent spans more than 2^31 - 1 voxels (Open3D's grid limit).
     """
     points = _points(points, "points")
     voxel = _voxel_size(voxel_size)
     if len(points) == 0:
         empty = np.zeros((0, 3))
         return (empty, np.zeros(0, dtype=np.int64)) if return_index else empty
+    extent = float(np.max(points.max(axis=0) - points.min(axis=0)))
+    if voxel * MAX_VOXELS_PER_AXIS < extent:  # Open3D would raise a RuntimeError ("voxel_size is too small")
+        raise ValueError(
+            f"voxel_size {voxel:g} m is too small for a cloud {extent:g} m across (at most {MAX_VOXELS_PER_AXIS} "
+            "voxels per axis)"
+        )
     down = np.asarray(_cloud(points).voxel_down_sample(voxel).points, dtype=np.float64)
     if not return_index:
         return down
@@ -77,7 +96,7 @@ def voxel_downsample(points, voxel_size: float, *, return_index: bool = False):
     return down, np.asarray(index, dtype=np.int64)
 
 
-def compute_fpfh(points, voxel_size: float, *, orient: str = "centroid") -> np.ndarray:
+def compute_fpfh(points, voxel_size: float, *, orient: str = "centroid", return_normals: bool = False):
     """FPFH descriptors (Rusu et al. 2009) of an already downsampled cloud.
 
     Normals: PCA over the neighbours within ``2 * voxel_size`` (at most 30), oriented as ``orient``
@@ -88,9 +107,12 @@ def compute_fpfh(points, voxel_size: float, *, orient: str = "centroid") -> np.n
         voxel_size: the voxel size v in metres the cloud was downsampled at, > 0.
         orient: ``"centroid"`` (normals point towards the cloud's centroid: the descriptors do not depend
             on the cloud's frame) or ``"none"`` (Open3D's frame-dependent signs).
+        return_normals: also return the unit normals the descriptors were computed with (for point-to-plane
+            ICP at the same resolution, ``pipelines.registration.refine_icp``).
 
     Returns:
-        float32 [N, 33] descriptors, row i for ``points[i]`` (an isolated point gets all zeros).
+        float32 [N, 33] descriptors, row i for ``points[i]`` (an isolated point gets all zeros); with
+        ``return_normals`` also float64 [N, 3] normals.
 
     Raises:
         ValueError: if ``points`` is not [N, 3] or not finite, ``voxel_size`` is not positive or
@@ -101,7 +123,8 @@ def compute_fpfh(points, voxel_size: float, *, orient: str = "centroid") -> np.n
     if orient not in ("centroid", "none"):
         raise ValueError(f"orient must be 'centroid' or 'none', got {orient!r}")
     if len(points) == 0:
-        return np.zeros((0, 33), dtype=np.float32)
+        empty = np.zeros((0, 33), dtype=np.float32)
+        return (empty, np.zeros((0, 3))) if return_normals else empty
     cloud = _cloud(points)
     cloud.estimate_normals(
         o3d.geometry.KDTreeSearchParamHybrid(radius=NORMAL_RADIUS * voxel, max_nn=NORMAL_MAX_NN)
@@ -111,27 +134,76 @@ def compute_fpfh(points, voxel_size: float, *, orient: str = "centroid") -> np.n
     feature = o3d.pipelines.registration.compute_fpfh_feature(
         cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=FPFH_RADIUS * voxel, max_nn=FPFH_MAX_NN)
     )
-    return np.ascontiguousarray(np.asarray(feature.data).T, dtype=np.float32)
+    descriptors = np.ascontiguousarray(np.asarray(feature.data).T, dtype=np.float32)
+    if return_normals:
+        return descriptors, np.asarray(cloud.normals, dtype=np.float64)
+    return descriptors
 
 
-def match_features(source_features, target_features, mutual: bool = False) -> np.ndarray:
+GPU_CHUNK_ELEMENTS = 1 << 26  # distance-matrix entries per CUDA chunk (256 MB of float32)
+
+
+def _device(device: str | None) -> str:
+    device = os.environ.get("HDCONV_DEVICE", "cpu") if device is None else device
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
+    return device
+
+
+def nearest_neighbours(queries: np.ndarray, database: np.ndarray, *, device: str = "cpu") -> np.ndarray:
+    """Index of the nearest ``database`` row (squared Euclidean) for every ``queries`` row.
+
+    CPU: faiss ``IndexFlatL2`` (exhaustive, float32; it uses torch's intra-op thread count). Ties, such as the
+    all-zero descriptors of isolated points, go to the lowest database index. float32 ranks two candidates
+    whose distances differ by less than its rounding (about 1e-7 of the squared descriptor norm) arbitrarily;
+    a float64 brute force can pick the other one of such a near-tie. CUDA: the same search as a chunked torch
+    matmul on the GPU (``||q||^2 - 2 q.d + ||d||^2``, argmin per row; faiss-gpu is not installed).
+
+    Args:
+        queries: float32 [N, C], C-contiguous. database: float32 [M, C], M >= 1.
+        device: ``"cpu"`` or ``"cuda"``.
+
+    Returns:
+        int64 [N].
+    """
+    if device == "cuda":
+        d = torch.from_numpy(database).to("cuda")
+        d_norm = (d * d).sum(1)
+        chunk = max(1, GPU_CHUNK_ELEMENTS // max(len(database), 1))
+        out = []
+        for i in range(0, len(queries), chunk):
+            q = torch.from_numpy(queries[i : i + chunk]).to("cuda")
+            out.append(torch.addmm(d_norm[None, :], q, d.T, alpha=-2.0).argmin(1).cpu())
+        return torch.cat(out).numpy().astype(np.int64) if out else np.zeros(0, dtype=np.int64)
+    faiss.omp_set_num_threads(max(1, torch.get_num_threads()))
+    index = faiss.IndexFlatL2(database.shape[1])
+    index.add(database)
+    _, nearest = index.search(queries, 1)
+    return nearest[:, 0].astype(np.int64)
+
+
+def match_features(source_features, target_features, mutual: bool = False, *, device: str | None = None) -> np.ndarray:
     """Nearest neighbour of every source descriptor among the target descriptors (Euclidean).
+
+    Exhaustive search (:func:`nearest_neighbours`: faiss flat index on CPU, torch matmul on CUDA).
 
     Args:
         source_features: float [N, C].
         target_features: float [M, C], M >= 1 when N >= 1.
         mutual: keep only pairs (i, j) where i is also the nearest source descriptor of j.
+        device: ``"cpu"`` or ``"cuda"``; None reads ``HDCONV_DEVICE`` (default cpu).
 
     Returns:
         int64 [K, 2] rows ``(source_index, target_index)``, sorted by source index; K = N without
-        ``mutual``, K <= min(N, M) with it. Ties go to the lowest index (``cKDTree`` order).
+        ``mutual``, K <= min(N, M) with it. Exact ties go to the lowest index.
 
     Raises:
         ValueError: if the arrays are not 2-D with the same C, are not finite, or ``target_features``
-            is empty while ``source_features`` is not.
+            is empty while ``source_features`` is not, or ``device`` is unknown.
     """
-    source = np.asarray(source_features, dtype=np.float64)
-    target = np.asarray(target_features, dtype=np.float64)
+    source = np.ascontiguousarray(source_features, dtype=np.float32)
+    target = np.ascontiguousarray(target_features, dtype=np.float32)
+    device = _device(device)
     if source.ndim != 2:
         raise ValueError(f"source_features must have shape [N, C], got {source.shape}")
     if target.ndim != 2 or target.shape[1] != source.shape[1]:
@@ -144,9 +216,9 @@ def match_features(source_features, target_features, mutual: bool = False) -> np
         return np.zeros((0, 2), dtype=np.int64)
     if len(target) == 0:
         raise ValueError("target_features must hold at least one descriptor")
-    _, nearest = cKDTree(target).query(source, k=1)
+    nearest = nearest_neighbours(source, target, device=device)
     pairs = np.stack([np.arange(len(source)), nearest], axis=1).astype(np.int64)
     if mutual:
-        _, back = cKDTree(source).query(target, k=1)
+        back = nearest_neighbours(target, source, device=device)
         pairs = pairs[back[pairs[:, 1]] == pairs[:, 0]]
     return pairs

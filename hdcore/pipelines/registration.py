@@ -11,7 +11,9 @@ merely cannot be registered: the estimate then carries ``transform=None`` and a 
 
 from __future__ import annotations
 
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,7 +21,13 @@ import open3d as o3d
 
 from hdcore.geometry.checks import positive as _positive
 from hdcore.geometry.checks import transform4 as _transform
-from hdcore.geometry.features import compute_fpfh, match_features, voxel_downsample
+from hdcore.geometry.features import (
+    NORMAL_MAX_NN,
+    NORMAL_RADIUS,
+    compute_fpfh,
+    match_features,
+    voxel_downsample,
+)
 from hdcore.geometry.rigid import robust_procrustes, weighted_procrustes
 from hdcore.inference import NetworkInput
 
@@ -28,12 +36,14 @@ __all__ = [
     "IcpRefinement",
     "Matches",
     "NetworkInput",
+    "PointcloudRegistration",
     "RegistrationEstimate",
     "Safeguard",
     "correspondence_input",
     "estimate_transform",
     "match_pointclouds",
     "refine_icp",
+    "register_pointclouds",
 ]
 
 ESTIMATORS = ("procrustes", "ransac", "fgr", "none")
@@ -43,7 +53,8 @@ RANSAC_CONFIDENCE = 0.999  # Open3D's early-exit confidence
 RANSAC_SAMPLE = 3  # correspondences per hypothesis
 EDGE_SIMILARITY = 0.9  # Open3D edge-length checker: |d_src - d_tgt| < (1 - 0.9) max(d) for sampled pairs
 FGR_ITERATIONS = 64  # Open3D's default number of graduated non-convexity iterations
-ICP_ITERATIONS = 50  # point-to-point ICP iterations at most
+ICP_ITERATIONS = 30  # point-to-plane ICP iterations at most
+ICP_TUKEY_VOXELS = 1.0  # voxel sizes: scale of ICP's Tukey kernel (residuals beyond it get no weight)
 MIN_POINTS_RANSAC = 3  # a rigid transform needs three non-collinear correspondences
 REFIT_ROUNDS = 3  # least-squares refits of the RANSAC winner on its inliers
 DEGENERATE_RATIO = 1e-3  # second / first singular value of the support below this: collinear support
@@ -119,6 +130,8 @@ class Matches:
             ``target_downsampled``.
         source_downsampled, target_downsampled: float64 [Ms, 3], [Mt, 3] voxel centroids.
         timing_ms: wall time per stage (``downsample``, ``features``, ``matching``), milliseconds.
+        source_normals, target_normals: float64 [Ms, 3], [Mt, 3] unit normals of the downsampled clouds (the
+            ones FPFH used; ``refine_icp`` takes them for point-to-plane ICP at the same resolution).
     """
 
     source_points: np.ndarray
@@ -130,6 +143,8 @@ class Matches:
     source_downsampled: np.ndarray
     target_downsampled: np.ndarray
     timing_ms: dict[str, float] = field(default_factory=dict)
+    source_normals: np.ndarray | None = None
+    target_normals: np.ndarray | None = None
 
     @property
     def num_correspondences(self) -> int:
@@ -202,23 +217,51 @@ def correspondence_input(source, target, voxel_size: float) -> NetworkInput:
 # -------------------------------------------------------------------------------------------- matching
 
 
-def match_pointclouds(source_cloud, target_cloud, voxel_size: float, mutual: bool = False) -> Matches:
+_POOL_LOCK = threading.Lock()
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The process-wide two-thread pool that computes a pair's two FPFH clouds side by side."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="hdcore-fpfh")
+        return _POOL
+
+
+def _describe(cloud: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Downsample one cloud and compute its FPFH: (centroids, representative indices, descriptors, normals)."""
+    down, rep = voxel_downsample(cloud, voxel, return_index=True)
+    features, normals = compute_fpfh(down, voxel, return_normals=True)
+    return down, rep, features, normals
+
+
+def match_pointclouds(
+    source_cloud, target_cloud, voxel_size: float, mutual: bool = False, *, concurrent: bool = True,
+    device: str | None = None,
+) -> Matches:
     """Downsample both clouds at ``voxel_size``, compute FPFH and match in feature space.
 
     Every downsampled source point is matched to its nearest target descriptor (source -> target, the
-    3DMatch / DGR protocol); ``mutual`` keeps only mutual nearest neighbours.
+    3DMatch / DGR protocol; exhaustive search, ``geometry.features.match_features``); ``mutual`` keeps only
+    mutual nearest neighbours.
 
     Args:
         source_cloud: float [Ns, 3], metres, Ns >= 1.
         target_cloud: float [Nt, 3], metres, Nt >= 1.
         voxel_size: v in metres, > 0 (normals at 2v, FPFH at 5v).
         mutual: keep only mutual nearest neighbours.
+        concurrent: downsample and describe the two clouds in two threads (Open3D releases the GIL).
+        device: where the descriptor search runs (``"cpu"``, ``"cuda"``; None reads ``HDCONV_DEVICE``).
 
     Returns:
-        ``Matches``; see its attributes for the two index conventions.
+        ``Matches``; see its attributes for the two index conventions. With ``concurrent`` the ``downsample``
+        time is included in ``features`` (the stages overlap) and ``downsample`` is 0.
 
     Raises:
-        ValueError: if a cloud is not [N, 3], is empty or not finite, or ``voxel_size`` is not positive.
+        ValueError: if a cloud is not [N, 3], is empty or not finite, or ``voxel_size`` is not positive or too
+            small for the clouds' extent.
     """
     source_cloud = _points(source_cloud, "source_cloud")
     target_cloud = _points(target_cloud, "target_cloud")
@@ -228,13 +271,19 @@ def match_pointclouds(source_cloud, target_cloud, voxel_size: float, mutual: boo
     if len(target_cloud) == 0:
         raise ValueError("target_cloud must hold at least one point")
     start = time.perf_counter()
-    source_down, source_rep = voxel_downsample(source_cloud, voxel, return_index=True)
-    target_down, target_rep = voxel_downsample(target_cloud, voxel, return_index=True)
-    downsampled = time.perf_counter()
-    source_features = compute_fpfh(source_down, voxel)
-    target_features = compute_fpfh(target_down, voxel)
+    if concurrent:
+        future = _pool().submit(_describe, target_cloud, voxel)
+        source_down, source_rep, source_features, source_normals = _describe(source_cloud, voxel)
+        target_down, target_rep, target_features, target_normals = future.result()
+        downsampled = start
+    else:
+        source_down, source_rep = voxel_downsample(source_cloud, voxel, return_index=True)
+        target_down, target_rep = voxel_downsample(target_cloud, voxel, return_index=True)
+        downsampled = time.perf_counter()
+        source_features, source_normals = compute_fpfh(source_down, voxel, return_normals=True)
+        target_features, target_normals = compute_fpfh(target_down, voxel, return_normals=True)
     described = time.perf_counter()
-    pairs = match_features(source_features, target_features, mutual=mutual)
+    pairs = match_features(source_features, target_features, mutual=mutual, device=device)
     matched = time.perf_counter()
     return Matches(
         source_points=source_down[pairs[:, 0]],
@@ -250,6 +299,8 @@ def match_pointclouds(source_cloud, target_cloud, voxel_size: float, mutual: boo
             "features": 1e3 * (described - downsampled),
             "matching": 1e3 * (matched - described),
         },
+        source_normals=source_normals,
+        target_normals=target_normals,
     )
 
 
@@ -483,19 +534,24 @@ def refine_icp(
     T,
     voxel_size: float,
     *,
+    target_normals=None,
     max_correspondence_distance: float | None = None,
     max_iterations: int = ICP_ITERATIONS,
 ) -> IcpRefinement:
-    """Point-to-point ICP (Open3D ``registration_icp``) started at ``T``.
+    """Point-to-plane ICP (Open3D ``registration_icp``) with a Tukey kernel, started at ``T``.
 
-    Both clouds are first downsampled at ``voxel_size / 2`` (Open3D voxel averaging) so that raw clouds
-    of any density cost about the same.
+    Runs at the working resolution: with ``target_normals`` (e.g. ``Matches.target_normals``) the clouds are
+    used as given (``Matches.source_downsampled`` / ``target_downsampled``: nothing is recomputed); without,
+    both are first downsampled at ``voxel_size`` and the target's normals estimated as FPFH does (radius
+    2v, at most 30 neighbours). The Tukey biweight (scale ``ICP_TUKEY_VOXELS * v``) discounts the pairs
+    in the part of the scans that do not overlap, and the iteration count is bounded.
 
     Args:
-        source: float [Ns, 3], metres, source frame, Ns >= 1 (raw or downsampled).
+        source: float [Ns, 3], metres, source frame, Ns >= 1 (raw, or downsampled with ``target_normals``).
         target: float [Nt, 3], metres, target frame, Nt >= 1.
         T: initial ``T_target_source`` float [4, 4].
         voxel_size: v in metres, > 0.
+        target_normals: float [Nt, 3] normals of ``target`` (any sign), or None to downsample and estimate.
         max_correspondence_distance: ICP pairing distance in metres; None means ``2 * voxel_size``
             (DGR's setting).
         max_iterations: ICP iterations at most, >= 1.
@@ -504,7 +560,7 @@ def refine_icp(
         ``IcpRefinement``; with no pair within the distance the transform stays ``T`` (fitness 0).
 
     Raises:
-        ValueError: on malformed arguments.
+        ValueError: on malformed arguments (including a ``voxel_size`` too small for the clouds' extent).
     """
     source = _points(source, "source")
     target = _points(target, "target")
@@ -521,16 +577,114 @@ def refine_icp(
     )
     if int(max_iterations) < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+    if target_normals is None:
+        source = voxel_downsample(source, voxel)
+        target = voxel_downsample(target, voxel)
+        target_cloud = _cloud(target)
+        target_cloud.estimate_normals(
+            o3d.geometry.KDTreeSearchParamHybrid(radius=NORMAL_RADIUS * voxel, max_nn=NORMAL_MAX_NN)
+        )
+    else:
+        normals = _points(target_normals, "target_normals")
+        if len(normals) != len(target):
+            raise ValueError(f"target_normals must have shape [{len(target)}, 3], got {normals.shape}")
+        target_cloud = _cloud(target)
+        target_cloud.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(normals))
     registration = o3d.pipelines.registration
     result = registration.registration_icp(
-        _cloud(voxel_downsample(source, voxel / 2)),
-        _cloud(voxel_downsample(target, voxel / 2)),
+        _cloud(source),
+        target_cloud,
         distance,
         T,
-        registration.TransformationEstimationPointToPoint(False),
+        registration.TransformationEstimationPointToPlane(registration.TukeyLoss(k=ICP_TUKEY_VOXELS * voxel)),
         registration.ICPConvergenceCriteria(max_iteration=int(max_iterations)),
     )
     refined = np.asarray(result.transformation, dtype=np.float64)
     if result.fitness == 0 or not _valid_rotation(refined):
         return IcpRefinement(T.copy(), 0.0, 0.0)
     return IcpRefinement(refined, float(result.fitness), float(result.inlier_rmse))
+
+
+# ------------------------------------------------------------------------------------------ end to end
+
+
+@dataclass(frozen=True)
+class PointcloudRegistration:
+    """Result of ``register_pointclouds``.
+
+    Attributes:
+        transform: ``T_target_source`` float64 [4, 4] (after ICP when it ran), or None.
+        matches: the FPFH correspondences.
+        probability: float [K] the network's inlier probability per correspondence.
+        estimate: what ``estimate_transform`` returned.
+        icp: the ICP result, or None when ICP did not run.
+        timing_ms: wall time per stage: ``features`` (downsample + FPFH), ``matching``, ``network``,
+            ``estimate``, ``refine``, and ``total``, milliseconds.
+    """
+
+    transform: np.ndarray | None
+    matches: Matches
+    probability: np.ndarray
+    estimate: RegistrationEstimate | None
+    icp: IcpRefinement | None
+    timing_ms: dict[str, float]
+
+
+def register_pointclouds(
+    source_cloud,
+    target_cloud,
+    voxel_size: float,
+    predictor,
+    *,
+    estimator: str = "procrustes",
+    threshold: float = 0.5,
+    refine: bool = True,
+    mutual: bool = False,
+    seed: int | None = None,
+) -> PointcloudRegistration:
+    """Register two raw clouds in one call, the stages of ``POST /v1/registration/pointclouds`` in order.
+
+    ``match_pointclouds`` (both clouds' FPFH side by side, exhaustive descriptor search) -> ``predictor``
+    (one forward) -> ``estimate_transform`` -> ``refine_icp`` on the downsampled clouds with the FPFH normals.
+
+    Args:
+        source_cloud, target_cloud: float [N, 3], metres.
+        voxel_size: v in metres, > 0.
+        predictor: anything with ``predict(list[NetworkInput]) -> list[float [K]]`` (``hdcore.inference.Predictor``).
+        estimator: one of ``ESTIMATORS``.
+        threshold: inlier probability threshold (``default_threshold(checkpoint metadata)`` for a served model).
+        refine: run ICP on the estimate.
+        mutual: mutual nearest neighbours only.
+        seed: Open3D's random seed before a RANSAC (safeguard).
+
+    Returns:
+        ``PointcloudRegistration``; ``transform`` None with ``estimate.reason`` when nothing was estimated
+        (``estimate`` None when fewer than three correspondences were found).
+
+    Raises:
+        ValueError: on malformed clouds or arguments.
+    """
+    start = time.perf_counter()
+    matches = match_pointclouds(source_cloud, target_cloud, voxel_size, mutual)
+    timing = {"features": matches.timing_ms["downsample"] + matches.timing_ms["features"],
+              "matching": matches.timing_ms["matching"]}
+    if matches.num_correspondences < MIN_POINTS_RANSAC:
+        timing["total"] = 1e3 * (time.perf_counter() - start)
+        return PointcloudRegistration(None, matches, np.zeros(matches.num_correspondences), None, None, timing)
+    began = time.perf_counter()
+    item = correspondence_input(matches.source_points, matches.target_points, voxel_size)
+    probability = np.clip(np.asarray(predictor.predict([item])[0], dtype=np.float64), 0.0, 1.0)
+    timing["network"] = 1e3 * (time.perf_counter() - began)
+    began = time.perf_counter()
+    estimate = estimate_transform(matches.source_points, matches.target_points, probability,
+                                  voxel_size=voxel_size, estimator=estimator, threshold=threshold, seed=seed)
+    timing["estimate"] = 1e3 * (time.perf_counter() - began)
+    transform, icp = estimate.transform, None
+    if transform is not None and refine:
+        began = time.perf_counter()
+        icp = refine_icp(matches.source_downsampled, matches.target_downsampled, transform, voxel_size,
+                         target_normals=matches.target_normals)
+        transform = icp.transform
+        timing["refine"] = 1e3 * (time.perf_counter() - began)
+    timing["total"] = 1e3 * (time.perf_counter() - start)
+    return PointcloudRegistration(transform, matches, probability, estimate, icp, timing)
