@@ -19,6 +19,7 @@ __all__ = [
     "random_rotation",
     "random_transform",
     "robust_procrustes",
+    "robust_procrustes_batch",
     "weighted_procrustes",
 ]
 
@@ -89,7 +90,7 @@ def robust_procrustes(source, target, weights, inlier_distance: float, *, mu_fac
     of correspondence i at the current residual. Needs no initial guess and no sampling, so it is
     deterministic and costs ~20 SVDs of 3x3 matrices; it tolerates far more outliers than plain weighted
     Procrustes, whose least-squares fit every outlier pulls on (on our synthetic scans with the network's
-    weights: 68 % successful registrations against 22 %).
+    weights: 68 % successful registrations against 22 %). One item of :func:`robust_procrustes_batch`.
 
     Args:
         source: float [N, 3], metres, source frame.
@@ -107,39 +108,109 @@ def robust_procrustes(source, target, weights, inlier_distance: float, *, mu_fac
     Raises:
         ValueError: on shape mismatch, NaN / inf, negative weights, a zero weight sum or bad parameters.
     """
-    T = weighted_procrustes(source, target, weights)  # validates everything array-shaped
-    if not (np.isfinite(inlier_distance) and inlier_distance > 0):
-        raise ValueError(f"inlier_distance must be a positive distance in metres, got {inlier_distance}")
+    return robust_procrustes_batch([source], [target], [weights], [inlier_distance], mu_factor=mu_factor,
+                                   max_iterations=max_iterations)[0]
+
+
+def _procrustes_batch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Batched :func:`_procrustes`: float64 [B, N, 3] x2 and weights [B, N] (positive sums) -> [B, 4, 4]."""
+    w = weights / weights.sum(axis=1, keepdims=True)
+    mu_source = np.einsum("bn,bni->bi", w, source)
+    mu_target = np.einsum("bn,bni->bi", w, target)
+    H = np.einsum("bni,bnj->bij", source - mu_source[:, None], (target - mu_target[:, None]) * w[:, :, None])
+    U, _, Vt = np.linalg.svd(H)
+    V, Ut = np.swapaxes(Vt, 1, 2), np.swapaxes(U, 1, 2)
+    # Reflection fix per item (Umeyama 1991, Eq. 39), as in _procrustes.
+    d = np.where(np.linalg.det(V @ Ut) < 0, -1.0, 1.0)
+    D = np.zeros((len(w), 3, 3))
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = V @ D @ Ut
+    T = np.zeros((len(w), 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = mu_target - np.einsum("bij,bj->bi", R, mu_source)
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def robust_procrustes_batch(sources, targets, weights, inlier_distances, *, mu_factor: float = 2.0,
+                            max_iterations: int = 100) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`robust_procrustes` of B independent items at once, vectorised over the batch.
+
+    The items are padded to the longest one (padding rows get zero weight and never enter a fit or a stopping
+    test); every item keeps its own GNC schedule (mu, convergence), so item b's result equals
+    ``robust_procrustes(sources[b], targets[b], weights[b], inlier_distances[b])`` up to rounding. One batched
+    SVD of B 3x3 matrices per GNC step replaces B separate Python loops (the service's estimator stage runs
+    the items of one network batch through it).
+
+    Args:
+        sources, targets: sequences of B float [N_b, 3] arrays, metres (row i of both pair up).
+        weights: B non-negative float [N_b] arrays, each with a positive sum.
+        inlier_distances: B distances c_b > 0, metres.
+        mu_factor: > 1. max_iterations: >= 1 (per item).
+
+    Returns:
+        B tuples ``(T_target_source float64 [4, 4], inlier bool [N_b])``.
+
+    Raises:
+        ValueError: on a malformed item (naming its index), or bad parameters.
+    """
+    if not (len(sources) == len(targets) == len(weights) == len(inlier_distances)):
+        raise ValueError("sources, targets, weights and inlier_distances must have the same length")
     if not mu_factor > 1:
         raise ValueError(f"mu_factor must be > 1, got {mu_factor}")
     if int(max_iterations) < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
-    source = np.asarray(source, dtype=np.float64)
-    target = np.asarray(target, dtype=np.float64)
-    prior = np.asarray(weights, dtype=np.float64)
-    c2 = float(inlier_distance) ** 2
+    batch = len(sources)
+    if batch == 0:
+        return []
+    for b in range(batch):
+        weighted_procrustes(sources[b], targets[b], weights[b])  # validates item b's arrays
+        c = inlier_distances[b]
+        if not (np.isfinite(c) and c > 0):
+            raise ValueError(f"inlier_distance must be a positive distance in metres, got {c}")
+    sizes = np.array([len(x) for x in sources])
+    size = int(sizes.max())
+    valid = np.arange(size)[None, :] < sizes[:, None]
+    source = np.zeros((batch, size, 3))
+    target = np.zeros((batch, size, 3))
+    prior = np.zeros((batch, size))
+    for b in range(batch):
+        source[b, : sizes[b]] = np.asarray(sources[b], dtype=np.float64)
+        target[b, : sizes[b]] = np.asarray(targets[b], dtype=np.float64)
+        prior[b, : sizes[b]] = np.asarray(weights[b], dtype=np.float64)
+    c2 = np.asarray(inlier_distances, dtype=np.float64)[:, None] ** 2
 
-    def squared_residuals(transform):
-        return np.sum((source @ transform[:3, :3].T + transform[:3, 3] - target) ** 2, axis=1)
+    def squared_residuals(T, rows):
+        moved = np.einsum("bij,bnj->bni", T[:, :3, :3], source[rows]) + T[:, None, :3, 3]
+        return np.sum((moved - target[rows]) ** 2, axis=2)
 
-    r2 = squared_residuals(T)
-    largest = float(r2[prior > 0].max())
-    if largest > c2:  # otherwise every weighted correspondence is already an inlier of the least-squares fit
-        mu = c2 / max(2.0 * largest - c2, 1e-300)  # surrogate convex on all residuals (Yang et al., Remark 5)
-        for _ in range(int(max_iterations)):
-            inside, outside = mu / (mu + 1) * c2, (mu + 1) / mu * c2
+    T = _procrustes_batch(source, target, prior)
+    r2 = squared_residuals(T, slice(None))
+    largest = np.where(prior > 0, r2, -np.inf).max(axis=1, keepdims=True)
+    # Items whose weighted correspondences all lie within c of the least-squares fit are done already.
+    active = largest[:, 0] > c2[:, 0]
+    mu = c2 / np.maximum(2.0 * largest - c2, 1e-300)  # surrogate convex on all residuals (Yang et al., Remark 5)
+    for _ in range(int(max_iterations)):
+        if not active.any():
+            break
+        inside, outside = mu / (mu + 1) * c2, (mu + 1) / mu * c2
+        with np.errstate(over="ignore"):  # a zero residual gives inf, clipped to weight 1
             u = np.clip(np.sqrt(c2 * mu * (mu + 1) / np.maximum(r2, 1e-300)) - mu, 0.0, 1.0)
-            u[r2 <= inside] = 1.0
-            u[r2 >= outside] = 0.0
-            w = u * prior
-            if not w.sum() > 0:
-                break  # every correspondence rejected: keep the last transform
-            T = _procrustes(source, target, w)
-            r2 = squared_residuals(T)
-            if mu > 1.0 and np.all((u == 0.0) | (u == 1.0)):
-                break  # weights binary: TLS reached
-            mu *= mu_factor
-    return T, r2 < c2
+        u[r2 <= inside] = 1.0
+        u[r2 >= outside] = 0.0
+        w = u * prior
+        rejected = ~(w.sum(axis=1) > 0)
+        active &= ~rejected  # every correspondence rejected: keep the last transform
+        if not active.any():
+            break
+        rows = np.flatnonzero(active)
+        T[rows] = _procrustes_batch(source[rows], target[rows], w[rows])
+        r2[rows] = squared_residuals(T[rows], rows)
+        binary = np.all((u == 0.0) | (u == 1.0) | ~valid, axis=1)
+        active &= ~((mu[:, 0] > 1.0) & binary)  # weights binary: TLS reached
+        mu = np.where(active[:, None], mu * mu_factor, mu)
+    return [(T[b].copy(), r2[b, : sizes[b]] < c2[b, 0]) for b in range(batch)]
 
 
 def make_transform(R, t) -> np.ndarray:

@@ -40,6 +40,7 @@ __all__ = [
     "RegistrationEstimate",
     "Safeguard",
     "correspondence_input",
+    "default_threshold",
     "estimate_transform",
     "match_pointclouds",
     "refine_icp",
@@ -78,7 +79,9 @@ class Safeguard:
             caught 20 of the 24 failures.
         min_support_fraction: the relative part of that bound, so that a small, clean input (a few dozen
             correspondences that all agree) is not sent to RANSAC.
-        ransac_iterations: iterations of the fallback RANSAC, run on *all* correspondences (as DGR).
+        ransac_iterations: iterations of the fallback RANSAC at most.
+        top_k: the fallback RANSAC samples from the ``top_k`` correspondences of highest probability (all of them
+            when there are fewer); None uses all, as DGR does.
     """
 
     min_inliers: int = 10
@@ -87,6 +90,7 @@ class Safeguard:
     min_support: int = 100
     min_support_fraction: float = 0.5
     ransac_iterations: int = RANSAC_ITERATIONS
+    top_k: int | None = None
 
 
 @dataclass(frozen=True)
@@ -186,6 +190,15 @@ def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
 
 
 # --------------------------------------------------------------------------------------- network input
+
+
+def default_threshold(meta: dict | None) -> float:
+    """The inlier threshold a registration checkpoint is served at: the F1-best value on validation recorded by
+    its calibration (metadata ``calibration.threshold``, ``hdconv train registration --calibrate-only``), else 0.5.
+    """
+    calibration = (meta or {}).get("calibration") or {}
+    return float(calibration.get("threshold", 0.5))
+
 
 
 def correspondence_input(source, target, voxel_size: float) -> NetworkInput:
@@ -510,10 +523,13 @@ def estimate_transform(
             if support.sum() >= bound:
                 return result(T)
             trigger = f"{support.sum()} inliers within {distance:.3g} m of the fit < {bound:.3g}"
-        # Safeguard: RANSAC on every correspondence, as DGR does.
+        # Safeguard: RANSAC on every correspondence (DGR) or on the top_k most probable ones.
         if n < MIN_POINTS_RANSAC:
             return result(None, f"safeguard ({trigger}) but only {n} correspondences", "ransac", trigger)
-        T = _ransac(source, target, distance, safeguard.ransac_iterations, ransac_confidence)
+        pool = slice(None)
+        if safeguard.top_k is not None and n > safeguard.top_k:
+            pool = np.sort(np.argsort(-probability, kind="stable")[: max(int(safeguard.top_k), MIN_POINTS_RANSAC)])
+        T = _ransac(source[pool], target[pool], distance, safeguard.ransac_iterations, ransac_confidence)
         return result(T, None, "ransac", trigger)
 
     if k < MIN_POINTS_RANSAC:

@@ -16,12 +16,14 @@ from ..geometry.rigid import random_rotation
 from ..pipelines.registration import correspondence_input
 from .correspondence import Sample, fit
 
-__all__ = ["default_architecture", "registration_sample", "train_cli", "eval_cli", "DATA_DIR"]
+__all__ = ["DATA_DIR", "calibrate_registration", "default_architecture", "eval_cli", "registration_sample",
+           "train_cli"]
 
 DATA_DIR = Path("data_cache/registration")
 MAX_TRAIN_CORRESPONDENCES = 5000  # per pair and step, at most
 MIN_TRAIN_CORRESPONDENCES = 500
 VALIDATION_PAIRS = 24
+CALIBRATION_MODES = ("temperature_shift", "temperature", "shift")
 
 
 def default_architecture(method: str = "ours") -> dict[str, Any]:
@@ -73,15 +75,101 @@ def _load(path: Path):
     return load_pairs(path)
 
 
+def calibrate_registration(predictor, val_pairs) -> dict[str, Any]:
+    """Calibrate a registration predictor's final logit on validation pairs, in place; metadata to store.
+
+    The validation logits of every correspondence (pooled) fit ``z / T + b`` by negative log-likelihood in
+    three forms (temperature and shift, temperature only, shift only); the form with the lowest validation
+    expected calibration error is folded into the head (``training.calibration.apply_logit_calibration``). The
+    served threshold is the one with the best mean per-pair F1 of the calibrated probabilities on the same pairs.
+    Never sees the test split.
+
+    Args:
+        predictor: ``hdcore.inference.Predictor`` of the checkpoint (its model is modified).
+        val_pairs: ``CorrespondencePair`` list (the training split's held-out tail).
+
+    Returns:
+        ``{"method", "temperature", "shift", "threshold", "ece_before", "ece_after", "f1_at_0.5_before",
+        "f1_at_threshold_after", "candidates", "validation_pairs"}``.
+    """
+    from .calibration import (
+        apply_logit_calibration,
+        expected_calibration_error,
+        f1_best_threshold,
+        fit_logit_calibration,
+    )
+    from .metrics import precision_recall_f1
+
+    samples = [registration_sample(p, None) for p in val_pairs]
+    logits = [predictor.point_logits([s.network_input])[0] for s in samples]
+    labels = [s.labels for s in samples]
+    pooled_logits, pooled_labels = np.concatenate(logits), np.concatenate(labels)
+
+    def sigmoid(z):
+        return 0.5 * (1.0 + np.tanh(0.5 * z))
+
+    candidates = {}
+    for mode in CALIBRATION_MODES:
+        fitted = fit_logit_calibration(pooled_labels, pooled_logits, mode)
+        z = pooled_logits / fitted["temperature"] + fitted["shift"]
+        candidates[mode] = {**fitted, "ece": expected_calibration_error(pooled_labels, sigmoid(z))}
+    mode = min(CALIBRATION_MODES, key=lambda m: candidates[m]["ece"])
+    temperature, shift = candidates[mode]["temperature"], candidates[mode]["shift"]
+    calibrated = [sigmoid(z / temperature + shift) for z in logits]
+    threshold, f1 = f1_best_threshold(labels, calibrated)
+    apply_logit_calibration(predictor.model, temperature, shift)
+    return {
+        "method": f"{mode.replace('_', ' and ')} of the final logit (z / T + b) by validation NLL, lowest "
+                  "validation ECE of the three forms; served threshold: best mean per-pair validation F1",
+        "temperature": temperature, "shift": shift, "threshold": threshold,
+        "ece_before": expected_calibration_error(pooled_labels, sigmoid(pooled_logits)),
+        "ece_after": candidates[mode]["ece"],
+        "f1_at_0.5_before": float(np.mean([precision_recall_f1(y, sigmoid(z), 0.5)[2]
+                                           for y, z in zip(labels, logits, strict=True)])),
+        "f1_at_threshold_after": f1,
+        "candidates": candidates,
+        "validation_pairs": len(val_pairs),
+    }
+
+
+def _calibrate_checkpoint(args, name: str, val_pairs) -> None:
+    """``--calibrate-only``: calibrate the committed checkpoint ``name`` in ``args.checkpoints``, other metadata kept."""
+    import shlex
+    import sys
+
+    from ..checkpoints import load_checkpoint, save_checkpoint
+
+    directory = Path(args.checkpoints)
+    loaded = load_checkpoint(directory / f"{name}.json")
+    if "calibration" in loaded.meta:
+        raise SystemExit(f"{name} is already calibrated (T {loaded.meta['calibration']['temperature']:.3g}, "
+                         f"b {loaded.meta['calibration']['shift']:+.3g})")
+    calibration = calibrate_registration(loaded.predictor, val_pairs)
+    keep = {k: v for k, v in loaded.meta.items()
+            if k not in ("name", "weights", "num_parameters", "architecture", "kernel", "channels", "sha256")}
+    keep["calibration"] = {**calibration,
+                           "applied_after_training_by": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:])}
+    path = save_checkpoint(loaded.predictor.model, keep, directory, name)
+    print(f"{name}: T {calibration['temperature']:.3f}, b {calibration['shift']:+.3f}, threshold "
+          f"{calibration['threshold']:.2f}; validation ECE {calibration['ece_before']:.3f} -> "
+          f"{calibration['ece_after']:.3f}, F1 {calibration['f1_at_0.5_before']:.3f} (p >= 0.5) -> "
+          f"{calibration['f1_at_threshold_after']:.3f}; saved {path}")
+
+
 def train_cli(args) -> None:
-    """``hdconv train registration [--method ours|ours-cross|yi] [--data DIR]``."""
+    """``hdconv train registration [--method ours|ours-cross|yi] [--data DIR] [--calibrate-only]``."""
     data = Path(args.data) if args.data else DATA_DIR
+    name = {"ours-cross": "registration", "ours": "registration-cube"}.get(args.method,
+                                                                        f"registration-{args.method}")
+    if getattr(args, "calibrate_only", False):
+        # The validation pairs alone (the last VALIDATION_PAIRS of the training split) suffice.
+        path = data / "validation.npz"
+        _calibrate_checkpoint(args, name, _load(path) if path.exists() else _load(data / "train.npz")[-VALIDATION_PAIRS:])
+        return
     pairs = _load(data / "train.npz")
     train_pairs, val_pairs = pairs[:-VALIDATION_PAIRS], pairs[-VALIDATION_PAIRS:]
     val = [registration_sample(p, None) for p in val_pairs]
     # The cross-shaped variant is the served default ("registration"): it meets the CPU latency budget.
-    name = {"ours-cross": "registration", "ours": "registration-cube"}.get(args.method,
-                                                                        f"registration-{args.method}")
     ratios = [p.inlier_ratio for p in train_pairs]
     fit(task="registration", name=name, dimension=6, architecture=default_architecture(args.method),
         train_pairs=train_pairs, val_samples=val, make_sample=registration_sample, args=args,

@@ -11,6 +11,7 @@ from fastapi import APIRouter, Request
 
 from hdcore.pipelines.registration import (
     correspondence_input,
+    default_threshold,
     estimate_transform,
     match_pointclouds,
     refine_icp,
@@ -80,10 +81,11 @@ def _prepare(body: RegistrationCorrespondencesRequest, registry: ModelRegistry, 
 async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> dict[str, Any]:
     body = prepared.body
     result = await run_network(request, prepared.model, prepared.item, timer)
+    threshold = default_threshold(prepared.model.meta) if body.threshold is None else body.threshold
     with pipeline_errors(f"{prepared.prefix}source"):
         estimate = await run_in_worker(
             request, estimate_transform, prepared.source, prepared.target, result.probability,
-            voxel_size=body.voxel_size, estimator=body.estimator, threshold=body.threshold,
+            voxel_size=body.voxel_size, estimator=body.estimator, threshold=threshold,
         )
     timer.mark("estimate")
     request.app.state.metrics.points.labels("/v1/registration/correspondences").inc(len(prepared.source))
@@ -165,16 +167,19 @@ async def pointclouds(
     with pipeline_errors("source"):
         item = correspondence_input(matches.source_points, matches.target_points, body.voxel_size)
     result = await run_network(request, model, item, timer)
+    threshold = default_threshold(model.meta) if body.threshold is None else body.threshold
     with pipeline_errors("source"):
         estimate = await run_in_worker(
             request, estimate_transform, matches.source_points, matches.target_points, result.probability,
-            voxel_size=body.voxel_size, estimator=body.estimator, threshold=body.threshold,
+            voxel_size=body.voxel_size, estimator=body.estimator, threshold=threshold,
         )
     timer.mark("estimate")
     transform = estimate.transform
     if transform is not None and body.refine == "icp":
         with pipeline_errors("source"):
-            refined = await run_in_worker(request, refine_icp, source, target, transform, body.voxel_size)
+            # At the working resolution with the FPFH normals (nothing recomputed).
+            refined = await run_in_worker(request, refine_icp, matches.source_downsampled, matches.target_downsampled,
+                                          transform, body.voxel_size, target_normals=matches.target_normals)
         transform = refined.transform
         response["icp"] = {"fitness": refined.fitness, "inlier_rmse": refined.inlier_rmse}
         timer.mark("refine")

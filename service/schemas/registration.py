@@ -27,6 +27,10 @@ __all__ = [
 ]
 
 RegistrationEstimator = Literal["procrustes", "ransac", "fgr", "none"]
+THRESHOLD_DESCRIPTION = (
+    "inlier probability threshold in [0, 1]; omitted: the model's calibrated F1-best threshold on validation "
+    "(its metadata calibration.threshold, else 0.5)"
+)
 
 
 class RegistrationCorrespondencesRequest(RequestModel):
@@ -39,7 +43,7 @@ class RegistrationCorrespondencesRequest(RequestModel):
         default="procrustes",
         description="weighted Procrustes with a RANSAC safeguard (default), RANSAC, FGR, or none",
     )
-    threshold: Threshold = 0.5
+    threshold: Threshold | None = Field(default=None, description=THRESHOLD_DESCRIPTION)
     model: ModelName = None
     array_encoding: EncodingField = "list"
 
@@ -77,9 +81,11 @@ class RegistrationPointcloudsRequest(RequestModel):
     target: Array2D = Field(description="float [K, 3], metres, target frame")
     voxel_size: PositiveLength = Field(description="downsampling voxel, metres (normals at 2v, FPFH at 5v)")
     estimator: RegistrationEstimator = "procrustes"
-    refine: Literal["icp", "none"] = Field(default="icp", description="point-to-point ICP from the estimate")
+    refine: Literal["icp", "none"] = Field(
+        default="icp", description="point-to-plane ICP from the estimate, on the downsampled clouds"
+    )
     mutual: bool = Field(default=False, description="keep only mutual nearest neighbours in FPFH space")
-    threshold: Threshold = 0.5
+    threshold: Threshold | None = Field(default=None, description=THRESHOLD_DESCRIPTION)
     model: ModelName = None
     array_encoding: EncodingField = "list"
 

@@ -45,7 +45,9 @@ class TestVoxelDownsample:
 
     @pytest.mark.parametrize(
         ("points", "voxel", "name"),
-        [(np.zeros((4, 2)), 0.1, "points"), (np.zeros((4, 3)), 0.0, "voxel_size")],
+        [(np.zeros((4, 2)), 0.1, "points"), (np.zeros((4, 3)), 0.0, "voxel_size"),
+         # Open3D refuses more than 2^31 - 1 voxels per axis with a RuntimeError; ours is a ValueError.
+         (np.array([[0.0, 0, 0], [1000.0, 0, 0]]), 1e-9, "voxel_size")],
     )
     def test_bad_input_raises_naming_the_argument(self, points, voxel, name):
         with pytest.raises(ValueError, match=name):
@@ -95,6 +97,38 @@ class TestMatchFeatures:
 
     def test_empty_source_gives_no_pairs(self):
         assert match_features(np.zeros((0, 4)), np.zeros((3, 4))).shape == (0, 2)
+
+    @pytest.mark.parametrize("queries", [5, 300])  # faiss computes fewer than 20 queries directly, more via BLAS
+    def test_ties_and_all_zero_rows_go_to_the_lowest_index(self, queries):
+        # FPFH gives isolated points all-zero descriptors: many exact ties, which a float64 brute force resolves
+        # to the lowest index (numpy argmin); duplicated rows are ties too.
+        rng = np.random.default_rng(8)
+        target = rng.uniform(0, 10, (500, 33)).astype(np.float32)
+        target[[17, 90, 250, 499]] = 0.0
+        target[[40, 300]] = target[12]
+        source = rng.uniform(0, 10, (queries, 33)).astype(np.float32)
+        source[: queries // 3] = 0.0
+        source[queries // 3 : queries // 2] = target[12]
+        pairs = match_features(source, target)
+        distance = cdist(source.astype(np.float64), target.astype(np.float64))
+        np.testing.assert_array_equal(pairs[:, 1], distance.argmin(axis=1))
+        assert set(pairs[: queries // 3, 1]) == {17} and set(pairs[queries // 3 : queries // 2, 1]) == {12}
+
+    def test_fpfh_scale_descriptors_agree_with_a_float64_brute_force_up_to_float32_near_ties(self):
+        # Real descriptor magnitudes (histograms summing to ~300): float32 may swap neighbours whose distances
+        # differ by float32 rounding only; the chosen neighbour is never farther than that.
+        rng = np.random.default_rng(9)
+        source = rng.dirichlet(np.ones(33) * 0.3, 2000).astype(np.float32) * 300
+        target = rng.dirichlet(np.ones(33) * 0.3, 1500).astype(np.float32) * 300
+        pairs = match_features(source, target)
+        distance = cdist(source.astype(np.float64), target.astype(np.float64))
+        chosen = distance[np.arange(2000), pairs[:, 1]]
+        np.testing.assert_allclose(chosen, distance.min(axis=1), rtol=1e-4)
+        assert np.mean(pairs[:, 1] == distance.argmin(axis=1)) > 0.99
+
+    def test_cuda_device_needs_cuda_or_names_the_device(self):
+        with pytest.raises(ValueError, match="device"):
+            match_features(np.zeros((3, 4)), np.zeros((3, 4)), device="tpu")
 
     @pytest.mark.parametrize(
         ("source", "target", "name"),

@@ -15,6 +15,7 @@ from hdcore.geometry.rigid import (
     random_rotation,
     random_transform,
     robust_procrustes,
+    robust_procrustes_batch,
     weighted_procrustes,
 )
 
@@ -205,3 +206,36 @@ class TestRandomTransform:
     def test_negative_range_raises_naming_it(self):
         with pytest.raises(ValueError, match="translation_range"):
             random_transform(0, translation_range=-1.0)
+
+
+class TestRobustProcrustesBatch:
+    def test_batch_equals_every_item_alone(self):
+        # Different sizes, outlier fractions and distances: padding and per-item schedules must not leak.
+        items = [_contaminated(20 + b, n, f) for b, (n, f) in enumerate([(50, 0.0), (400, 0.8), (1200, 0.6),
+                                                                          (7, 0.0), (900, 0.9)])]
+        rng = np.random.default_rng(3)
+        weights = [rng.uniform(0.1, 1.0, len(s)) for _, s, _, _ in items]
+        distances = [0.03, 0.03, 0.05, 0.02, 0.04]
+        batch = robust_procrustes_batch([s for _, s, _, _ in items], [t for _, _, t, _ in items], weights, distances)
+        for (T, s, t, _), w, c, (T_batch, inlier_batch) in zip(items, weights, distances, batch, strict=True):
+            T_alone, inlier_alone = robust_procrustes(s, t, w, c)
+            np.testing.assert_allclose(T_batch, T_alone, atol=1e-9)
+            np.testing.assert_array_equal(inlier_batch, inlier_alone)
+
+    def test_recovers_every_known_transform_through_outliers(self):
+        items = [_contaminated(40 + b, 800, 0.75) for b in range(4)]
+        batch = robust_procrustes_batch([s for _, s, _, _ in items], [t for _, _, t, _ in items],
+                                        [np.ones(800)] * 4, [0.03] * 4)
+        for (T, _, _, outlier), (estimate, inlier) in zip(items, batch, strict=True):
+            assert rotation_error_deg(estimate[:3, :3], T[:3, :3]) < 0.5
+            assert translation_error(estimate[:3, 3], T[:3, 3]) < 0.01
+            np.testing.assert_array_equal(inlier, ~outlier)
+
+    def test_empty_batch_and_bad_items(self):
+        assert robust_procrustes_batch([], [], [], []) == []
+        with pytest.raises(ValueError, match="same length"):
+            robust_procrustes_batch([np.zeros((3, 3))], [], [np.ones(3)], [0.1])
+        with pytest.raises(ValueError, match="weights"):
+            robust_procrustes_batch([np.eye(3)], [np.eye(3)], [np.zeros(3)], [0.1])
+        with pytest.raises(ValueError, match="inlier_distance"):
+            robust_procrustes_batch([np.eye(3)], [np.eye(3)], [np.ones(3)], [0.0])

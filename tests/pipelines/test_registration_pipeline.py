@@ -253,11 +253,22 @@ class TestMatchPointclouds:
             (np.zeros((0, 3)), np.zeros((5, 3)), 0.1, "source_cloud"),
             (np.zeros((5, 3)), np.zeros((5, 2)), 0.1, "target_cloud"),
             (np.zeros((5, 3)), np.zeros((5, 3)), np.nan, "voxel_size"),
+            # so small that Open3D's voxel grid overflows: a ValueError (a 400), never Open3D's RuntimeError
+            (np.array([[0.0, 0, 0], [500.0, 1, 1]]), np.array([[0.0, 0, 0], [1, 1, 1]]), 1e-9, "voxel_size"),
         ],
     )
     def test_bad_input_raises_naming_the_argument(self, source, target, voxel, name):
         with pytest.raises(ValueError, match=name):
             match_pointclouds(source, target, voxel)
+
+    def test_concurrent_features_equal_serial_ones(self, scene):
+        source_cloud, target_cloud, _ = scene
+        serial = match_pointclouds(source_cloud, target_cloud, 0.04, concurrent=False)
+        concurrent = match_pointclouds(source_cloud, target_cloud, 0.04)
+        np.testing.assert_array_equal(serial.source_voxel_index, concurrent.source_voxel_index)
+        np.testing.assert_array_equal(serial.target_voxel_index, concurrent.target_voxel_index)
+        np.testing.assert_array_equal(serial.target_normals, concurrent.target_normals)
+        assert serial.target_normals.shape == (len(serial.target_downsampled), 3)
 
 
 class TestRefineIcp:
@@ -272,6 +283,22 @@ class TestRefineIcp:
         assert rotation_error_deg(result.transform[:3, :3], T[:3, :3]) < 0.3
         assert translation_error(result.transform[:3, 3], T[:3, 3]) < 0.01
         assert result.fitness > 0.9
+
+    def test_the_fpfh_normals_at_the_working_resolution_converge_too(self):
+        # What the service runs: the downsampled clouds of match_pointclouds with their FPFH normals.
+        surface = _bumpy_surface(13)
+        T = random_transform(14, translation_range=1.0)
+        matches = match_pointclouds(surface, apply_transform(T, surface), 0.04)
+        perturbation = np.eye(4)
+        perturbation[:3, :3] = Rotation.from_rotvec(np.radians([-1.0, 1.5, 0.5])).as_matrix()
+        perturbation[:3, 3] = [-0.015, 0.02, 0.01]
+        result = refine_icp(matches.source_downsampled, matches.target_downsampled, perturbation @ T, 0.04,
+                            target_normals=matches.target_normals)
+        assert rotation_error_deg(result.transform[:3, :3], T[:3, :3]) < 0.3
+        assert translation_error(result.transform[:3, 3], T[:3, 3]) < 0.01
+        with pytest.raises(ValueError, match="target_normals"):
+            refine_icp(matches.source_downsampled, matches.target_downsampled, T, 0.04,
+                       target_normals=matches.target_normals[:-1])
 
     def test_no_overlap_keeps_the_initial_transform(self):
         cloud = voxel_downsample(_bumpy_surface(12, 2000), 0.04)
