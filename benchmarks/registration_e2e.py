@@ -3,12 +3,12 @@
 For every pair both methods run back to back in one process (their order alternating from pair to pair), each
 from the raw clouds, features included:
 
-- **FPFH + RANSAC (4M)**: the Table-3 row from raw clouds: the same FPFH matches as ours (``match_pointclouds``,
-  the two clouds one after the other), then Open3D's correspondence RANSAC (3-point samples, edge-length 0.9 and
+- **FPFH + RANSAC (4M)**: the Table-3 row from raw clouds: the same FPFH matches as ours (``match_pointclouds``),
+  then Open3D's correspondence RANSAC (3-point samples, edge-length 0.9 and
   distance checkers, inlier distance 2v, at most 4,000,000 hypotheses, confidence 0.999, refit on its inliers).
   (Open3D's ``registration_ransac_based_on_feature_matching`` was 3-8x slower still on the first pairs.)
 - **Ours**: ``hdcore.pipelines.registration.register_pointclouds``, what ``POST /v1/registration/pointclouds``
-  runs: both clouds' FPFH side by side, faiss descriptor search, the network, the default estimator and
+  runs: FPFH, faiss descriptor search, the network, the default estimator and
   point-to-plane ICP at the working resolution. Its per-stage times come from the pipeline's ``timing_ms``.
 
 Also per pair, free of extra cost: our estimate before ICP, and with ``--legacy-icp`` the ICP this replaced
@@ -43,6 +43,7 @@ from hdcore.geometry.errors import registration_success, rotation_error_deg, tra
 from hdcore.geometry.features import voxel_downsample  # noqa: E402
 from hdcore.pipelines.registration import (  # noqa: E402
     DISTANCE_VOXELS,
+    default_threshold,
     estimate_transform,
     match_pointclouds,
     register_pointclouds,
@@ -58,11 +59,11 @@ def _cloud(points):
 def baseline(source, target, voxel: float, seed: int) -> tuple[np.ndarray | None, float]:
     """FPFH + RANSAC (4M) from raw clouds, the Table-3 row: (T_target_source or None, seconds).
 
-    The same FPFH matches as ours (``match_pointclouds``, here serial: the two clouds one after the other), then
+    The same FPFH matches as ours (``match_pointclouds``), then
     Open3D's correspondence RANSAC with at most 4M hypotheses (``estimate_transform(estimator="ransac")``).
     """
     start = time.perf_counter()
-    matches = match_pointclouds(source, target, voxel, concurrent=False)
+    matches = match_pointclouds(source, target, voxel)
     estimate = estimate_transform(matches.source_points, matches.target_points,
                                   np.ones(matches.num_correspondences), voxel_size=voxel, estimator="ransac",
                                   threshold=0.0, ransac_iterations=BASELINE_ITERATIONS, seed=seed)
@@ -113,7 +114,7 @@ def real_pairs(root: Path):
                "rte_max": float(meta["rte_max"])}
 
 
-def run_pair(pair, predictor, index: int, legacy: bool, repeats: int) -> dict:
+def run_pair(pair, predictor, threshold: float, index: int, legacy: bool, repeats: int) -> dict:
     row = {"pair": pair["name"], "kind": pair["kind"], "voxel": pair["voxel"],
            "points": [len(pair["source"]), len(pair["target"])]}
     base_times, ours_times, stages = [], [], []
@@ -124,7 +125,8 @@ def run_pair(pair, predictor, index: int, legacy: bool, repeats: int) -> dict:
                 T_base, seconds = baseline(pair["source"], pair["target"], pair["voxel"], seed=index)
                 base_times.append(seconds)
             else:
-                result = register_pointclouds(pair["source"], pair["target"], pair["voxel"], predictor, seed=index)
+                result = register_pointclouds(pair["source"], pair["target"], pair["voxel"], predictor,
+                                              threshold=threshold, seed=index)
                 ours_times.append(result.timing_ms["total"] / 1e3)
                 stages.append(result.timing_ms)
     row["baseline"] = {**_errors(T_base, pair), "seconds": float(np.median(base_times))}
@@ -215,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     from hdcore.checkpoints import load_checkpoint
 
     torch.set_num_threads(args.threads)
-    predictor = load_checkpoint(args.checkpoint).predictor
+    loaded = load_checkpoint(args.checkpoint)
+    predictor, threshold = loaded.predictor, default_threshold(loaded.meta)
     datasets = {f"synthetic test ({args.pairs} pairs)": synthetic_pairs(args.pairs)}
     if args.real:
         datasets["real (reg3d)"] = real_pairs(Path(args.real))
@@ -223,14 +226,15 @@ def main(argv: list[str] | None = None) -> int:
     register_pointclouds(warm["source"], warm["target"], warm["voxel"], predictor)  # untimed warm-up
     results = {"command": "python benchmarks/registration_e2e.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               "machine": f"{platform.machine()}, Open3D {o3d.__version__}, torch threads {args.threads}",
+               "machine": f"{platform.machine()}, Open3D {o3d.__version__}, torch threads {args.threads}, "
+                          f"threshold {threshold:g}",
                "summaries": {}, "per_pair": {}}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for name, pairs in datasets.items():
         rows = []
         for index, pair in enumerate(pairs):
-            rows.append(run_pair(pair, predictor, index, args.legacy_icp, args.repeats))
+            rows.append(run_pair(pair, predictor, threshold, index, args.legacy_icp, args.repeats))
             r = rows[-1]
             print(f"{name} {r['pair']} {r['kind']}: base {r['baseline']['success']} {r['baseline']['seconds']:.3f}s"
                   f" | ours {r['ours']['success']} {r['ours']['seconds']:.3f}s "

@@ -7,7 +7,9 @@ Measures, against real ``python -m service.main`` processes on 127.0.0.1:
    and off (HDCONV_MAX_BATCH=1, no delay);
 3. parse time of a 50,000 x 6 float body: nested lists vs base64 (in-process JSON decode + request validation,
    and the server's own ``timing_ms.parse``);
-4. a bounded load (default 120 s) at 16 concurrent clients over the routes: status counts and server RSS.
+4. a bounded load (default 120 s) at 16 concurrent clients over the routes: status counts and server RSS;
+5. at 16 clients of 1,000 correspondences, batching on, the default estimator's throughput against
+   ``estimator="none"`` (alternating rounds; ``--estimator-only`` runs just this).
 
 Every run is capped in requests and seconds. Checkpoints: the folder given (default: the bundled
 ``checkpoints/``); a task without a checkpoint there gets an *untrained* stand-in of the task's default
@@ -17,6 +19,7 @@ does: an untrained network's probabilities make Procrustes fall back to RANSAC).
 Usage::
 
     python benchmarks/service.py [--checkpoints DIR] [--out docs/results] [--load-seconds 120] [--quick]
+    python benchmarks/service.py --estimator-only --out runs/service   # 16 clients: default estimator vs none
 """
 
 from __future__ import annotations
@@ -305,6 +308,30 @@ def throughput_pair(on_url: str, off_url: str, clients: int, seconds: float, rou
     return result
 
 
+def estimator_throughput(url: str, clients: int, seconds: float, rounds: int) -> dict:
+    """Closed-loop throughput of one server (batching on) with the default estimator and with ``estimator="none"``,
+    in alternating rounds (background load drifts over both alike); the default's share of the none throughput
+    is what the estimator stage costs a sidecar (issue 16: >= 0.5 at 16 clients)."""
+    bodies = {estimator: [(REG, json.dumps({**registration_body(1000, seed),
+                                            **({"estimator": estimator} if estimator == "none" else {})}).encode())
+                          for seed in range(8)] for estimator in ("default", "none")}
+    runs: dict[str, list[dict]] = {"default": [], "none": []}
+    for _ in range(rounds):
+        for estimator in runs:
+            runs[estimator].append(asyncio.run(_closed_loop(url, bodies[estimator], clients, seconds,
+                                                            max_requests=10_000)))
+    result: dict = {"clients": clients}
+    for estimator, parts in runs.items():
+        ok = sum(part["statuses"].get(200, 0) for part in parts)
+        result[estimator] = {"throughput_rps": ok / sum(part["seconds"] for part in parts),
+                             "p50_ms": float(np.median([part["p50_ms"] for part in parts])),
+                             "rounds_rps": [part["throughput_rps"] for part in parts]}
+    result["ratio"] = result["default"]["throughput_rps"] / result["none"]["throughput_rps"]
+    print(f"  {clients} clients: default estimator {result['default']['throughput_rps']:.2f} req/s, none "
+          f"{result['none']['throughput_rps']:.2f} req/s: ratio {result['ratio']:.2f}", flush=True)
+    return result
+
+
 def parse_comparison(rows: int = 50_000, repeats: int = 5) -> dict:
     """In-process: the service's JSON decode (pydantic-core, as ``JsonRoute``) + request validation of
     source / target [50,000, 3] each (50,000 x 6 floats)."""
@@ -398,6 +425,10 @@ def _targets(results: dict) -> list[tuple[str, str, bool]]:
          min(listed, encoded) <= 150),
         ("16 clients x 1,000: batching on >= 1.5x off",
          f"{ratio:.2f}x (default estimator), {network_only:.2f}x (estimator none)", ratio >= 1.5),
+        ("16 clients x 1,000: default estimator >= 0.5x estimator none (batching on, issue 16)",
+         f"{results['estimator_ratio_16']['ratio']:.2f}x ({results['estimator_ratio_16']['default']['throughput_rps']:.1f}"
+         f" / {results['estimator_ratio_16']['none']['throughput_rps']:.1f} req/s)",
+         results["estimator_ratio_16"]["ratio"] >= 0.5),
         ("parse 50,000 x 6: base64 >= 10x faster than lists", f"{speedup:.1f}x", speedup >= 10),
         (f"{load['seconds']:.0f} s at 16 clients: no 5xx but deliberate 503s, memory flat",
          f"{bad} other 5xx; RSS {load['rss_mb_first']:.0f} -> {load['rss_mb_last']:.0f} MB", bad == 0 and flat),
@@ -465,6 +496,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="HDCONV_THREADS of the servers")
     parser.add_argument("--load-seconds", type=float, default=120.0)
     parser.add_argument("--quick", action="store_true", help="smaller sweeps and shorter runs (smoke test)")
+    parser.add_argument("--estimator-only", action="store_true",
+                        help="only the default-estimator vs estimator-none throughput at 16 clients (batching on)")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating rounds of the estimator comparison")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     quick = args.quick
@@ -483,6 +517,17 @@ def main(argv: list[str] | None = None) -> int:
         results["registration_data"] = (f"{len(pairs)} pairs, median {int(np.median([len(p.source) for p in pairs]))} "
                                         f"correspondences, median inlier ratio "
                                         f"{np.median([p.inlier_ratio for p in pairs]):.3f}")
+        if args.estimator_only:
+            server = Server(folder, work, **settings_on)
+            try:
+                print("throughput, default estimator vs none (alternating rounds)", flush=True)
+                results["estimator_ratio_16"] = estimator_throughput(server.url, 16, 3.0 if quick else 6.0, args.rounds)
+            finally:
+                server.stop()
+            results["load_end"] = " ".join(f"{x:.1f}" for x in os.getloadavg())
+            (args.out / "service_estimator.json").write_text(json.dumps(results, indent=1, default=str))
+            print(json.dumps(results["estimator_ratio_16"], indent=1))
+            return 0
         print("parse comparison (in process)", flush=True)
         results["parse"] = parse_comparison(repeats=3 if quick else 5)
         server = Server(folder, work, **settings_on)
@@ -508,6 +553,9 @@ def main(argv: list[str] | None = None) -> int:
                     pairs = [throughput_pair(server.url, unbatched.url, c, 3.0 if quick else 6.0, 2 if quick else 5,
                                              estimator) for c in (1, 4, 16)]
                     results[f"throughput_{estimator}"] = {mode: [p[mode] for p in pairs] for mode in ("on", "off")}
+                print("throughput, default estimator vs none (alternating rounds)", flush=True)
+                results["estimator_ratio_16"] = estimator_throughput(server.url, 16, 3.0 if quick else 6.0,
+                                                                     2 if quick else args.rounds)
             finally:
                 unbatched.stop()
         finally:

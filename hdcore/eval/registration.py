@@ -57,6 +57,7 @@ from hdcore.pipelines.registration import (
     RANSAC_CONFIDENCE,
     RANSAC_SAMPLE,
     correspondence_input,
+    default_threshold,
     estimate_transform,
 )
 from hdcore.training.metrics import precision_recall_f1
@@ -184,6 +185,7 @@ class RegistrationEvaluation:
         feature_seconds: ``feature_seconds[dataset]``: mean FPFH time per pair (shared by all rows).
         skipped: methods not run, with the reason.
         markdown_path, json_path: the written files. figure_path: the Fig.-6 PNG, or None.
+        calibration: ECE before / after calibration per dataset and the reliability PNG, or None.
     """
 
     summaries: Mapping[str, Mapping[str, MethodSummary]]
@@ -193,6 +195,7 @@ class RegistrationEvaluation:
     markdown_path: Path
     json_path: Path
     figure_path: Path | None = field(default=None)
+    calibration: Mapping | None = field(default=None)
 
 
 # ------------------------------------------------------------------------------------------ real pairs
@@ -388,6 +391,8 @@ def evaluate(
     out_dir: str | os.PathLike = "docs/results",
     *,
     threshold: float = 0.5,
+    network_thresholds: Mapping[str, float] | None = None,
+    calibration: Mapping | None = None,
     pair_limits: Mapping[str, int] | None = None,
     count_ransac_validations: bool = True,
     seed: int | None = 0,
@@ -404,6 +409,11 @@ def evaluate(
         methods: ``METHODS`` keys, in table order. Rows whose predictor is missing are skipped (listed).
         out_dir: folder for ``registration.md``, ``registration.json``, ``registration_fig6.png``.
         threshold: network inlier threshold in [0, 1].
+        network_thresholds: per network (``"ours"``, ``"yi"``) a threshold replacing ``threshold`` (the served
+            model's calibrated one, ``pipelines.registration.default_threshold``).
+        calibration: the checkpoint's ``calibration`` metadata of ``predictor`` (temperature, shift); when given,
+            the expected calibration error of "ours" before (the calibration undone) and after is reported per
+            dataset, with a reliability diagram ``registration_reliability.png``.
         pair_limits: method key -> run it on the first K pairs of each dataset only (the slow 4M RANSAC).
         count_ransac_validations: parse Open3D's debug log for the validations RANSAC ran.
         seed: Open3D's random seed before each estimate (None: unseeded).
@@ -422,8 +432,9 @@ def evaluate(
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
         raise ValueError(f"methods must be a non-empty subset of {list(METHODS)}, got {list(methods)}")
-    if not 0.0 <= float(threshold) <= 1.0:
-        raise ValueError(f"threshold must lie in [0, 1], got {threshold}")
+    thresholds = {"ours": float(threshold), "yi": float(threshold), **dict(network_thresholds or {})}
+    if any(not 0.0 <= t <= 1.0 for t in thresholds.values()):
+        raise ValueError(f"thresholds must lie in [0, 1], got {thresholds}")
     limits = dict(pair_limits or {})
     if any(m not in METHODS or int(k) < 1 for m, k in limits.items()):
         raise ValueError(f"pair_limits must map METHODS keys to positive counts, got {limits}")
@@ -452,9 +463,9 @@ def evaluate(
                     continue
                 network = METHODS[key].network
                 probability, seconds = outputs[network] if network else (None, 0.0)
-                results[dataset].append(
-                    _run_method(pair, key, probability, seconds, threshold, seed, count_ransac_validations)
-                )
+                results[dataset].append(_run_method(pair, key, probability, seconds,
+                                                    thresholds.get(network, threshold), seed,
+                                                    count_ransac_validations))
 
     summaries = {
         dataset: {key: _summarize(key, [r for r in results[dataset] if r.method == key]) for key in run}
@@ -470,8 +481,12 @@ def evaluate(
             datasets[first],
             probabilities[first]["ours"],
             out_dir / "registration_fig6.png",
-            threshold=threshold,
+            threshold=thresholds["ours"],
         )
+    calibration_summary = None
+    if calibration is not None and "ours" in networks:
+        calibration_summary = _calibration_summary(datasets, probabilities, calibration,
+                                                   out_dir / "registration_reliability.png")
     evaluation = RegistrationEvaluation(
         summaries=summaries,
         results=results,
@@ -480,10 +495,47 @@ def evaluate(
         markdown_path=out_dir / "registration.md",
         json_path=out_dir / "registration.json",
         figure_path=figure_path,
+        calibration=calibration_summary,
     )
-    _write_json(evaluation, datasets, threshold, command)
-    _write_markdown(evaluation, datasets, threshold, command)
+    _write_json(evaluation, datasets, thresholds, command)
+    _write_markdown(evaluation, datasets, thresholds, command)
     return evaluation
+
+
+def _calibration_summary(datasets, probabilities, calibration: Mapping, path: Path) -> dict:
+    """ECE of "ours" per dataset after and before calibration, and the reliability diagram of every dataset."""
+    from hdcore.training.calibration import ECE_BINS, expected_calibration_error, reliability_curve
+
+    temperature, shift = float(calibration["temperature"]), float(calibration["shift"])
+    summary: dict = {"temperature": temperature, "shift": shift, "threshold": calibration.get("threshold"),
+                     "bins": ECE_BINS, "datasets": {}, "figure": str(path)}
+    figure = Figure(figsize=(5.5 * len(datasets), 5))
+    for column, (dataset, items) in enumerate(datasets.items()):
+        labels = np.concatenate([p.labels for p in items])
+        after = np.clip(np.concatenate(probabilities[dataset]["ours"]), 1e-7, 1 - 1e-7)
+        # Undo the calibration folded into the head: z_before = (z_after - b) * T.
+        before = 1.0 / (1.0 + np.exp(-(np.log(after / (1 - after)) - shift) * temperature))
+        summary["datasets"][dataset] = {"ece_before": expected_calibration_error(labels, before),
+                                        "ece_after": expected_calibration_error(labels, after),
+                                        "correspondences": int(len(labels))}
+        ax = figure.add_subplot(1, len(datasets), column + 1)
+        ax.plot([0, 1], [0, 1], c="0.6", lw=1, ls="--", label="perfect calibration")
+        for name, p in (("before", before), ("after", after)):
+            count, confidence, accuracy = reliability_curve(labels, p)
+            used = count > 0
+            ece = summary["datasets"][dataset][f"ece_{name}"]
+            ax.plot(confidence[used], accuracy[used], marker="o", label=f"{name}: ECE {ece:.3f}")
+        ax.set_xlabel("predicted inlier probability (bin mean)")
+        ax.set_ylabel("ground-truth inlier fraction")
+        ax.set_title(dataset)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.legend(loc="upper left")
+    figure.suptitle(f"Reliability of the network's inlier probability, {ECE_BINS} bins "
+                    f"(calibration: logit / {temperature:.3f} {shift:+.3f})")
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    return summary
 
 
 # ---------------------------------------------------------------------------------------------- outputs
@@ -506,12 +558,14 @@ def _clean(value):
     return value
 
 
-def _write_json(evaluation: RegistrationEvaluation, datasets, threshold: float, command: str | None) -> None:
+def _write_json(evaluation: RegistrationEvaluation, datasets, thresholds: Mapping[str, float],
+                command: str | None) -> None:
     body = {
         "command": command,
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": _machine(),
-        "threshold": threshold,
+        "thresholds": dict(thresholds),
+        "calibration": evaluation.calibration,
         "skipped": dict(evaluation.skipped),
         "datasets": {
             dataset: {
@@ -587,12 +641,13 @@ def _per_pair(evaluation: RegistrationEvaluation, dataset: str, items) -> list[s
 
 
 def _write_markdown(
-    evaluation: RegistrationEvaluation, datasets, threshold: float, command: str | None
+    evaluation: RegistrationEvaluation, datasets, thresholds: Mapping[str, float], command: str | None
 ) -> None:
     by = command or "hdcore.eval.registration.evaluate"
     lines = ["# 3D registration (seed paper, Table 3)", ""]
     lines += [f"Generated by `{by}` on {time.strftime('%Y-%m-%d')} ({_machine()}).", ""]
-    lines += [_LEGEND.format(threshold=threshold), ""]
+    shown = ", ".join(f"{k} {v:g}" for k, v in thresholds.items())
+    lines += [_LEGEND.format(threshold=shown), ""]
     for dataset, items in datasets.items():
         ratios = [p.inlier_ratio for p in items]
         counts = [len(p.labels) for p in items]
@@ -610,6 +665,18 @@ def _write_markdown(
         if len(items) <= 10:
             lines += _per_pair(evaluation, dataset, items)
         lines.append("")
+    if evaluation.calibration is not None:
+        c = evaluation.calibration
+        lines += ["## Calibration of the network's probabilities", "",
+                  f"The served checkpoint's final logit z is calibrated to z / {c['temperature']:.3f} "
+                  f"{c['shift']:+.3f} on the held-out validation pairs of the training split (never the test split; "
+                  f"`hdconv train registration --method ours-cross --calibrate-only`), and served at the F1-best "
+                  f"validation threshold p >= {c['threshold']:g}. Expected calibration error over all "
+                  f"correspondences ({c['bins']} equal-width bins); \"before\" undoes the calibration:", "",
+                  "| dataset | correspondences | ECE before | ECE after |", "| --- | ---: | ---: | ---: |"]
+        for dataset, row in c["datasets"].items():
+            lines.append(f"| {dataset} | {row['correspondences']} | {row['ece_before']:.3f} | {row['ece_after']:.3f} |")
+        lines += ["", f"![reliability diagram]({Path(c['figure']).name})", ""]
     if evaluation.figure_path is not None:
         lines += [f"![Fig. 6]({evaluation.figure_path.name})", "", _FIGURE_CAPTION, ""]
     evaluation.markdown_path.write_text("\n".join(lines))
@@ -693,6 +760,7 @@ def main_with_predictors(
     methods: Sequence[str] = tuple(METHODS),
     pair_limits: Mapping[str, int] | None = None,
     command: str | None = None,
+    meta: Mapping | None = None,
 ) -> RegistrationEvaluation:
     """Evaluate on the synthetic test split and the real reg3d pairs (``hdconv eval registration``).
 
@@ -702,6 +770,8 @@ def main_with_predictors(
         out_dir: output folder. real_root: ``../shared/data/real`` by default; ``""`` skips the real pairs.
         max_pairs: use the first pairs of the test split only. methods, pair_limits: as in :func:`evaluate`.
         command: printed in the Markdown.
+        meta: the checkpoint metadata of ``predictor``: "ours" then runs at its served threshold
+            (``default_threshold``) and its calibration is reported.
     """
     test = load_pairs(test_path)[: max_pairs or None]
     datasets = {f"synthetic test ({Path(test_path).name})": test}
@@ -715,6 +785,8 @@ def main_with_predictors(
         out_dir=out_dir,
         pair_limits=pair_limits,
         command=command or "hdconv eval registration",
+        network_thresholds={"ours": default_threshold(meta)} if meta is not None else None,
+        calibration=(meta or {}).get("calibration"),
     )
 
 
@@ -734,12 +806,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="checkpoint name evaluated as 'Ours' (e.g. registration-cube for the 3^6 variant)")
     parser.add_argument("--out", default="docs/results")
     args = parser.parse_args(argv)
-    predictor = baseline = None
+    predictor = baseline = meta = None
     if args.checkpoints:
         from hdcore.checkpoints import load_checkpoint
 
         folder = Path(args.checkpoints)
-        predictor = load_checkpoint(folder / f"{args.model}.json").predictor
+        loaded = load_checkpoint(folder / f"{args.model}.json")
+        predictor, meta = loaded.predictor, loaded.meta
         if (folder / "baselines" / "registration-yi.json").exists():
             baseline = load_checkpoint(folder / "baselines" / "registration-yi.json").predictor
     limits = {}
@@ -756,6 +829,7 @@ def main(argv: list[str] | None = None) -> int:
         methods=args.methods,
         pair_limits=limits,
         command="python -m hdcore.eval.registration " + " ".join(argv if argv is not None else sys.argv[1:]),
+        meta=meta,
     )
     print(evaluation.markdown_path.read_text())
     return 0

@@ -11,9 +11,7 @@ merely cannot be registered: the estimate then carries ``transform=None`` and a 
 
 from __future__ import annotations
 
-import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +55,12 @@ FGR_ITERATIONS = 64  # Open3D's default number of graduated non-convexity iterat
 ICP_ITERATIONS = 30  # point-to-plane ICP iterations at most
 ICP_TUKEY_VOXELS = 1.0  # voxel sizes: scale of ICP's Tukey kernel (residuals beyond it get no weight)
 MIN_POINTS_RANSAC = 3  # a rigid transform needs three non-collinear correspondences
+# The safeguard's RANSAC samples the 1000 most probable correspondences, at most 20k hypotheses. On the 200
+# synthetic test pairs at the calibrated threshold (safeguard on 34 % of them): all N and 100k (DGR's rule) 75.5 %
+# successful, estimator 272 ms per pair mean; top 1000 and 100k 75.5 %, 194 ms; top 1000 and 20k 75.5 %, 103 ms;
+# top 500 and 20k 74.0 %, 39 ms; all N and 20k 74.5 %, 188 ms (runs/est_exp.py, shared loaded machine).
+SAFEGUARD_TOP_K = 1000
+SAFEGUARD_ITERATIONS = 20_000
 REFIT_ROUNDS = 3  # least-squares refits of the RANSAC winner on its inliers
 DEGENERATE_RATIO = 1e-3  # second / first singular value of the support below this: collinear support
 
@@ -80,8 +84,8 @@ class Safeguard:
         min_support_fraction: the relative part of that bound, so that a small, clean input (a few dozen
             correspondences that all agree) is not sent to RANSAC.
         ransac_iterations: iterations of the fallback RANSAC at most.
-        top_k: the fallback RANSAC samples from the ``top_k`` correspondences of highest probability (all of them
-            when there are fewer); None uses all, as DGR does.
+        top_k: the fallback RANSAC runs on the ``top_k`` correspondences of highest probability (all of them
+            when there are fewer); None uses all, as DGR does. See ``SAFEGUARD_TOP_K`` for the measurement.
     """
 
     min_inliers: int = 10
@@ -89,8 +93,8 @@ class Safeguard:
     min_weight_fraction: float = 0.005
     min_support: int = 100
     min_support_fraction: float = 0.5
-    ransac_iterations: int = RANSAC_ITERATIONS
-    top_k: int | None = None
+    ransac_iterations: int = SAFEGUARD_ITERATIONS
+    top_k: int | None = SAFEGUARD_TOP_K
 
 
 @dataclass(frozen=True)
@@ -230,29 +234,8 @@ def correspondence_input(source, target, voxel_size: float) -> NetworkInput:
 # -------------------------------------------------------------------------------------------- matching
 
 
-_POOL_LOCK = threading.Lock()
-_POOL: ThreadPoolExecutor | None = None
-
-
-def _pool() -> ThreadPoolExecutor:
-    """The process-wide two-thread pool that computes a pair's two FPFH clouds side by side."""
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is None:
-            _POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="hdcore-fpfh")
-        return _POOL
-
-
-def _describe(cloud: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Downsample one cloud and compute its FPFH: (centroids, representative indices, descriptors, normals)."""
-    down, rep = voxel_downsample(cloud, voxel, return_index=True)
-    features, normals = compute_fpfh(down, voxel, return_normals=True)
-    return down, rep, features, normals
-
-
 def match_pointclouds(
-    source_cloud, target_cloud, voxel_size: float, mutual: bool = False, *, concurrent: bool = True,
-    device: str | None = None,
+    source_cloud, target_cloud, voxel_size: float, mutual: bool = False, *, device: str | None = None
 ) -> Matches:
     """Downsample both clouds at ``voxel_size``, compute FPFH and match in feature space.
 
@@ -265,12 +248,14 @@ def match_pointclouds(
         target_cloud: float [Nt, 3], metres, Nt >= 1.
         voxel_size: v in metres, > 0 (normals at 2v, FPFH at 5v).
         mutual: keep only mutual nearest neighbours.
-        concurrent: downsample and describe the two clouds in two threads (Open3D releases the GIL).
         device: where the descriptor search runs (``"cpu"``, ``"cuda"``; None reads ``HDCONV_DEVICE``).
 
     Returns:
-        ``Matches``; see its attributes for the two index conventions. With ``concurrent`` the ``downsample``
-        time is included in ``features`` (the stages overlap) and ``downsample`` is 0.
+        ``Matches``; see its attributes for the two index conventions.
+
+    The two clouds are described one after the other: Open3D's legacy ``compute_fpfh_feature`` holds the GIL
+    (a sleeping Python thread ran 6 of ~7,500 ticks during three calls), so two threads would only take turns;
+    Open3D parallelises each cloud's normals and FPFH with OpenMP over the available cores instead.
 
     Raises:
         ValueError: if a cloud is not [N, 3], is empty or not finite, or ``voxel_size`` is not positive or too
@@ -284,17 +269,11 @@ def match_pointclouds(
     if len(target_cloud) == 0:
         raise ValueError("target_cloud must hold at least one point")
     start = time.perf_counter()
-    if concurrent:
-        future = _pool().submit(_describe, target_cloud, voxel)
-        source_down, source_rep, source_features, source_normals = _describe(source_cloud, voxel)
-        target_down, target_rep, target_features, target_normals = future.result()
-        downsampled = start
-    else:
-        source_down, source_rep = voxel_downsample(source_cloud, voxel, return_index=True)
-        target_down, target_rep = voxel_downsample(target_cloud, voxel, return_index=True)
-        downsampled = time.perf_counter()
-        source_features, source_normals = compute_fpfh(source_down, voxel, return_normals=True)
-        target_features, target_normals = compute_fpfh(target_down, voxel, return_normals=True)
+    source_down, source_rep = voxel_downsample(source_cloud, voxel, return_index=True)
+    target_down, target_rep = voxel_downsample(target_cloud, voxel, return_index=True)
+    downsampled = time.perf_counter()
+    source_features, source_normals = compute_fpfh(source_down, voxel, return_normals=True)
+    target_features, target_normals = compute_fpfh(target_down, voxel, return_normals=True)
     described = time.perf_counter()
     pairs = match_features(source_features, target_features, mutual=mutual, device=device)
     matched = time.perf_counter()
@@ -424,7 +403,8 @@ def estimate_transform(
       support is too small (fewer than ``safeguard.min_inliers`` inliers, summed probability below
       ``max(min_weight_sum, min_weight_fraction * N)``, collinear inliers, or fewer than
       ``min(safeguard.min_support, safeguard.min_support_fraction * K)`` of the K inliers within the inlier
-      distance of the fit), RANSAC runs on *all* N correspondences instead.
+      distance of the fit), RANSAC runs instead on the ``safeguard.top_k`` most probable correspondences (all N
+      with ``top_k=None``, DGR's rule).
     - ``"ransac"``: Open3D ``registration_ransac_based_on_correspondence`` on the inliers (3-point
       samples, edge-length 0.9 and distance checkers, inlier distance ``distance_threshold``), its
       winner refitted by least squares on the correspondences it explains.
@@ -660,7 +640,7 @@ def register_pointclouds(
 ) -> PointcloudRegistration:
     """Register two raw clouds in one call, the stages of ``POST /v1/registration/pointclouds`` in order.
 
-    ``match_pointclouds`` (both clouds' FPFH side by side, exhaustive descriptor search) -> ``predictor``
+    ``match_pointclouds`` (FPFH, exhaustive descriptor search) -> ``predictor``
     (one forward) -> ``estimate_transform`` -> ``refine_icp`` on the downsampled clouds with the FPFH normals.
 
     Args:

@@ -184,8 +184,9 @@ def eval_cli(args) -> None:
     from ..eval import registration as evaluation
 
     checkpoints = Path(args.checkpoints)
-    ours = load_checkpoint(checkpoints / "registration.json").predictor
+    loaded = load_checkpoint(checkpoints / "registration.json")
     baseline_path = checkpoints / "baselines" / "registration-yi.json"
     baseline = load_checkpoint(baseline_path).predictor if baseline_path.exists() else None
     data = Path(args.data) if args.data else DATA_DIR
-    evaluation.main_with_predictors(ours, baseline, test_path=data / "test.npz", out_dir=args.out)
+    evaluation.main_with_predictors(loaded.predictor, baseline, test_path=data / "test.npz", out_dir=args.out,
+                                    meta=loaded.meta)

@@ -217,7 +217,7 @@ class TestRobustProcrustesBatch:
         weights = [rng.uniform(0.1, 1.0, len(s)) for _, s, _, _ in items]
         distances = [0.03, 0.03, 0.05, 0.02, 0.04]
         batch = robust_procrustes_batch([s for _, s, _, _ in items], [t for _, _, t, _ in items], weights, distances)
-        for (T, s, t, _), w, c, (T_batch, inlier_batch) in zip(items, weights, distances, batch, strict=True):
+        for (_, s, t, _), w, c, (T_batch, inlier_batch) in zip(items, weights, distances, batch, strict=True):
             T_alone, inlier_alone = robust_procrustes(s, t, w, c)
             np.testing.assert_allclose(T_batch, T_alone, atol=1e-9)
             np.testing.assert_array_equal(inlier_batch, inlier_alone)

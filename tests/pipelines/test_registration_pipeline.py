@@ -261,14 +261,10 @@ class TestMatchPointclouds:
         with pytest.raises(ValueError, match=name):
             match_pointclouds(source, target, voxel)
 
-    def test_concurrent_features_equal_serial_ones(self, scene):
-        source_cloud, target_cloud, _ = scene
-        serial = match_pointclouds(source_cloud, target_cloud, 0.04, concurrent=False)
-        concurrent = match_pointclouds(source_cloud, target_cloud, 0.04)
-        np.testing.assert_array_equal(serial.source_voxel_index, concurrent.source_voxel_index)
-        np.testing.assert_array_equal(serial.target_voxel_index, concurrent.target_voxel_index)
-        np.testing.assert_array_equal(serial.target_normals, concurrent.target_normals)
-        assert serial.target_normals.shape == (len(serial.target_downsampled), 3)
+    def test_normals_are_the_unit_normals_of_the_downsampled_clouds(self, scene):
+        matches = match_pointclouds(*scene[:2], 0.04)
+        assert matches.target_normals.shape == (len(matches.target_downsampled), 3)
+        np.testing.assert_allclose(np.linalg.norm(matches.source_normals, axis=1), 1.0, atol=1e-9)
 
 
 class TestRefineIcp:
