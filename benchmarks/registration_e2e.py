@@ -208,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--real", default=str(DEFAULT_REAL_ROOT), help="real data root ('' to skip)")
     parser.add_argument("--checkpoint", default=str(REPO / "checkpoints" / "registration.json"))
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument("--repeats", type=int, default=1, help="runs per pair and method (median)")
+    parser.add_argument("--repeats", type=int, default=1, help="runs per synthetic pair and method (median)")
+    parser.add_argument("--real-repeats", type=int, default=3, help="runs per real pair and method (median)")
     parser.add_argument("--legacy-icp", action="store_true", help="also time the replaced ICP")
     parser.add_argument("--out", default="docs/results")
     args = parser.parse_args(argv)
@@ -233,8 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     for name, pairs in datasets.items():
         rows = []
+        repeats = args.real_repeats if name.startswith("real") else args.repeats
         for index, pair in enumerate(pairs):
-            rows.append(run_pair(pair, predictor, threshold, index, args.legacy_icp, args.repeats))
+            rows.append(run_pair(pair, predictor, threshold, index, args.legacy_icp, repeats))
             r = rows[-1]
             print(f"{name} {r['pair']} {r['kind']}: base {r['baseline']['success']} {r['baseline']['seconds']:.3f}s"
                   f" | ours {r['ours']['success']} {r['ours']['seconds']:.3f}s "

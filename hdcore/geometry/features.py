@@ -147,6 +147,8 @@ def _device(device: str | None) -> str:
     device = os.environ.get("HDCONV_DEVICE", "cpu") if device is None else device
     if device not in ("cpu", "cuda"):
         raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device is 'cuda' but torch reports no CUDA device")
     return device
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from scipy.spatial.distance import cdist
 
 from hdcore.geometry.features import compute_fpfh, match_features, voxel_downsample
@@ -125,6 +126,13 @@ class TestMatchFeatures:
         chosen = distance[np.arange(2000), pairs[:, 1]]
         np.testing.assert_allclose(chosen, distance.min(axis=1), rtol=1e-4)
         assert np.mean(pairs[:, 1] == distance.argmin(axis=1)) > 0.99
+
+    @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+    def test_cuda_search_matches_the_brute_force(self):
+        rng = np.random.default_rng(10)
+        source, target = rng.normal(size=(3000, 33)), rng.normal(size=(2500, 33))
+        pairs = match_features(source, target, device="cuda")
+        np.testing.assert_array_equal(pairs[:, 1], cdist(source, target).argmin(axis=1))
 
     def test_cuda_device_needs_cuda_or_names_the_device(self):
         with pytest.raises(ValueError, match="device"):
