@@ -114,21 +114,20 @@ def robust_procrustes(source, target, weights, inlier_distance: float, *, mu_fac
 
 def _procrustes_batch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Batched :func:`_procrustes`: float64 [B, N, 3] x2 and weights [B, N] (positive sums) -> [B, 4, 4]."""
-    w = weights / weights.sum(axis=1, keepdims=True)
-    mu_source = np.einsum("bn,bni->bi", w, source)
-    mu_target = np.einsum("bn,bni->bi", w, target)
-    H = np.einsum("bni,bnj->bij", source - mu_source[:, None], (target - mu_target[:, None]) * w[:, :, None])
+    w = (weights / weights.sum(axis=1, keepdims=True))[:, None, :]  # [B, 1, N]
+    mu_source = np.matmul(w, source)  # [B, 1, 3]
+    mu_target = np.matmul(w, target)
+    # H = sum_i w_i (x_i - mu_x)(y_i - mu_y)^T = X^T diag(w) Y - mu_x mu_y^T (batched BLAS, no [B, N, 3] temporaries)
+    H = np.matmul(np.swapaxes(source, 1, 2) * w, target) - np.swapaxes(mu_source, 1, 2) * mu_target
     U, _, Vt = np.linalg.svd(H)
     V, Ut = np.swapaxes(Vt, 1, 2), np.swapaxes(U, 1, 2)
     # Reflection fix per item (Umeyama 1991, Eq. 39), as in _procrustes.
-    d = np.where(np.linalg.det(V @ Ut) < 0, -1.0, 1.0)
-    D = np.zeros((len(w), 3, 3))
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = d
-    R = V @ D @ Ut
+    V = V.copy()
+    V[:, :, 2] *= np.where(np.linalg.det(V @ Ut) < 0, -1.0, 1.0)[:, None]
+    R = V @ Ut
     T = np.zeros((len(w), 4, 4))
     T[:, :3, :3] = R
-    T[:, :3, 3] = mu_target - np.einsum("bij,bj->bi", R, mu_source)
+    T[:, :3, 3] = mu_target[:, 0] - np.matmul(mu_source, np.swapaxes(R, 1, 2))[:, 0]
     T[:, 3, 3] = 1.0
     return T
 
@@ -182,8 +181,8 @@ def robust_procrustes_batch(sources, targets, weights, inlier_distances, *, mu_f
     c2 = np.asarray(inlier_distances, dtype=np.float64)[:, None] ** 2
 
     def squared_residuals(T, rows):
-        moved = np.einsum("bij,bnj->bni", T[:, :3, :3], source[rows]) + T[:, None, :3, 3]
-        return np.sum((moved - target[rows]) ** 2, axis=2)
+        difference = np.matmul(source[rows], np.swapaxes(T[:, :3, :3], 1, 2)) + T[:, None, :3, 3] - target[rows]
+        return np.einsum("bni,bni->bn", difference, difference)
 
     T = _procrustes_batch(source, target, prior)
     r2 = squared_residuals(T, slice(None))
