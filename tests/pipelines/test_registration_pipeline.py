@@ -13,9 +13,11 @@ from hdcore.geometry.rigid import apply_transform, random_transform
 from hdcore.pipelines.registration import (
     Safeguard,
     correspondence_input,
+    default_threshold,
     estimate_transform,
     match_pointclouds,
     refine_icp,
+    register_pointclouds,
 )
 
 VOXEL = 0.05
@@ -316,3 +318,40 @@ class TestRefineIcp:
         arguments = {"T": np.eye(4), "voxel_size": 0.04, **kwargs}
         with pytest.raises(ValueError, match=name):
             refine_icp(np.zeros((5, 3)), np.zeros((5, 3)), **arguments)
+
+
+class _Oracle:
+    """A stand-in network: probability 1 for the correspondences the ground truth explains, else 0."""
+
+    def __init__(self, T, voxel):
+        self.T, self.voxel = T, voxel
+
+    def predict(self, items):
+        out = []
+        for item in items:
+            grid = np.asarray(item.grid_points) * self.voxel
+            residual = np.linalg.norm(apply_transform(self.T, grid[:, :3]) - grid[:, 3:], axis=1)
+            out.append((residual < 2 * self.voxel).astype(np.float32))
+        return out
+
+
+class TestRegisterPointclouds:
+    def test_recovers_a_moved_copy_through_every_stage(self):
+        surface = _bumpy_surface(15)
+        T = random_transform(16, translation_range=1.0)
+        result = register_pointclouds(surface, apply_transform(T, surface), 0.04, _Oracle(T, 0.04))
+        assert rotation_error_deg(result.transform[:3, :3], T[:3, :3]) < 0.3
+        assert translation_error(result.transform[:3, 3], T[:3, 3]) < 0.01
+        assert result.estimate.estimator == "procrustes" and result.icp.fitness > 0.5
+        assert {"features", "matching", "network", "estimate", "refine", "total"} <= set(result.timing_ms)
+
+    def test_too_small_a_voxel_is_a_value_error_naming_it(self):
+        cloud = np.array([[0.0, 0, 0], [800.0, 1, 1], [3, 4, 5]])
+        with pytest.raises(ValueError, match="voxel_size"):
+            register_pointclouds(cloud, cloud, 1e-10, _Oracle(np.eye(4), 1e-10))
+
+
+def test_default_threshold_is_the_calibrated_one_else_one_half():
+    assert default_threshold({"calibration": {"threshold": 0.17}}) == 0.17
+    assert default_threshold({}) == 0.5
+    assert default_threshold(None) == 0.5

@@ -50,3 +50,29 @@ def test_validation_samples_are_the_pair_as_stored():
     sample = registration_sample(pair, None)
     assert np.array_equal(sample.labels, pair.labels)
     assert np.allclose(np.asarray(sample.network_input.grid_points)[:, :3] * pair.voxel_size, pair.source)
+
+
+def test_calibration_folds_into_the_head_and_reports_before_and_after():
+    # An untrained small net: calibration must make its probabilities match the 10 % inlier rate on average,
+    # and the returned parameters must be exactly what the head now applies.
+    import torch
+
+    from hdcore.inference import Predictor
+    from hdcore.models import build_model
+    from hdcore.training.registration import calibrate_registration, default_architecture
+
+    torch.manual_seed(0)
+    architecture = {**default_architecture("ours-cross"), "channels": [8, 8]}
+    model = build_model(architecture)
+    predictor = Predictor(model, task="registration", dimension=6, in_channels=1)
+    pairs = [_pair(n=800, seed=s) for s in (3, 4)]
+    samples = [registration_sample(p, None) for p in pairs]
+    before = [predictor.point_logits([s.network_input])[0] for s in samples]
+    result = calibrate_registration(predictor, pairs)
+    after = [predictor.point_logits([s.network_input])[0] for s in samples]
+    for z0, z1 in zip(before, after, strict=True):
+        np.testing.assert_allclose(z1, z0 / result["temperature"] + result["shift"], atol=1e-4)
+    assert result["ece_after"] <= result["ece_before"] + 1e-9
+    assert 0.0 < result["threshold"] < 1.0
+    mean_probability = np.mean(1 / (1 + np.exp(-np.concatenate(after))))
+    assert abs(mean_probability - np.mean(np.concatenate([p.labels for p in pairs]))) < 0.03
