@@ -61,6 +61,7 @@ def run_concurrently(
     progress: bool = True,
     desc: str | None = None,
     raise_errors: bool = False,
+    on_result: Callable[[int, R | Exception], None] | None = None,
 ) -> list[R | Exception]:
     """Call ``fn`` on every item from a pool of ``max_in_flight`` threads (so at most that many requests).
 
@@ -75,9 +76,13 @@ def run_concurrently(
         desc: the bar's label.
         raise_errors: False: an item that raises HdconvError, ValueError or OSError gets the exception in its
             slot and the others go on; True: the first such error cancels the pending items and is raised.
+        on_result: called in the calling thread with ``(index, result or exception)`` as each item finishes,
+            e.g. to save results as they come (a resumable pipeline); the returned list then holds None in
+            their place, so that memory stays bounded. An exception it raises cancels the pending items.
 
     Returns:
-        One entry per item, in input order: ``fn``'s result or, with ``raise_errors=False``, the exception.
+        One entry per item, in input order: ``fn``'s result or, with ``raise_errors=False``, the exception
+        (None for every item passed to ``on_result``).
     """
     work = list(items)
     results: list[Any] = [None] * len(work)
@@ -87,19 +92,25 @@ def run_concurrently(
     ):
         futures = {pool.submit(fn, item): index for index, item in enumerate(work)}
         pending = set(futures)
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-            for future in done:
-                error = future.exception()
-                if error is None:
-                    results[futures[future]] = future.result()
-                elif isinstance(error, _ITEM_ERRORS) and not raise_errors:
-                    results[futures[future]] = error
-                else:
-                    for other in pending:
-                        other.cancel()
-                    raise error
-                bar.update(1)
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                for future in done:
+                    error = future.exception()
+                    if error is not None and not (isinstance(error, _ITEM_ERRORS) and not raise_errors):
+                        raise error
+                    outcome = future.result() if error is None else error
+                    if on_result is not None:
+                        on_result(futures[future], outcome)
+                    else:
+                        results[futures[future]] = outcome
+                    bar.update(1)
+        except BaseException:
+            # The first error (or Ctrl-C, or on_result's) stops the run: queued items are dropped instead of
+            # being sent after the caller has given up on them.
+            for other in pending:
+                other.cancel()
+            raise
     return results
 
 
