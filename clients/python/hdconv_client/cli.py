@@ -6,6 +6,7 @@ Usage::
     hdconv-client register SOURCE TARGET --voxel-size V [--out T.txt]
     hdconv-client essential IMAGE1 IMAGE2 --K fx,fy,cx,cy [--K2 ...]
     hdconv-client correspondences FILE.npy --task registration|essential [--voxel-size V | --K ...]
+    hdconv-client colmap verify DATABASE [--estimator E] [--min-inliers N] [--max-pairs-in-flight K] [--overwrite]
     hdconv-client models
     hdconv-client health
 
@@ -13,7 +14,7 @@ Usage::
 Output is human-readable unless ``--json`` (before or after the command) asks for one JSON object on stdout.
 
 Exit status: 0 success; 1 the server answered with an error (message and request id on stderr);
-2 bad usage or input (a missing file, a malformed ``--K``); 3 no answer (connection refused, timeout);
+2 bad usage or input (a missing file, a malformed ``--K``, a COLMAP database that cannot be verified); 3 no answer (connection refused, timeout);
 4 answered, but nothing could be estimated (``transform`` / ``essential`` null) or, for ``health``, alive
 but not ready.
 """
@@ -145,6 +146,51 @@ def build_parser() -> argparse.ArgumentParser:
     corr.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
     corr.add_argument("--model", help="checkpoint name (see `models`)")
     corr.add_argument("--out", help="registration: write T_target_source here as a 4x4 text matrix")
+
+    colmap = commands.add_parser(
+        "colmap",
+        help="COLMAP integration (needs the colmap extra: pip install 'hdconv-client[colmap]')",
+        description="Work on a COLMAP database.",
+    )
+    colmap_commands = colmap.add_subparsers(dest="colmap_command", required=True, metavar="COLMAP_COMMAND")
+    verify = colmap_commands.add_parser(
+        "verify",
+        parents=[json_flag],
+        help="write the two-view geometries of a COLMAP database from the service",
+        description="Geometric verification through the service: for every matched image pair of DATABASE "
+        "(raw matches, e.g. from match_exhaustive with skip_geometric_verification), write the inlier "
+        "matches, E, F and config CALIBRATED to two_view_geometries, so that COLMAP's mapper runs on them. "
+        "Pairs already verified are skipped unless --overwrite.",
+    )
+    verify.add_argument("database", help="COLMAP database (.db) with keypoints and matches")
+    verify.add_argument(
+        "--estimator", help="poselib_prosac (default) | poselib | magsac | ransac | weighted8pt"
+    )
+    verify.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
+    verify.add_argument("--model", help="checkpoint name (see `models`)")
+    verify.add_argument(
+        "--min-inliers",
+        type=int,
+        default=15,
+        help="pairs with fewer inliers get no geometry (default: %(default)s, COLMAP's)",
+    )
+    verify.add_argument(
+        "--max-error",
+        type=_positive,
+        default=4.0,
+        help="pixels: inliers lie within this Sampson distance of E (default: %(default)s, COLMAP's)",
+    )
+    verify.add_argument(
+        "--max-pairs-in-flight",
+        type=int,
+        default=16,
+        help="most pairs sent and not yet answered (default: %(default)s)",
+    )
+    verify.add_argument("--batch-size", type=int, default=8, help="pairs per request (default: %(default)s)")
+    verify.add_argument(
+        "--overwrite", action="store_true", help="re-verify pairs that already have a two-view geometry"
+    )
+    verify.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     commands.add_parser("models", parents=[json_flag], help="list the loaded models")
     commands.add_parser("health", parents=[json_flag], help="liveness and readiness")
@@ -281,6 +327,8 @@ def _run(args: argparse.Namespace, client: Client, out: TextIO) -> int:
         )
         _emit_json(ess.to_dict(), out) if args.json else _print_essential(ess, out)
         return 0 if ess.essential is not None else EXIT_NO_ESTIMATE
+    if args.command == "colmap":
+        return _colmap_verify(args, client, out)
     if args.command == "models":
         models = client.models()
         _emit_json({"models": [model.to_dict() for model in models]}, out) if args.json else _print_models(
@@ -295,6 +343,28 @@ def _run(args: argparse.Namespace, client: Client, out: TextIO) -> int:
     else:
         print(f"{client.base_url}: {health.status}, {'ready' if ready.ready else 'not ready'}", file=out)
     return 0 if health.ok and ready.ready else EXIT_NO_ESTIMATE
+
+
+def _colmap_verify(args: argparse.Namespace, client: Client, out: TextIO) -> int:
+    try:
+        from . import colmap
+    except ImportError as exc:  # the optional extra is missing: bad setup, said as such
+        raise ValueError(str(exc)) from None
+    report = colmap.verify(
+        args.database,
+        client,
+        estimator=args.estimator,
+        threshold=args.threshold,
+        model=args.model,
+        min_inliers=args.min_inliers,
+        max_error=args.max_error,
+        max_pairs_in_flight=args.max_pairs_in_flight,
+        batch_size=args.batch_size,
+        overwrite=args.overwrite,
+        progress=not args.no_progress,
+    )
+    _emit_json(report.to_dict(), out) if args.json else print(colmap.describe(report), file=out)
+    return 0
 
 
 def main(

@@ -14,8 +14,8 @@ service instead of COLMAP's own RANSAC verification::
 
 For every matched pair it sends the keypoints of the raw matches, ``K`` and OpenCV distortion coefficients of
 both cameras to ``/v1/essential/correspondences/batch`` (several pairs per request, a bounded number of
-requests in flight, 503s retried by the client), and writes the estimator's consensus set as the inlier
-matches, ``E``, ``F = K2^-T E K1^-1``, ``cam2_from_cam1`` (R, t) and config CALIBRATED; a pair with fewer than
+requests in flight, 503s retried by the client), and writes as inlier matches those the network kept that lie
+within COLMAP's ``max_error`` (4 px, Sampson) of the service's ``E``, then ``E``, ``F = K2^-T E K1^-1``, ``cam2_from_cam1`` (R, t) and config CALIBRATED; a pair with fewer than
 ``min_inliers`` inliers, or no estimate, is written as "no geometry" (config UNDEFINED, no inliers), as
 COLMAP's own verification does. Pairs that already have a two-view geometry are skipped unless
 ``overwrite=True``, so an interrupted run resumes where it stopped.
@@ -55,6 +55,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 __all__ = [
     "DEFAULT_BATCH_SIZE",
+    "DEFAULT_MAX_ERROR",
     "DEFAULT_MAX_PAIRS_IN_FLIGHT",
     "DEFAULT_MIN_INLIERS",
     "SUPPORTED_MODELS",
@@ -67,6 +68,7 @@ __all__ = [
 ]
 
 DEFAULT_MIN_INLIERS = 15  # COLMAP's TwoViewGeometryOptions.min_num_inliers
+DEFAULT_MAX_ERROR = 4.0  # pixels: COLMAP's TwoViewGeometryOptions.ransac.max_error
 DEFAULT_BATCH_SIZE = 8  # pairs per /batch request: one batched network forward on the server
 DEFAULT_MAX_PAIRS_IN_FLIGHT = 16  # two batch requests at once: one computing while the next is being sent
 MIN_SENT_MATCHES = 8  # fewest matches every estimator of the service accepts (the 8-point solver's sample)
@@ -187,7 +189,7 @@ def _read_database(db: Any, overwrite: bool, min_sent: int):
     for camera_id in sorted({image.camera_id for image in images.values()}):
         camera = cameras[camera_id]
         try:
-            intrinsics[camera_id] = camera_intrinsics(camera.model.name, camera.params)
+            intrinsics[camera_id] = (camera, *camera_intrinsics(camera.model.name, camera.params))
         except ColmapError as exc:
             users = sorted(image.name for image in images.values() if image.camera_id == camera_id)
             shown = ", ".join(users[:3]) + (", ..." if len(users) > 3 else "")
@@ -207,23 +209,33 @@ def _read_database(db: Any, overwrite: bool, min_sent: int):
     return images, intrinsics, pairs, skipped, keypoints
 
 
-def _geometry(pair: _Pair, result: EssentialResult | None, K1: np.ndarray, K2: np.ndarray,
-              min_inliers: int) -> Any:
-    """The TwoViewGeometry to write for one pair (no geometry when there is no estimate or too few inliers)."""
+def _geometry(pair: _Pair, result: EssentialResult | None, camera1: Any, camera2: Any, keypoints: Mapping,
+              min_inliers: int, max_error: float) -> Any:
+    """The TwoViewGeometry to write for one pair (no geometry when there is no estimate or too few inliers).
+
+    The inlier matches are those the network kept (probability >= the request's threshold) whose squared
+    Sampson distance to the service's ``E`` is below COLMAP's ``max_error`` pixels, converted to normalized
+    units per camera as COLMAP's own verification does: COLMAP's mapper builds its tracks from these, and a
+    sub-pixel consensus set (the estimator's RANSAC threshold) would drop most correct matches of a small image.
+    """
     if result is None or result.essential is None or result.rotation is None or result.translation is None:
         return pycolmap.TwoViewGeometry()
-    # The estimator's consensus set (geometrically consistent matches) rather than the network's
-    # probability threshold: COLMAP's verified matches are the inliers of the two-view model.
-    consensus = result.extra.get("model_inliers")
-    inliers = np.asarray(consensus if consensus else result.inliers, dtype=np.int64).reshape(-1)
+    kept = np.zeros(len(pair.matches), bool)
+    kept[np.asarray(result.inliers, dtype=np.int64).reshape(-1)] = True
+    x1 = camera1.cam_from_img(keypoints[pair.image_id1][pair.matches[:, 0]])
+    x2 = camera2.cam_from_img(keypoints[pair.image_id2][pair.matches[:, 1]])
+    threshold = (camera1.cam_from_img_threshold(max_error) + camera2.cam_from_img_threshold(max_error)) / 2
+    close = np.asarray(pycolmap.compute_squared_sampson_error(x1, x2, result.essential)) < threshold**2
+    inliers = np.flatnonzero(kept & close)
     if len(inliers) < min_inliers:
         return pycolmap.TwoViewGeometry()
+    K1, K2 = camera1.calibration_matrix(), camera2.calibration_matrix()
     geometry = pycolmap.TwoViewGeometry()
     geometry.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
     geometry.E = result.essential
     geometry.F = fundamental_from_essential(result.essential, K1, K2)
     geometry.cam2_from_cam1 = pycolmap.Rigid3d(pycolmap.Rotation3d(result.rotation), result.translation)
-    geometry.inlier_matches = np.ascontiguousarray(pair.matches[np.unique(inliers)], dtype=np.uint32)
+    geometry.inlier_matches = np.ascontiguousarray(pair.matches[inliers], dtype=np.uint32)
     return geometry
 
 
@@ -235,6 +247,7 @@ def verify(
     threshold: float | None = None,
     model: str | None = None,
     min_inliers: int = DEFAULT_MIN_INLIERS,
+    max_error: float = DEFAULT_MAX_ERROR,
     max_pairs_in_flight: int = DEFAULT_MAX_PAIRS_IN_FLIGHT,
     batch_size: int = DEFAULT_BATCH_SIZE,
     overwrite: bool = False,
@@ -248,7 +261,9 @@ def verify(
         client: a :class:`Client` of the service (its retries handle 503 / 502 / 504).
         estimator, threshold, model: as for :meth:`Client.essential_correspondences` (None: the service's
             defaults, its measured best).
-        min_inliers: pairs with fewer consensus inliers are written as "no geometry" (COLMAP's default 15).
+        min_inliers: pairs with fewer inliers are written as "no geometry" (COLMAP's default 15).
+        max_error: pixels; a match the network kept is an inlier when its Sampson distance to the service's
+            ``E`` is below this (COLMAP's ``TwoViewGeometryOptions.ransac.max_error``, default 4).
         max_pairs_in_flight: most pairs sent and not yet answered (>= 1).
         batch_size: pairs per ``/batch`` request (>= 1; capped at ``max_pairs_in_flight``).
         overwrite: re-verify pairs that already have a two-view geometry (default: skip them, i.e. resume).
@@ -270,6 +285,8 @@ def verify(
                         ("batch_size", batch_size)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if isinstance(max_error, bool) or not isinstance(max_error, (int, float)) or not max_error > 0:
+        raise ValueError(f"max_error must be > 0 pixels, got {max_error!r}")
     path = Path(database)
     if not path.is_file():  # Database.open would create an empty database there
         raise FileNotFoundError(f"COLMAP database {path} does not exist")
@@ -279,14 +296,14 @@ def verify(
     min_sent = max(min_inliers, MIN_SENT_MATCHES)
     try:
         db = pycolmap.Database.open(str(path))
-    except Exception as exc:  # pycolmap raises RuntimeError / ValueError on a file that is not a database
+    except (RuntimeError, ValueError) as exc:  # pycolmap's RuntimeError on a file that is not a database
         raise ColmapError(f"cannot open COLMAP database {path}: {exc}") from None
     with db:
         try:
             images, intrinsics, pairs, skipped, keypoints = _read_database(db, overwrite, min_sent)
         except ColmapError:
             raise
-        except Exception as exc:
+        except (RuntimeError, ValueError, KeyError) as exc:  # a damaged database: a row or table missing
             raise ColmapError(f"cannot read COLMAP database {path}: {exc}") from None
         local = [pair for pair in pairs if len(pair.matches) < min_sent]
         remote = [pair for pair in pairs if len(pair.matches) >= min_sent]
@@ -301,7 +318,7 @@ def verify(
         def request(chunk: Sequence[_Pair]) -> list[EssentialResult]:
             items = []
             for pair in chunk:
-                (K1, dist1), (K2, dist2) = cameras[pair.image_id1], cameras[pair.image_id2]
+                (_, K1, dist1), (_, K2, dist2) = cameras[pair.image_id1], cameras[pair.image_id2]
                 points1 = keypoints[pair.image_id1][pair.matches[:, 0]] - 0.5
                 points2 = keypoints[pair.image_id2][pair.matches[:, 1]] - 0.5
                 items.append(EssentialPair(points1, points2, _service_intrinsics(K1), _service_intrinsics(K2),
@@ -312,8 +329,8 @@ def verify(
             # One transaction per answered request: a crash loses at most the requests in flight.
             with pycolmap.DatabaseTransaction(db):
                 for pair, result in zip(chunk, results, strict=True):
-                    K1, K2 = cameras[pair.image_id1][0], cameras[pair.image_id2][0]
-                    geometry = _geometry(pair, result, K1, K2, min_inliers)
+                    camera1, camera2 = cameras[pair.image_id1][0], cameras[pair.image_id2][0]
+                    geometry = _geometry(pair, result, camera1, camera2, keypoints, min_inliers, max_error)
                     if db.exists_two_view_geometry(pair.image_id1, pair.image_id2):
                         db.delete_two_view_geometry(pair.image_id1, pair.image_id2)
                     db.write_two_view_geometry(pair.image_id1, pair.image_id2, geometry)
