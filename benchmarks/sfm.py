@@ -167,12 +167,14 @@ def mapping_options(dataset: str) -> pycolmap.IncrementalPipelineOptions:
     return options
 
 
-def reconstruct(path: Path, images: Path, out: Path, dataset: str):
+def reconstruct(path: Path, images: Path, out: Path, dataset: str, seed: int = 0):
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
+    options = mapping_options(dataset)
+    options.random_seed = seed
     started = time.perf_counter()
-    models = pycolmap.incremental_mapping(path, images, out, options=mapping_options(dataset))
+    models = pycolmap.incremental_mapping(path, images, out, options=options)
     seconds = time.perf_counter() - started
     best = max(models.values(), key=lambda model: model.num_reg_images()) if models else None
     return best, len(models), seconds
@@ -303,23 +305,48 @@ def plot_reconstructions(models: list[tuple[str, object]], path: Path) -> Path:
 
 
 # --------------------------------------------------------------------------------------------------- run
-def run_dataset(name: str, data: dict, work: Path, args) -> tuple[dict, dict]:
+_SEED_KEYS = ("registered", "points3D", "mean_reprojection_error_px", "mean_track_length",
+              "rel_rotation_error_deg_mean", "wide_step_rotation_error_deg_mean", "ate_rmse", "ate_relative")
+
+
+def run_dataset(name: str, data: dict, work: Path, args, previous: dict) -> tuple[dict, dict]:
+    """Verify a copy of the raw database per method (or reuse it), then map it with ``--mapper-seeds`` seeds.
+
+    The incremental mapper's result depends on its random seed (RANSAC of the initial pair and of each image's
+    registration); the metrics are the mean over seeds, each seed's values listed under ``per_seed``.
+    """
     raw = work / f"{name}_raw.db"
-    build_database(raw, data, args.max_features)
+    reuse = args.reuse and raw.is_file() and name in previous
+    if not reuse:
+        build_database(raw, data, args.max_features)
     results, models = {}, {}
     for method in ("colmap", "hdconv"):
         path = work / f"{name}_{method}.db"
-        shutil.copyfile(raw, path)
-        timing = verify_colmap(path) if method == "colmap" else verify_hdconv(
-            path, args.url, args.estimator, args.max_pairs_in_flight, args.batch_size)
-        with pycolmap.Database.open(path) as db:
-            pairs = len(db.read_all_matches()[0])
-        timing["pairs"] = pairs
-        timing["pairs_per_second"] = pairs / timing["seconds"]
-        model, count, map_seconds = reconstruct(path, data["images"], work / f"{name}_{method}_sparse", name)
-        models[method] = model
-        results[method] = {"verification": timing, "models": count, "mapping_seconds": map_seconds,
-                           **camera_metrics(model, data),
+        if reuse:
+            timing = previous[name][method]["verification"]
+        else:
+            shutil.copyfile(raw, path)
+            timing = verify_colmap(path) if method == "colmap" else verify_hdconv(
+                path, args.url, args.estimator, args.max_pairs_in_flight, args.batch_size)
+            with pycolmap.Database.open(path) as db:
+                pairs = len(db.read_all_matches()[0])
+            timing["pairs"] = pairs
+            timing["pairs_per_second"] = pairs / timing["seconds"]
+        per_seed = []
+        for seed in range(args.mapper_seeds):
+            model, count, map_seconds = reconstruct(path, data["images"], work / f"{name}_{method}_sparse", name,
+                                                    seed)
+            if seed == 0:
+                models[method] = model
+            per_seed.append({"seed": seed, "models": count, "mapping_seconds": map_seconds,
+                             **camera_metrics(model, data)})
+        summary = {}
+        for key in _SEED_KEYS:
+            values = [entry[key] for entry in per_seed if entry.get(key) is not None]
+            summary[key] = float(np.mean(values)) if values else None
+        summary["wide_steps_registered"] = per_seed[0].get("wide_steps_registered")
+        summary["of"] = per_seed[0].get("of")
+        results[method] = {"verification": timing, **summary, "per_seed": per_seed,
                            **two_view_metrics(path, data, 1.0 if name == "synthetic" else None)}
         print(json.dumps({name: {method: results[method]}}, indent=1, default=str), flush=True)
     return results, models
@@ -357,10 +384,13 @@ def _fmt(value, digits=2) -> str:
 
 def write_markdown(results: dict, path: Path) -> Path:
     lines = ["# SfM: COLMAP's geometric verification vs `hdconv-client colmap verify`", "",
-             f"Command: `{results['command']}`. Machine: {results['machine']}.", "",
+             f"Command: `{results['command']}`"
+             + (f" (verification: `{results['verification_command']}`)" if "verification_command" in results else "")
+             + f". Machine: {results['machine']}.", "",
              "Each method verifies a copy of the same database (pycolmap SIFT, exhaustive matching without "
              "verification); the same `pycolmap.incremental_mapping` options then reconstruct it "
-             "(intrinsics fixed; see `mapping_options` in `benchmarks/sfm.py`). Largest model reported. "
+             "(intrinsics fixed; see `mapping_options` in `benchmarks/sfm.py`), once per random seed; the largest "
+             "model of each run is scored and the table gives the mean over seeds (`per_seed` in the JSON). "
              "Rotation errors in degrees; ATE is the RMSE of the camera centres after a Sim3 alignment to the "
              "ground truth (metres; relative: divided by the extent of the true trajectory).", ""]
     for name in ("synthetic", "dev"):
@@ -430,6 +460,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--throughput-pairs", type=int, default=64, help="0: every pair")
     parser.add_argument("--datasets", default="synthetic,dev,throughput")
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the hdconv reconstructions")
+    parser.add_argument("--mapper-seeds", type=int, default=3, help="mapper runs (random seeds) per database")
+    parser.add_argument("--reuse", action="store_true",
+                        help="keep the verified databases of an earlier run (and its timings); map them again")
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     wanted = args.datasets.split(",")
@@ -442,16 +475,18 @@ def main(argv: list[str] | None = None) -> int:
         if name in wanted:
             data = (synthetic_dataset(args.work / "synthetic", args.frames, args.seed) if name == "synthetic"
                     else dev_dataset(args.work / "dev"))
-            results[name], models = run_dataset(name, data, args.work, args)
+            results[name], models = run_dataset(name, data, args.work, args, previous)
             if models.get("hdconv") is not None:
                 plots.append((f"{name}: hdconv verification, {models['hdconv'].num_reg_images()} cameras, "
                               f"{models['hdconv'].num_points3D()} points", models["hdconv"]))
         elif name in previous:
             results[name] = previous[name]
-    if "throughput" in wanted:
+    if "throughput" in wanted and not (args.reuse and "throughput" in previous):
         results["throughput"] = run_throughput(args.work, args)
     elif "throughput" in previous:
         results["throughput"] = previous["throughput"]
+    if args.reuse and "command" in previous:
+        results["verification_command"] = previous.get("verification_command", previous["command"])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1, default=str))
     write_markdown(results, args.out.with_suffix(".md"))

@@ -76,6 +76,41 @@ class TestRunConcurrently:
         with pytest.raises(KeyError):
             run_concurrently(work, range(2), progress=False)
 
+    def test_on_result_sees_each_item_as_it_finishes(self):
+        # Item 1 only finishes once on_result has seen item 0: a pool that reported results only when all
+        # items were done (resumable pipelines would then save nothing until the end) fails on the timeout.
+        first_seen = threading.Event()
+        seen = []
+
+        def work(item: int) -> int:
+            if item == 1 and not first_seen.wait(timeout=30):
+                raise AssertionError("on_result was not called before the other items finished")
+            return item * 10
+
+        def on_result(index: int, outcome: object) -> None:
+            seen.append((index, outcome))
+            if index == 0:
+                first_seen.set()
+
+        results = run_concurrently(work, range(2), max_in_flight=2, progress=False, on_result=on_result,
+                                   raise_errors=True)
+        assert seen == [(0, 0), (1, 10)]
+        assert results == [None, None]  # handed to on_result, not kept
+
+    def test_on_result_error_cancels_pending(self):
+        calls = []
+
+        def work(item: int) -> int:
+            calls.append(item)
+            return item
+
+        def on_result(index: int, outcome: object) -> None:
+            raise OSError("disk full")
+
+        with pytest.raises(OSError, match="disk full"):
+            run_concurrently(work, range(50), max_in_flight=1, progress=False, on_result=on_result)
+        assert len(calls) < 50
+
     @pytest.mark.parametrize("limit", [0, -1, 1.5])
     def test_max_in_flight_validated(self, limit):
         with pytest.raises(ValueError, match="max_in_flight"):
