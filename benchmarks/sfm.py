@@ -63,7 +63,7 @@ def synthetic_dataset(folder: Path, frames: int, seed: int) -> dict:
     return {"images": folder / "images", "camera_model": "PINHOLE", "camera_params": meta["colmap_pinhole"],
             "gt": {f["name"]: (f["R_cw"], f["center"]) for f in meta["frames"]},
             "wide": [f["name"] for f in meta["frames"] if f["wide"]],
-            "order": [f["name"] for f in meta["frames"]]}
+            "order": [f["name"] for f in meta["frames"]], "up": np.eye(3)}  # world: z up
 
 
 def dev_dataset(folder: Path, root: Path = REAL_ROOT) -> dict:
@@ -82,7 +82,8 @@ def dev_dataset(folder: Path, root: Path = REAL_ROOT) -> dict:
     K, dist = np.array(meta["K1"]), np.array(meta["dist1"])  # OpenCV [k1, k2, p1, p2, k3]; origin: pixel centre
     params = [K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, *dist[:4], dist[4], 0.0, 0.0, 0.0]
     return {"images": images, "camera_model": "FULL_OPENCV", "camera_params": ",".join(f"{v:g}" for v in params),
-            "gt": gt, "wide": [], "order": sorted(gt)}
+            "gt": gt, "wide": [], "order": sorted(gt),
+            "up": np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])}  # frame 0's camera (y down) -> z up
 
 
 def build_database(path: Path, data: dict, max_features: int) -> None:
@@ -271,37 +272,64 @@ def two_view_metrics(path: Path, data: dict, true_threshold_px: float | None) ->
 
 
 # ------------------------------------------------------------------------------------------------- plots
-def plot_reconstructions(models: list[tuple[str, object]], path: Path) -> Path:
-    """Points (a sample) and camera centres with viewing directions of each model, one panel each."""
+def ground_truth_alignment(model, data: dict):
+    """Sim3 taking the model's camera centres onto the true ones (so that pictures show the true frame), or None."""
+    pairs = [(image.projection_center(), data["gt"][image.name][1]) for image in model.images.values()
+             if image.has_pose and image.name in data["gt"]]
+    if len(pairs) < 3:
+        return None
+    return pycolmap.estimate_sim3d(np.array([a for a, _ in pairs]), np.array([b for _, b in pairs]))
+
+
+def plot_reconstructions(panels: list[tuple[str, object, object, np.ndarray]], path: Path) -> Path:
+    """Points (a sample) and camera centres with viewing directions, one panel per model.
+
+    Args:
+        panels: ``(title, reconstruction, Sim3 onto the ground truth or None, 3x3 rotation to a z-up frame)``.
+        path: PNG to write.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure = plt.figure(figsize=(5.2 * len(models), 4.6))
-    for index, (title, model) in enumerate(models):
-        axes = figure.add_subplot(1, len(models), index + 1, projection="3d")
+    figure = plt.figure(figsize=(5.6 * len(panels), 5.0))
+    for index, (title, model, sim3, up) in enumerate(panels):
+        axes = figure.add_subplot(1, len(panels), index + 1, projection="3d")
         points = np.array([p.xyz for p in model.points3D.values()])
         colours = np.array([p.color for p in model.points3D.values()]) / 255.0
-        keep = np.random.default_rng(0).permutation(len(points))[:4000]
-        centres = np.array([image.projection_center() for image in model.images.values() if image.has_pose])
-        directions = np.array([image.viewing_direction() for image in model.images.values() if image.has_pose])
-        # robust extent: the points' 2-98 % box, so that a few far points do not squash the picture
-        low, high = np.percentile(np.concatenate([points, centres]), [2, 98], axis=0)
+        posed = [image for image in model.images.values() if image.has_pose]
+        centres = np.array([image.projection_center() for image in posed])
+        directions = np.array([image.viewing_direction() for image in posed])
+        if sim3 is not None:  # into the ground truth's frame and scale
+            points = np.array([sim3 * point for point in points])
+            centres = np.array([sim3 * point for point in centres])
+            directions = directions @ sim3.rotation.matrix().T
+        points, centres, directions = points @ up.T, centres @ up.T, directions @ up.T
+        keep = np.random.default_rng(0).permutation(len(points))[:6000]
+        # robust extent: the 2-98 % box of points and cameras, so that a few far points do not squash the view
+        low, high = np.percentile(np.concatenate([points[keep], centres]), [2, 98], axis=0)
+        low, high = np.minimum(low, centres.min(0)), np.maximum(high, centres.max(0))
         inside = np.all((points[keep] >= low) & (points[keep] <= high), axis=1)
-        axes.scatter(*points[keep][inside].T, s=1.5, c=colours[keep][inside], depthshade=False)
-        scale = 0.08 * float(np.linalg.norm(high - low))
-        axes.scatter(*centres.T, s=14, c="red")
-        axes.quiver(*centres.T, *(directions * scale).T, color="red", linewidth=1.0)
+        axes.scatter(*points[keep][inside].T, s=2, c=colours[keep][inside], depthshade=False)
+        scale = 0.06 * float(np.linalg.norm(high - low))
+        axes.scatter(*centres.T, s=12, c="red", depthshade=False)
+        axes.quiver(*centres.T, *(directions * scale).T, color="red", linewidth=0.8)
         axes.set_title(title, fontsize=9)
-        axes.set_box_aspect(np.maximum(high - low, 1e-3))
+        axes.set_box_aspect(np.maximum(high - low, 1e-3 * np.max(high - low)))
+        axes.view_init(elev=35, azim=-60)
         for axis in (axes.xaxis, axes.yaxis, axes.zaxis):
             axis.set_ticklabels([])
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=110)
+    figure.savefig(path, dpi=100)
     plt.close(figure)
     return path
+
+
+def _largest_model(folder: Path):
+    models = [pycolmap.Reconstruction(str(sub)) for sub in sorted(folder.iterdir()) if (sub / "images.bin").is_file()]
+    return max(models, key=lambda model: model.num_reg_images()) if models else None
 
 
 # --------------------------------------------------------------------------------------------------- run
@@ -460,6 +488,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--throughput-pairs", type=int, default=64, help="0: every pair")
     parser.add_argument("--datasets", default="synthetic,dev,throughput")
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the hdconv reconstructions")
+    parser.add_argument("--plot-only", action="store_true", help="only redraw --plot from the saved models")
     parser.add_argument("--mapper-seeds", type=int, default=3, help="mapper runs (random seeds) per database")
     parser.add_argument("--reuse", action="store_true",
                         help="keep the verified databases of an earlier run (and its timings); map them again")
@@ -470,15 +499,13 @@ def main(argv: list[str] | None = None) -> int:
                "machine": f"{os.cpu_count()} CPU cores (shared; load average given per timing), no GPU",
                "pycolmap": pycolmap.__version__}
     previous = json.loads(args.out.read_text()) if args.out.is_file() else {}
-    plots = []
+    datasets = {}
     for name in ("synthetic", "dev"):
-        if name in wanted:
-            data = (synthetic_dataset(args.work / "synthetic", args.frames, args.seed) if name == "synthetic"
-                    else dev_dataset(args.work / "dev"))
-            results[name], models = run_dataset(name, data, args.work, args, previous)
-            if models.get("hdconv") is not None:
-                plots.append((f"{name}: hdconv verification, {models['hdconv'].num_reg_images()} cameras, "
-                              f"{models['hdconv'].num_points3D()} points", models["hdconv"]))
+        if name in wanted or args.plot_only:
+            datasets[name] = (synthetic_dataset(args.work / "synthetic", args.frames, args.seed) if name == "synthetic"
+                              else dev_dataset(args.work / "dev"))
+        if name in wanted and not args.plot_only:
+            results[name], _ = run_dataset(name, datasets[name], args.work, args, previous)
         elif name in previous:
             results[name] = previous[name]
     if "throughput" in wanted and not (args.reuse and "throughput" in previous):
@@ -487,12 +514,22 @@ def main(argv: list[str] | None = None) -> int:
         results["throughput"] = previous["throughput"]
     if args.reuse and "command" in previous:
         results["verification_command"] = previous.get("verification_command", previous["command"])
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=1, default=str))
-    write_markdown(results, args.out.with_suffix(".md"))
-    if args.plot is not None and plots:
-        plot_reconstructions(plots, args.plot)
-    print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
+    if not args.plot_only:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=1, default=str))
+        write_markdown(results, args.out.with_suffix(".md"))
+        print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
+    if args.plot is not None:
+        panels = []
+        for name, data in datasets.items():
+            folder = args.work / f"{name}_hdconv_sparse"
+            model = _largest_model(folder) if folder.is_dir() else None
+            if model is not None:
+                label = {"synthetic": "synthetic sequence", "dev": "TUM fr1/360 (dev frames)"}[name]
+                panels.append((f"{label}: {model.num_reg_images()} cameras, {model.num_points3D()} points "
+                               "(hdconv verification)", model, ground_truth_alignment(model, data), data["up"]))
+        if panels:
+            print(f"wrote {plot_reconstructions(panels, args.plot)}")
     return 0
 
 
