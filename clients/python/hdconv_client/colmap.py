@@ -361,7 +361,7 @@ def verify(
 
 
 def describe(report: VerifyReport | Mapping[str, Any]) -> str:
-    """One line for humans: ``verified 40 of 45 pairs (5 already done), 38 with geometry, 12.3 pairs/s``."""
+    """One line for humans: ``verified 40 of 45 matched pairs (5 already done), 38 with a geometry; 3.3 s, 12.3 pairs/s``."""
     data = report.to_dict() if isinstance(report, VerifyReport) else dict(report)
     return (
         f"verified {data['verified']} of {data['matched_pairs']} matched pairs ({data['skipped']} already done), "
