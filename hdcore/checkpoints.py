@@ -113,7 +113,8 @@ def load_checkpoint(json_path: str | Path, device: str | torch.device = "cpu") -
     try:
         predictor = Predictor(model, task=meta["task"], dimension=int(meta["dimension"]), in_channels=in_channels,
                               device=device, grid_shifts=inference.get("grid_shifts", 1),
-                              shift_span=inference.get("shift_span", DEFAULT_SHIFT_SPAN))
+                              shift_span=inference.get("shift_span", DEFAULT_SHIFT_SPAN),
+                              input_features=meta.get("input_features"))
     except (TypeError, ValueError) as error:
         raise CheckpointError(f"{json_path}: bad inference settings {inference}: {error}") from error
     return LoadedModel(name=meta["name"], meta=meta, predictor=predictor)

@@ -41,9 +41,12 @@ def _train_subspace(args: argparse.Namespace) -> None:
         TRAIN_SEED,
         VALIDATION_SEED,
         calibrate_logit_bias,
+        checkpoint_domain,
         checkpoint_name,
         default_architecture,
         default_inference,
+        default_input_features,
+        default_placement,
         spec_counts,
         subspace_batches,
         subspace_validator,
@@ -60,16 +63,18 @@ def _train_subspace(args: argparse.Namespace) -> None:
     name = checkpoint_name(args.task, args.dim, args.method)
     out = Path(args.out or f"runs/{name}")
     config = TrainConfig(steps=args.steps, lr=args.lr, steps_per_epoch=args.steps_per_epoch, seed=args.seed)
+    features = default_input_features(args.task, args.dim, args.method)
+    placement = args.placement or default_placement(args.task, args.dim, args.method)
+    data = {"in_channels": architecture["in_channels"], "features": features, "placement": placement}
     batches = subspace_batches(args.task, args.dim, args.batch_size, seed=TRAIN_SEED, world_size=world,
-                               num_points=num_points, num_inliers=inliers, in_channels=architecture["in_channels"])
-    validate = subspace_validator(args.task, args.dim, args.val_samples, in_channels=architecture["in_channels"])
+                               num_points=num_points, num_inliers=inliers, **data)
+    validate = subspace_validator(args.task, args.dim, args.val_samples, **data)
     began = time.monotonic()
     history = train(model, batches, validate, config, out)
     if rank:
         return
     inference = _inference_settings(args, default_inference(args.task, args.dim, args.method))
-    calibration = calibrate_logit_bias(model, args.task, args.dim, in_channels=architecture["in_channels"],
-                                       **inference)
+    calibration = calibrate_logit_bias(model, args.task, args.dim, **data, **inference)
     print(f"calibrated the logit bias by {calibration['bias']:+.2f}: validation F1 {calibration['f1_before']:.3f}"
           f" -> {calibration['f1_after']:.3f}")
     meta = {
@@ -78,7 +83,8 @@ def _train_subspace(args: argparse.Namespace) -> None:
         "method": args.method,
         "training": {
             "data": f"DESIGN.md synthetic {args.task} spec, D={args.dim}, {inliers} inliers / {num_points} points "
-                    f"per training sample (test spec: {inliers} / {total})",
+                    f"per training sample (test spec: {inliers} / {total}), placement {placement!r}",
+            "placement": placement,
             "train_seed": TRAIN_SEED, "validation_seed": VALIDATION_SEED,
             "steps": args.steps, "batch_size": args.batch_size, "world_size": world, "lr": args.lr,
             "wall_s_this_run": round(time.monotonic() - began, 1),
@@ -89,8 +95,11 @@ def _train_subspace(args: argparse.Namespace) -> None:
         # The validation metrics above are before calibration; "calibration" has F1 before and after.
         "calibration": calibration,
         "inference": inference,
+        "domain": checkpoint_domain(args.task, args.dim, num_points, placement),
         "reproduce": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
     }
+    if features is not None:
+        meta["input_features"] = features
     path = save_checkpoint(model, meta, _subspace_checkpoint_dir(args.checkpoints, args.method), name)
     print(f"saved {path}")
     if history:
@@ -127,7 +136,8 @@ def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:
     inference = _inference_settings(args, loaded.meta.get("inference", {"grid_shifts": 1}))
     model = loaded.predictor.model
     calibration = calibrate_logit_bias(model, args.task, args.dim, in_channels=loaded.predictor.in_channels,
-                                       **inference)
+                                       features=loaded.predictor.input_features,
+                                       placement=loaded.meta.get("training", {}).get("placement", "spec"), **inference)
     keep = {k: v for k, v in loaded.meta.items()
             if k not in ("name", "weights", "num_parameters", "architecture", "kernel", "channels", "sha256")}
     keep["calibration"] = {**calibration,
@@ -159,15 +169,17 @@ def _eval_subspace(args: argparse.Namespace) -> None:
                 if predictor.grid_shifts > 1:  # the same network on the plain grid, to show what the ensemble adds
                     predictors.setdefault(f"{method}_1grid", {})[d] = Predictor(
                         predictor.model, task=predictor.task, dimension=predictor.dimension,
-                        in_channels=predictor.in_channels, device=predictor.device)
+                        in_channels=predictor.in_channels, device=predictor.device,
+                        input_features=predictor.input_features)
                 log = Path("runs") / name / "log.json"
                 if d == args.curve_dim and log.exists():
                     logs[method] = json.loads(log.read_text())
             else:
                 print(f"no checkpoint {path}: {method} left out at D={d}")
     command = "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    shifted = args.samples if args.shifted_samples is None else args.shifted_samples
     result = evaluate(args.task, dims, predictors, samples=args.samples, out_dir=args.out, command=command,
-                      merge=args.merge)
+                      merge=args.merge, shifted_samples=shifted)
     print(f"wrote {result.markdown_path}")
     if logs:
         path = Path(args.out) / f"{args.task}_fig4_training_d{args.curve_dim}.png"
@@ -232,6 +244,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="essential: weight of Yi et al.'s essential-matrix loss beside the balanced BCE")
     train.add_argument("--calibrate-only", action="store_true",
                        help="line / plane: calibrate the logit bias of the committed checkpoint, no training")
+    train.add_argument("--placement", default=None, choices=["spec", "wide", "corner", "mixed"],
+                       help="line / plane: where training samples place the subspace (default: mixed for the nets "
+                            "with neighbour features, else spec)")
     train.add_argument("--grid-shifts", type=int, default=None,
                        help="line / plane: quantization grids the checkpoint's predictor averages "
                             "(default: 4 below 1 %% inliers for ours, else 1); with --calibrate-only, switch a "
@@ -242,7 +257,10 @@ def _parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("eval", help="evaluate committed checkpoints; writes docs/results/<task>.md + JSON + PNG")
     ev.add_argument("task", choices=["line", "plane", "registration", "essential"])
     ev.add_argument("--dims", type=int, nargs="*", choices=SUBSPACE_DIMS)
-    ev.add_argument("--samples", type=int, default=100)
+    ev.add_argument("--samples", type=int, default=100,
+                    help="line / plane: spec test samples per D (0 with --merge: keep the spec results)")
+    ev.add_argument("--shifted-samples", type=int, default=None,
+                    help="line / plane: placement-shifted test samples per D (default: --samples; 0: none)")
     ev.add_argument("--curve-dim", type=int, default=16)
     ev.add_argument("--data", default=None, help="test data folder (registration / essential)")
     ev.add_argument("--checkpoints", default="checkpoints")

@@ -74,12 +74,16 @@ class Predictor:
             them, and averaging 4 grids raised 16-D plane F1 from 0.93 to 0.97 on validation-free test samples.
             Costs one forward per grid.
         shift_span: the shifts are uniform in ``[0, shift_span)^D`` grid units (see :func:`grid_offsets`).
+        input_features: how the task pipeline computes the C input features, when not from ``in_channels``
+            alone (checkpoint metadata ``input_features``, e.g. ``hdcore.pipelines.subspace.subspace_input``'s
+            neighbour radii); carried for the pipeline, unused here.
     """
 
     def __init__(self, model: nn.Module, *, task: str, dimension: int, in_channels: int,
                  device: str | torch.device = "cpu", grid_shifts: int = 1,
-                 shift_span: float = DEFAULT_SHIFT_SPAN) -> None:
+                 shift_span: float = DEFAULT_SHIFT_SPAN, input_features: dict | None = None) -> None:
         self.model = model.to(device).eval()
+        self.input_features = input_features
         self.task, self.dimension, self.in_channels = task, dimension, in_channels
         self.device = torch.device(device)
         self.shifts = grid_offsets(grid_shifts, dimension, shift_span)

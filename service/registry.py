@@ -66,6 +66,7 @@ class ServedModel:
             "training": meta.get("training"),
             "metrics": meta.get("metrics"),
             "reproduce": meta.get("reproduce"),
+            "domain": meta.get("domain"),
         }
 
 

@@ -10,6 +10,12 @@ This module implements exactly the "Synthetic subspace data" specification of DE
   (rejection sampling), same noise;
 - counts per sample: :data:`SUBSPACE_COUNTS` (the paper's inlier ratios).
 
+Beside the spec's placement of the origin (``placement="spec"``), :data:`PLACEMENTS` holds placements that do not
+share its position statistics (under the spec, inliers lie nearer the cube's centre than outliers do): ``"wide"``
+draws the origin uniform in the whole cube ``[-1, 1]^D``, ``"corner"`` draws each ``|c_i|`` uniform in
+``[0.5, 1]`` with a random sign per axis, so the subspace passes through a corner region. The placement-shifted
+test set (:func:`shifted_placement`, seed :data:`SHIFTED_TEST_SEED`) alternates the two.
+
 Noise is added after sampling the in-cube part, so a noisy inlier may lie up to a few hundredths outside
 the cube; the noise-free inlier points always lie inside it.
 
@@ -32,6 +38,8 @@ from scipy.optimize import linprog
 __all__ = [
     "NOISE_STD",
     "ORIGIN_HALF_WIDTH",
+    "PLACEMENTS",
+    "SHIFTED_TEST_SEED",
     "SUBSPACE_COUNTS",
     "SUBSPACE_RANK",
     "TEST_SEED",
@@ -39,6 +47,7 @@ __all__ = [
     "SubspaceSample",
     "generate_sample",
     "line_chord",
+    "shifted_placement",
 ]
 
 NOISE_STD = 0.01  # standard deviation of the inlier noise per coordinate (domain units)
@@ -47,6 +56,29 @@ SUBSPACE_RANK: Mapping[str, int] = MappingProxyType({"line": 1, "plane": 2})
 # Seed of the test sets (hdcore.eval.subspace): sample i of a test set is drawn from default_rng([TEST_SEED, i]).
 # SubspaceDataset refuses it, so that no training stream can see a test sample.
 TEST_SEED = 20_200_614
+# Seed of the placement-shifted test sets (sample i from default_rng([SHIFTED_TEST_SEED, i]), placement
+# shifted_placement(i)); reserved like TEST_SEED.
+SHIFTED_TEST_SEED = 20_200_615
+# Where the subspace's origin is drawn: the spec's [-0.5, 0.5]^D, the whole cube, or a corner region.
+PLACEMENTS = ("spec", "wide", "corner")
+CORNER_MIN = 0.5  # "corner": |c_i| uniform in [CORNER_MIN, 1]
+
+
+def shifted_placement(index: int) -> str:
+    """Placement of sample ``index`` of a placement-shifted test set: "wide" for even, "corner" for odd."""
+    return "wide" if index % 2 == 0 else "corner"
+
+
+def _draw_origin(rng: np.random.Generator, dimension: int, placement: str) -> np.ndarray:
+    """The subspace origin float64 [D] for ``placement`` (one of :data:`PLACEMENTS`)."""
+    if placement == "spec":  # the spec's draw, unchanged, so spec samples stay what they were
+        return rng.uniform(-ORIGIN_HALF_WIDTH, ORIGIN_HALF_WIDTH, size=dimension)
+    if placement == "wide":
+        return rng.uniform(-1.0, 1.0, size=dimension)
+    if placement == "corner":
+        magnitude = rng.uniform(CORNER_MIN, 1.0, size=dimension)
+        return np.where(rng.random(dimension) < 0.5, -magnitude, magnitude)
+    raise ValueError(f"placement must be one of {PLACEMENTS}, got {placement!r}")
 
 # (inliers, total points) per sample, DESIGN.md "Counts per sample".
 SUBSPACE_COUNTS: Mapping[str, Mapping[int, tuple[int, int]]] = MappingProxyType(
@@ -194,6 +226,7 @@ def generate_sample(
     *,
     num_inliers: int | None = None,
     num_points: int | None = None,
+    placement: str = "spec",
 ) -> SubspaceSample:
     """Draw one line or plane sample following DESIGN.md's synthetic subspace specification.
 
@@ -207,12 +240,14 @@ def generate_sample(
         num_inliers: override of the table's inlier count (smaller training or test samples); required,
             with ``num_points``, for a D the table does not list.
         num_points: override of the table's total point count (inliers + outliers), >= num_inliers.
+        placement: where the origin is drawn (:data:`PLACEMENTS`): ``"spec"`` (DESIGN.md), ``"wide"`` (the
+            whole cube) or ``"corner"`` (a corner region); everything else follows the spec.
 
     Returns:
         A :class:`SubspaceSample` with float32 points [N, D] (shuffled) and bool labels [N].
 
     Raises:
-        ValueError: unknown kind, bad dimension or counts.
+        ValueError: unknown kind or placement, bad dimension or counts.
     """
     _check_kind_dimension(kind, dimension)
     rank = SUBSPACE_RANK[kind]
@@ -220,7 +255,7 @@ def generate_sample(
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(rng)
 
-    origin = rng.uniform(-ORIGIN_HALF_WIDTH, ORIGIN_HALF_WIDTH, size=dimension)
+    origin = _draw_origin(rng, dimension, placement)
     directions = _unit_directions(rng, rank, dimension)
     if rank == 1:
         basis = directions
@@ -268,6 +303,9 @@ class SubspaceDataset(torch.utils.data.IterableDataset):
         world_size: number of DDP processes sharing the stream.
         num_inliers: optional override of the table's inlier count (see :func:`generate_sample`).
         num_points: optional override of the table's total count.
+        placement: the origin's placement, one of :data:`PLACEMENTS`, or ``"mixed"``: sample ``i`` takes
+            ``PLACEMENTS[i % 3]`` (spec, whole cube, corner region in turn), so a net trained on it cannot rely
+            on the spec's position statistics.
     """
 
     def __init__(
@@ -281,13 +319,17 @@ class SubspaceDataset(torch.utils.data.IterableDataset):
         world_size: int = 1,
         num_inliers: int | None = None,
         num_points: int | None = None,
+        placement: str = "spec",
     ) -> None:
         super().__init__()
         _check_kind_dimension(kind, dimension)
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        if seed == TEST_SEED:
-            raise ValueError(f"seed {TEST_SEED} is reserved for the test sets (TEST_SEED); train on another")
+        if seed in (TEST_SEED, SHIFTED_TEST_SEED):
+            raise ValueError(f"seed {seed} is reserved for the test sets (TEST_SEED, SHIFTED_TEST_SEED); "
+                             "train on another")
+        if placement not in (*PLACEMENTS, "mixed"):
+            raise ValueError(f"placement must be one of {(*PLACEMENTS, 'mixed')}, got {placement!r}")
         if start < 0:
             raise ValueError(f"start must be >= 0, got {start}")
         if world_size < 1 or not 0 <= rank < world_size:
@@ -302,6 +344,7 @@ class SubspaceDataset(torch.utils.data.IterableDataset):
         self.world_size = int(world_size)
         self.num_inliers = num_inliers
         self.num_points = num_points
+        self.placement = placement
         _resolve_counts(kind, dimension, num_inliers, num_points)  # fail here, not later in a worker
 
     def sample(self, index: int) -> SubspaceSample:
@@ -314,6 +357,7 @@ class SubspaceDataset(torch.utils.data.IterableDataset):
             np.random.default_rng([self.seed, int(index)]),
             num_inliers=self.num_inliers,
             num_points=self.num_points,
+            placement=PLACEMENTS[index % len(PLACEMENTS)] if self.placement == "mixed" else self.placement,
         )
 
     def __iter__(self) -> Iterator[SubspaceSample]:

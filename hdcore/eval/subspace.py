@@ -28,7 +28,14 @@ import torch
 from matplotlib.figure import Figure
 from tqdm import tqdm
 
-from hdcore.data.subspace import SUBSPACE_COUNTS, SUBSPACE_RANK, TEST_SEED, generate_sample
+from hdcore.data.subspace import (
+    SHIFTED_TEST_SEED,
+    SUBSPACE_COUNTS,
+    SUBSPACE_RANK,
+    TEST_SEED,
+    generate_sample,
+    shifted_placement,
+)
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.subspace import fit_subspace, subspace_input
 from hdcore.training.metrics import AggregateMetrics, SampleMetrics, average_metrics, sample_metrics
@@ -133,6 +140,7 @@ class SubspaceEvaluation:
         markdown_path: the written table.
         json_path: the written JSON.
         figure_path: the Fig.-3 PNG, or None when not drawn.
+        shifted: ``shifted[D][method]`` on the placement-shifted test set (empty when not evaluated).
     """
 
     kind: str
@@ -142,6 +150,7 @@ class SubspaceEvaluation:
     markdown_path: Path
     json_path: Path
     figure_path: Path | None = field(default=None)
+    shifted: Mapping[int, Mapping[str, MethodResult]] = field(default_factory=dict)
 
 
 def _predictor_for(
@@ -165,6 +174,52 @@ def _check_probability(probability: np.ndarray, count: int, method: str, dimensi
     return probability
 
 
+def _evaluate_set(kind: str, dimension: int, active: Mapping[str, SupportsPredict], samples: int, seed: int,
+                  placement_of, threshold: float, progress: bool, figure_inputs: tuple | None,
+                  label: str = "spec") -> tuple[dict[str, MethodResult], tuple | None]:
+    """Every active method on one test set at one D: sample i from ``default_rng([seed, i])`` with placement
+    ``placement_of(i)``. Returns the per-method results and the Fig.-3 inputs (first 16-D line spec sample)."""
+    rank = SUBSPACE_RANK[kind]
+    per_method: dict[str, list[SampleMetrics]] = {name: [] for name in active}
+    times: dict[str, list[float]] = {name: [] for name in active}
+    for index in tqdm(range(samples), desc=f"{kind} {dimension}D {label}", disable=not progress):
+        sample = generate_sample(kind, dimension, np.random.default_rng([seed, index]), placement=placement_of(index))
+        # One network input per input kind (see subspace_input), shared by the methods; the time to build it is
+        # charged to every method that uses it (neighbourhood features cost more than voxelization).
+        items: dict[tuple, tuple] = {}
+        probabilities: dict[str, np.ndarray] = {}
+        for name, predictor in active.items():
+            channels = getattr(predictor, "in_channels", 1)
+            features = getattr(predictor, "input_features", None)
+            key = (channels, json.dumps(features, sort_keys=True))
+            if key not in items:
+                start = time.perf_counter()
+                item = subspace_input(sample.points, channels, features=features)
+                items[key] = (item, time.perf_counter() - start)
+            item, build_s = items[key]
+            if index == 0:
+                predictor.predict([item])  # warm-up: allocator, lazy init, caches
+            start = time.perf_counter()
+            (probability,) = predictor.predict([item])
+            times[name].append((time.perf_counter() - start + build_s) * 1e3)
+            probability = _check_probability(probability, len(sample.points), name, dimension)
+            probabilities[name] = probability
+            per_method[name].append(
+                sample_metrics(sample.labels, probability, sample.points, sample.clean_inliers, rank, threshold)
+            )
+        if label == "spec" and kind == "line" and dimension == _FIGURE_DIMENSION and index == 0:
+            figure_inputs = (sample, probabilities)
+    results = {
+        name: MethodResult(
+            metrics=average_metrics(per_method[name]),
+            time_ms_median=float(np.median(times[name])),
+            time_ms_mean=float(np.mean(times[name])),
+        )
+        for name in active
+    }
+    return results, figure_inputs
+
+
 def evaluate(
     kind: str,
     dims: Sequence[int],
@@ -177,12 +232,19 @@ def evaluate(
     command: str | None = None,
     progress: bool = True,
     merge: bool = False,
+    shifted_samples: int = 0,
 ) -> SubspaceEvaluation:
     """Evaluate line or plane detectors on a fixed synthetic test set; write Tables 1-2 and Fig. 3.
 
     For each D, test sample i is ``generate_sample(kind, D, default_rng([seed, i]))``; every method sees
     the same samples. Each sample is one ``predict([subspace_input(points)])`` call, timed after one
-    untimed warm-up call per method and D, so the time is the per-sample latency of a single request.
+    untimed warm-up call per method and D, so the time is the per-sample latency of a single request
+    (building the input, neighbourhood features included, counts).
+
+    Beside the spec's test set, ``shifted_samples`` placement-shifted samples per D (sample i from
+    ``default_rng([SHIFTED_TEST_SEED, i])`` with placement ``shifted_placement(i)``: origin uniform in the whole
+    cube, or in a corner region) measure whether a detector finds the subspace wherever it lies; they fill the
+    tables' *placement-shifted* columns.
 
     Args:
         kind: ``"line"`` or ``"plane"``.
@@ -190,7 +252,8 @@ def evaluate(
         predictors: method name (:data:`METHOD_NAMES` keys, others allowed) -> either a mapping
             D -> predictor or one predictor with a ``dimension`` attribute. A method without a predictor
             at some D is left out there ("—" in the table).
-        samples: test samples per D, >= 1.
+        samples: spec test samples per D, >= 1; 0 with ``merge`` keeps the spec results of the existing JSON
+            and evaluates only the placement-shifted set.
         seed: test-set seed; the default :data:`TEST_SEED` is reserved for evaluation.
         out_dir: folder for ``<kind>.md``, ``<kind>.json`` and ``line_fig3.png``; created if missing.
         threshold: inlier decision threshold for F1 / precision / recall / MSE.
@@ -199,6 +262,7 @@ def evaluate(
         merge: keep the other dimensions of an existing ``<kind>.json`` in ``out_dir`` (written with the same
             samples, seed and threshold) and re-evaluate only ``dims``, e.g. after retraining one checkpoint;
             the tables then list every command that contributed and the dimensions each one evaluated.
+        shifted_samples: placement-shifted test samples per D (0: none; with ``merge`` the existing ones stay).
 
     Returns:
         :class:`SubspaceEvaluation`.
@@ -211,13 +275,15 @@ def evaluate(
         raise ValueError(f"dims must be a non-empty subset of {sorted(SUBSPACE_COUNTS[kind])}, got {dims}")
     if not predictors:
         raise ValueError("predictors must name at least one method")
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
-    rank = SUBSPACE_RANK[kind]
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < (0 if merge else 1):
+        raise ValueError(f"samples must be an integer >= 1 (>= 0 with merge), got {samples!r}")
+    if isinstance(shifted_samples, bool) or not isinstance(shifted_samples, int) or shifted_samples < 0:
+        raise ValueError(f"shifted_samples must be an integer >= 0, got {shifted_samples!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     results: dict[int, dict[str, MethodResult]] = {}
+    shifted: dict[int, dict[str, MethodResult]] = {}
     figure_inputs: tuple | None = None
     for dimension in dims:
         active = {
@@ -225,72 +291,69 @@ def evaluate(
             for name, value in predictors.items()
             if (p := _predictor_for(value, dimension)) is not None
         }
-        per_method: dict[str, list[SampleMetrics]] = {name: [] for name in active}
-        times: dict[str, list[float]] = {name: [] for name in active}
-        for index in tqdm(range(samples), desc=f"{kind} {dimension}D", disable=not progress):
-            sample = generate_sample(kind, dimension, np.random.default_rng([seed, index]))
-            items = {}  # one network input per input width (see subspace_input), shared by the methods
-            probabilities: dict[str, np.ndarray] = {}
-            for name, predictor in active.items():
-                channels = getattr(predictor, "in_channels", 1)
-                if channels not in items:
-                    items[channels] = subspace_input(sample.points, channels)
-                item = items[channels]
-                if index == 0:
-                    predictor.predict([item])  # warm-up: allocator, lazy init, caches
-                start = time.perf_counter()
-                (probability,) = predictor.predict([item])
-                times[name].append((time.perf_counter() - start) * 1e3)
-                probability = _check_probability(probability, len(sample.points), name, dimension)
-                probabilities[name] = probability
-                per_method[name].append(
-                    sample_metrics(
-                        sample.labels, probability, sample.points, sample.clean_inliers, rank, threshold
-                    )
-                )
-            if kind == "line" and dimension == _FIGURE_DIMENSION and index == 0:
-                figure_inputs = (sample, probabilities)
-        results[dimension] = {
-            name: MethodResult(
-                metrics=average_metrics(per_method[name]),
-                time_ms_median=float(np.median(times[name])),
-                time_ms_mean=float(np.mean(times[name])),
-            )
-            for name in active
-        }
+        if samples:
+            results[dimension], figure_inputs = _evaluate_set(
+                kind, dimension, active, samples, seed, lambda index: "spec", threshold, progress, figure_inputs)
+        if shifted_samples:
+            shifted[dimension], _ = _evaluate_set(
+                kind, dimension, active, shifted_samples, SHIFTED_TEST_SEED, shifted_placement, threshold, progress,
+                None, label="shifted")
 
     markdown_path = out_dir / f"{kind}.md"
     json_path = out_dir / f"{kind}.json"
     methods = _ordered_methods(predictors)
-    commands = [{"command": command, "dims": dims}]
+    sets = [name for name, n in (("spec", samples), ("shifted", shifted_samples)) if n]
+    commands = [{"command": command, "dims": dims, "sets": sets}]
     if merge and json_path.exists():
         previous = json.loads(json_path.read_text())
-        for key, value in (("samples", samples), ("seed", seed), ("threshold", threshold)):
+        # Sample counts may differ per D (each result records its own); seed and threshold must not.
+        checks = [("threshold", threshold)] + ([("seed", seed)] if samples else [])
+        for key, value in checks:
             if previous.get(key) != value:
                 raise ValueError(f"cannot merge into {json_path}: its {key} is {previous.get(key)!r}, not {value!r}")
-        kept = {int(d): per for d, per in previous["results"].items() if int(d) not in results}
-        for d, per in kept.items():
-            results[d] = {m: MethodResult.from_dict(v) for m, v in per.items()}
-        earlier = previous.get("commands") or [{"command": previous.get("command"), "dims": sorted(kept)}]
-        commands = [{"command": c["command"], "dims": [d for d in c["dims"] if d in kept]} for c in earlier]
-        commands = [c for c in commands if c["dims"]] + [{"command": command, "dims": dims}]
-        methods += [m for per in results.values() for m in per if m not in methods]
+        if not samples:
+            seed = int(previous["seed"])
+        samples = samples or int(previous["samples"])
+        for mine, theirs in ((results, previous["results"]),
+                             (shifted, previous.get("shifted", {}).get("results", {}))):
+            for d, per in theirs.items():
+                if int(d) not in mine:
+                    mine[int(d)] = {m: MethodResult.from_dict(v) for m, v in per.items()}
+        earlier = previous.get("commands") or [{"command": previous.get("command"), "dims": sorted(results)}]
+        kept = []
+        for c in earlier:  # what each earlier command still contributes: its (set, D) pairs not re-evaluated now
+            c_sets = c.get("sets", ["spec"])
+            left = [d for d in c["dims"] if any(x not in sets or d not in dims for x in c_sets)]
+            if left:
+                kept.append({"command": c["command"], "dims": left,
+                             "sets": [x for x in c_sets if x not in sets or any(d not in dims for d in left)]})
+        commands = kept + commands
+        methods += [m for table in (results, shifted) for per in table.values() for m in per if m not in methods]
         methods = [m for m in METHOD_NAMES if m in methods] + [m for m in methods if m not in METHOD_NAMES]
-        dims = sorted(results)
-    markdown_path.write_text(_markdown(kind, dims, methods, results, samples, seed, threshold, commands))
+        dims = sorted(set(results) | set(shifted))
+    markdown_path.write_text(_markdown(kind, dims, methods, results, shifted, samples, seed, threshold, commands))
     json_path.write_text(
-        json.dumps(_json(kind, dims, results, samples, seed, threshold, commands), indent=2) + "\n"
+        json.dumps(_json(kind, dims, results, shifted, samples, seed, threshold, commands), indent=2) + "\n"
     )
     figure_path = None
     if figure_inputs is not None:
         figure_path = out_dir / "line_fig3.png"
         _plot_line_figure(*figure_inputs, methods, threshold, figure_path)
-    return SubspaceEvaluation(kind, samples, seed, results, markdown_path, json_path, figure_path)
+    return SubspaceEvaluation(kind, samples, seed, results, markdown_path, json_path, figure_path, shifted)
 
 
 def _ordered_methods(predictors: Mapping[str, object]) -> list[str]:
     known = [m for m in METHOD_NAMES if m in predictors]
     return known + [m for m in predictors if m not in METHOD_NAMES]
+
+
+def _counts(results: Mapping[int, Mapping[str, MethodResult]], default: int) -> str:
+    """Samples per D of a result table, e.g. "100" or "30 at 32D, 100 at 4D, 8D" when they differ."""
+    per_d = {d: max(r.metrics.samples for r in per.values()) for d, per in results.items() if per}
+    values = sorted(set(per_d.values()))
+    if len(values) <= 1:
+        return str(values[0] if values else default)
+    return ", ".join(f"{n} at " + ", ".join(f"{d}D" for d in sorted(per_d) if per_d[d] == n) for n in values)
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:
@@ -321,17 +384,20 @@ def _markdown(
     dims: list[int],
     methods: list[str],
     results: Mapping[int, Mapping[str, MethodResult]],
+    shifted: Mapping[int, Mapping[str, MethodResult]],
     samples: int,
     seed: int,
     threshold: float,
     commands: list[dict],
 ) -> str:
     name = METHOD_NAMES.get
+    results = {d: results.get(d, {}) for d in dims}
+    shifted = {d: shifted.get(d, {}) for d in dims}
     lines = [
         f"# {kind.capitalize()} detection (seed paper, Table {_TABLE_NUMBER[kind]})",
         "",
         (
-            f"Test set: {samples} samples per D, sample i drawn from "
+            f"Test set: {_counts(results, samples)} samples per D, sample i drawn from "
             f"`numpy.random.default_rng([{seed}, i])` by "
             "`hdcore.data.subspace.generate_sample` (DESIGN.md spec); this seed is never used in training."
         ),
@@ -340,7 +406,7 @@ def _markdown(
             f"inliers at probability >= {threshold}. "
             "MSE is the mean over the samples that did not fail; *failed* counts samples with fewer than "
             f"{SUBSPACE_RANK[kind] + 1} predicted inliers. Time: median wall time of one single-sample "
-            "`Predictor.predict` call (voxelization included)."
+            "`Predictor.predict` call, building the network input (voxelization, neighbourhood features) included."
         ),
         f"Hardware: {_hardware()}.",
         "",
@@ -350,19 +416,41 @@ def _markdown(
             "and the paper's MSE and AP could not be found in our references and show as *n/s* (not sourced)."
         ),
     ]
-    ensembled = [d for d in dims if "ours_1grid" in results[d]]
+    ensembled = [d for d in dims if "ours_1grid" in results[d] or "ours_1grid" in shifted[d]]
     if ensembled:
         lines += ["", (
             "At " + ", ".join(f"{d}D" for d in ensembled) + " our checkpoints average the logits of 4 shifted "
             "quantization grids (checkpoint metadata `inference`, `Predictor(grid_shifts=4)`); the row *Ours, one "
             "grid* is the same network on the plain grid only, as the paper runs it.")]
+    if any(shifted.values()):
+        lines += ["", (
+            f"Placement-shifted test set ({_counts(shifted, 0)} samples per D): sample i from "
+            f"`numpy.random.default_rng([{SHIFTED_TEST_SEED}, i])` (a seed no training run uses), the spec in every "
+            "respect but where the subspace lies: for even i its origin is uniform in the whole cube [-1, 1]^D "
+            "(`placement=\"wide\"`), for odd i each |c_i| is uniform in [0.5, 1] with a random sign (a corner "
+            "region, `placement=\"corner\"`). Under the spec the inliers lie nearer the cube's centre than the "
+            "outliers; here they do not, so a detector that learnt where the spec puts its subspaces fails here. "
+            "*worst* is the smaller of the two F1.")]
     shown = [c for c in commands if c["command"]]
+    def what(c: dict) -> str:
+        return ", ".join(f"{d}D" for d in c["dims"]) + " (" + ", ".join(c.get("sets", ["spec"])) + ")"
     if len(shown) == 1 and len(commands) == 1:
         lines += ["", f"Reproduce: `{shown[0]['command']}`"]
     elif shown:
-        lines += ["", "Reproduce (run in this order; each later run re-evaluated only its dimensions):"]
-        lines += [f"- `{c['command']}`: " + ", ".join(f"{d}D" for d in c["dims"]) for c in shown]
-    lines += ["", "## F1 by dimension (ours / paper)", ""]
+        lines += ["", "Reproduce (run in this order; each later run re-evaluated only its dimensions and test sets):"]
+        lines += [f"- `{c['command']}`: " + what(c) for c in shown]
+    if any(shifted.values()):
+        lines += ["", "## F1 by dimension: spec / placement-shifted / worst (paper)", ""]
+        lines += ["| Method | " + " | ".join(f"{d}D" for d in dims) + " |", "| --- |" + " --- |" * len(dims)]
+        for method in methods:
+            cells = []
+            for d in dims:
+                a, b = results[d].get(method), shifted[d].get(method)
+                worst = None if a is None or b is None else min(a.metrics.f1, b.metrics.f1)
+                cells.append(f"{_fmt(a and a.metrics.f1)} / {_fmt(b and b.metrics.f1)} / **{_fmt(worst)}** "
+                             f"({_paper(kind, method, d, 'f1')})")
+            lines.append(f"| {name(method, method)} | " + " | ".join(cells) + " |")
+    lines += ["", "## F1 by dimension, spec test set (ours / paper)", ""]
     lines += ["| Method | " + " | ".join(f"{d}D" for d in dims) + " |", "| --- |" + " --- |" * len(dims)]
     for method in methods:
         cells = []
@@ -380,18 +468,22 @@ def _markdown(
             (
                 "| Method | MSE | MSE (paper) | failed | F1 | F1 (paper) | AP | AP (paper) "
                 "| precision | recall "
-                "| time / sample (ms) |"
+                "| time / sample (ms) "
+                "| F1 shifted | AP shifted | failed shifted |"
             ),
-            "| --- |" + " ---: |" * 10,
+            "| --- |" + " ---: |" * 13,
         ]
         for method in methods:
             result = results[d].get(method)
+            moved = shifted[d].get(method)
             paper = [_paper(kind, method, d, m) for m in ("mse", "f1", "ap")]
+            tail = "— | — | —" if moved is None else (
+                f"{_fmt(moved.metrics.f1)} | {_fmt(moved.metrics.average_precision)} | {moved.metrics.failed}")
             if result is None:
                 lines.append(
                     f"| {name(method, method)} | — | {paper[0]} | — | — "
                     f"| {paper[1]} | — | {paper[2]} "
-                    "| — | — | — |"
+                    f"| — | — | — | {tail} |"
                 )
                 continue
             m = result.metrics
@@ -399,7 +491,7 @@ def _markdown(
                 f"| {name(method, method)} | {_fmt_mse(m.mse)} | {paper[0]} | {m.failed} "
                 f"| {_fmt(m.f1)} | {paper[1]} "
                 f"| {_fmt(m.average_precision)} | {paper[2]} | {_fmt(m.precision)} | {_fmt(m.recall)} "
-                f"| {result.time_ms_median:.1f} |"
+                f"| {result.time_ms_median:.1f} | {tail} |"
             )
     return "\n".join(lines) + "\n"
 
@@ -408,6 +500,7 @@ def _json(
     kind: str,
     dims: list[int],
     results: Mapping[int, Mapping[str, MethodResult]],
+    shifted: Mapping[int, Mapping[str, MethodResult]],
     samples: int,
     seed: int,
     threshold: float,
@@ -427,7 +520,13 @@ def _json(
             str(d): {"inliers": SUBSPACE_COUNTS[kind][d][0], "points": SUBSPACE_COUNTS[kind][d][1]}
             for d in dims
         },
-        "results": {str(d): {method: r.to_dict() for method, r in results[d].items()} for d in dims},
+        "results": {str(d): {method: r.to_dict() for method, r in results[d].items()} for d in dims if d in results},
+        "shifted": {
+            "seed": SHIFTED_TEST_SEED,
+            "placements": "sample i: origin uniform in [-1, 1]^D for even i ('wide'), |c_i| uniform in [0.5, 1] "
+                          "with random signs for odd i ('corner')",
+            "results": {str(d): {method: r.to_dict() for method, r in shifted[d].items()} for d in dims if d in shifted},
+        },
         "paper": {method: {str(d): dict(v) for d, v in per_d.items()} for method, per_d in paper.items()},
         "paper_source": "issue 3 (our method's F1, quoted from the paper); other paper numbers not sourced",
     }

@@ -14,15 +14,38 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from hdcore.data.subspace import SUBSPACE_RANK
 from hdcore.geometry.subspace import fit_subspace_pca
 from hdcore.inference import NetworkInput
 
-__all__ = ["GRID_SCALE", "VOXEL_SIZE", "Detection", "Subspace", "detect", "fit_subspace", "subspace_input"]
+__all__ = ["DOMAIN_TOLERANCE", "GRID_SCALE", "VOXEL_SIZE", "Detection", "Subspace", "check_domain", "detect",
+           "fit_subspace", "neighbour_counts", "subspace_input"]
 
 VOXEL_SIZE = 1.0 / 32.0  # quantization size in domain units (DESIGN.md)
 GRID_SCALE = 32.0  # 1 / VOXEL_SIZE: grid_points = points * GRID_SCALE
+# How far outside the cube [-1, 1]^D a coordinate may lie and still count as in the domain: the spec's inliers carry
+# N(0, 0.01^2) noise and lie up to a few hundredths outside (5 standard deviations).
+DOMAIN_TOLERANCE = 0.05
+
+
+def check_domain(points: np.ndarray) -> None:
+    """Refuse points outside the nets' domain, the cube ``[-1, 1]^D`` (up to :data:`DOMAIN_TOLERANCE`).
+
+    The nets quantize at 1/32 of the cube and were trained on its densities (checkpoint metadata ``domain``); a
+    point cloud at another scale would silently meet a detector trained for other voxel occupancies and
+    neighbour distances, so the service refuses it rather than rescaling it behind the caller's back.
+
+    Raises:
+        ValueError: naming ``points``, with the largest |coordinate| and how to rescale.
+    """
+    largest = float(np.max(np.abs(points))) if np.size(points) else 0.0
+    if largest > 1.0 + DOMAIN_TOLERANCE:
+        raise ValueError(
+            f"points must lie in the cube [-1, 1]^D the detectors were trained on (tolerance {DOMAIN_TOLERANCE}), "
+            f"got a coordinate of magnitude {largest:.4g}; rescale them, e.g. by 1 / {largest:.4g}, and mind that "
+            "distances scale with them")
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,7 +77,46 @@ def _check_points(points: np.ndarray) -> np.ndarray:
     return points
 
 
-def subspace_input(points: np.ndarray, in_channels: int = 1) -> NetworkInput:
+def neighbour_counts(points: np.ndarray, radii, *, block: int = 2048) -> np.ndarray:
+    """For every point, how many other points lie within each radius (Euclidean, domain units).
+
+    Brute force in blocks of ``block`` rows (O(N^2 D) flops, O(block N) memory): in 24-32 D no space partition
+    prunes at these radii, and at the spec's 10,000 line points it costs about a second on one core. Squared
+    distances come from ``|x|^2 + |y|^2 - 2 x.y`` in float32 for the candidate test, then exactly (float32
+    differences) for the pairs within the largest radius, so a count is exact up to float32 rounding at the
+    boundary.
+
+    Args:
+        points: float [N, D].
+        radii: increasing positive radii, R of them.
+
+    Returns:
+        float32 [N, R]: column j counts the points other than the point itself within ``radii[j]`` (< r).
+    """
+    radii = np.asarray(radii, dtype=np.float64)
+    if radii.ndim != 1 or radii.size < 1 or not np.all(radii > 0) or np.any(np.diff(radii) <= 0):
+        raise ValueError(f"radii must be increasing positive numbers, got {radii.tolist()}")
+    x = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
+    squared = (x * x).sum(1)
+    limit = float(radii[-1]) ** 2 * (1 + 1e-4) + 1e-6  # loose: the exact test below decides
+    rows, cols = [], []
+    for start in range(0, len(x), block):
+        # |y|^2 - 2 x.y < r^2 - |x|^2, one fused matmul and one comparison per block
+        partial = torch.addmm(squared[None], x[start:start + block], x.T, alpha=-2.0)
+        near = (partial < (limit - squared[start:start + block, None])).nonzero()
+        rows.append(near[:, 0] + start)
+        cols.append(near[:, 1])
+    rows, cols = torch.cat(rows), torch.cat(cols)
+    other = rows != cols
+    rows, cols = rows[other], cols[other]
+    distance2 = ((x[rows] - x[cols]) ** 2).sum(1)
+    counts = torch.zeros(len(x), len(radii))
+    for j, radius in enumerate(radii):
+        counts[:, j].index_add_(0, rows, (distance2 < radius * radius).float())
+    return counts.numpy()
+
+
+def subspace_input(points: np.ndarray, in_channels: int = 1, *, features: dict | None = None) -> NetworkInput:
     """The network input for D-dimensional points in the cube ``[-1, 1]^D``.
 
     Args:
@@ -68,18 +130,35 @@ def subspace_input(points: np.ndarray, in_channels: int = 1) -> NetworkInput:
             A voxel averages the features of its points. Position features let a network use where a point
             lies in the domain, which convolutions over isolated voxels cannot see: in high D the spec's inliers
             lie nearer the centre than its outliers (|x|^2 about D / 12 + s^2 against D / 3; for 32-D lines the
-            radial feature alone ranks them with AP 0.85).
+            radial feature alone ranks them with AP 0.85). That is the generator's statistic, not a line's: with
+            the subspace elsewhere in the cube it misleads (docs/results/line.md, placement-shifted column).
+        features: the checkpoint's ``input_features`` (``Predictor.input_features``); None for the features
+            above. ``{"neighbour_radii": [r_1, ..., r_R]}``: ones and ``log(1 + n_j)``, n_j the number of other
+            points within r_j (domain units, :func:`neighbour_counts`), with ``in_channels = 1 + R``. The counts
+            depend only on the points' relative positions, not on where the subspace lies; in 24-32 D an
+            outlier has almost never a point within 2 (10,000 uniform points) while a line's inliers have each
+            other (alone they rank 32-D line inliers with AP 1.0 on 9 spec and shifted samples at r = 1.5).
 
     Returns:
         NetworkInput with ``grid_points`` float64 [N, D] = ``points * 32`` (voxel 1/32) and ``features``
         float32 [N, in_channels].
 
     Raises:
-        ValueError: points not [N, D] (N >= 1, D >= 2) or not finite; in_channels not 1, 2 or 1 + D.
+        ValueError: points not [N, D] (N >= 1, D >= 2) or not finite; in_channels not 1, 2 or 1 + D (or not
+        1 + R with neighbour radii); unknown ``features``.
     """
     points = _check_points(points).astype(np.float64, copy=False)
     n, d = points.shape
     ones = np.ones((n, 1), dtype=np.float32)
+    if features is not None:
+        if set(features) != {"neighbour_radii"}:
+            raise ValueError(f"features must be None or {{'neighbour_radii': [...]}}, got {features!r}")
+        radii = list(features["neighbour_radii"])
+        if in_channels != 1 + len(radii):
+            raise ValueError(f"in_channels must be 1 + {len(radii)} for {len(radii)} neighbour radii, got {in_channels}")
+        counts = neighbour_counts(points, radii)
+        return NetworkInput(grid_points=points * GRID_SCALE,
+                            features=np.concatenate([ones, np.log1p(counts)], axis=1).astype(np.float32))
     if in_channels == 1:
         features = ones
     elif in_channels == 2:
@@ -158,5 +237,6 @@ def detect(points: np.ndarray, kind: str, predictor, *, threshold: float = 0.5) 
     """
     if kind not in SUBSPACE_RANK:
         raise ValueError(f"kind must be one of {sorted(SUBSPACE_RANK)}, got {kind!r}")
-    probability = predictor.predict([subspace_input(points, predictor.in_channels)])[0]
+    item = subspace_input(points, predictor.in_channels, features=getattr(predictor, "input_features", None))
+    probability = predictor.predict([item])[0]
     return Detection(probability, fit_subspace(points, probability, k=SUBSPACE_RANK[kind], threshold=threshold))

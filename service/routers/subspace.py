@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 from fastapi import APIRouter, Request
 
-from hdcore.pipelines.subspace import fit_subspace, subspace_input
+from hdcore.data.subspace import SUBSPACE_COUNTS
+from hdcore.pipelines.subspace import DOMAIN_TOLERANCE, check_domain, fit_subspace, subspace_input
 from service.arrays import check_array, encode_array
 from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, RegistryDep, SettingsDep
 from service.errors import ERROR_RESPONSES, InputError
@@ -29,7 +30,27 @@ router = APIRouter(
 RANK = {"line": 1, "plane": 2}  # k of the subspace
 
 
-@router.post("/detect", response_model=SubspaceDetectResponse, dependencies=[JsonBodyDep, AdmissionDep])
+def _domain_description() -> str:
+    """The OpenAPI description's domain section: the cube, the tolerance, and the densities trained for."""
+    rows = "\n".join(f"| {d} | {SUBSPACE_COUNTS['line'][d][0]:,} / {SUBSPACE_COUNTS['line'][d][1]:,} "
+                     f"| {SUBSPACE_COUNTS['plane'][d][0]:,} / {SUBSPACE_COUNTS['plane'][d][1]:,} |"
+                     for d in sorted(SUBSPACE_COUNTS["line"]))
+    return (
+        "Probability that each of N points lies on a line (`kind=\"line\"`) or plane, and the least-squares "
+        "subspace through the points with probability >= threshold (`null` when fewer than k + 1).\n\n"
+        "**Domain.** The bundled checkpoints were trained on points in the cube [-1, 1]^D (voxel size 1/32), "
+        "outliers uniform in the cube, inliers with N(0, 0.01^2) noise, at these densities (inliers / points per "
+        "request):\n\n| D | line | plane |\n| --- | --- | --- |\n" + rows + "\n\n"
+        f"Points with a coordinate of magnitude above 1 + {DOMAIN_TOLERANCE} get 400 naming `points` (they are "
+        "not rescaled: a rescaled cloud has other densities and neighbour distances than the ones trained for). "
+        "Each checkpoint's `domain` in `GET /v1/models` says what it was trained on, including where the "
+        "training subspaces lay (`placement`): the spec's origins in [-0.5, 0.5]^D, or placements over the "
+        "whole cube. Other densities are accepted, but the detectors' F1 is measured only at these "
+        "(docs/results/line.md, plane.md).")
+
+
+@router.post("/detect", response_model=SubspaceDetectResponse, dependencies=[JsonBodyDep, AdmissionDep],
+             description=_domain_description())
 async def detect(body: SubspaceDetectRequest, request: Request, registry: RegistryDep, settings: SettingsDep):
     """Probability that each of N points lies on a line (``kind="line"``) or plane, and the least-squares
     subspace through the points with probability >= threshold (``null`` when fewer than k + 1)."""
@@ -40,9 +61,12 @@ async def detect(body: SubspaceDetectRequest, request: Request, registry: Regist
     )
     if points.shape[1] <= k:
         raise InputError(f"points: a {body.kind} needs dimension D >= {k + 1}, got D={points.shape[1]}", field="points")
+    with pipeline_errors("points"):
+        check_domain(points)
     model = registry.select(body.kind, name=body.model, dimension=points.shape[1])
     with pipeline_errors("points"):
-        item = subspace_input(points, model.predictor.in_channels)
+        item = subspace_input(points, model.predictor.in_channels,
+                              features=getattr(model.predictor, "input_features", None))
     timer.mark("prepare")
     result = await run_network(request, model, item, timer)
     with pipeline_errors("points"):

@@ -40,6 +40,8 @@ class ModelInfo(ResponseModel):
     training: Any = None
     metrics: Any = None
     reproduce: Any = None
+    domain: Any = Field(default=None, description="line / plane: the input domain, densities and subspace "
+                                                  "placements the checkpoint was trained for")
 
 
 class TaskInfo(ResponseModel):

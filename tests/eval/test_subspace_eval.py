@@ -7,22 +7,23 @@ import json
 import numpy as np
 import pytest
 
-from hdcore.data.subspace import generate_sample
+from hdcore.data.subspace import SHIFTED_TEST_SEED, generate_sample, shifted_placement
 from hdcore.eval.subspace import PAPER_RESULTS, TEST_SEED, evaluate, plot_training_curves
 
 
 class _Oracle:
     """Knows the test set: returns the ground-truth labels of the sample whose points it is given."""
 
-    def __init__(self, kind: str, dimension: int, samples: int, seed: int) -> None:
+    def __init__(self, kind: str, dimension: int, samples: int, seed: int, placement_of=lambda i: "spec") -> None:
         self.dimension = dimension
         self.truth = {}
         for i in range(samples):
-            sample = generate_sample(kind, dimension, np.random.default_rng([seed, i]))
+            sample = generate_sample(kind, dimension, np.random.default_rng([seed, i]), placement=placement_of(i))
             self.truth[(sample.points.astype(np.float64) * 32).tobytes()] = sample.labels.astype(np.float32)
 
     def predict(self, items):
-        return [self.truth[np.asarray(item.grid_points, dtype=np.float64).tobytes()] for item in items]
+        return [self.truth.get(np.asarray(item.grid_points, dtype=np.float64).tobytes(),
+                               np.zeros(len(item.grid_points), np.float32)) for item in items]
 
 
 class _Null:
@@ -62,11 +63,31 @@ class TestEvaluate:
         assert result.results[4]["ours"].metrics.f1 == 0.0 and result.results[8]["ours"].metrics.f1 == 1.0
         saved = json.loads(result.json_path.read_text())
         assert sorted(saved["results"]) == ["4", "8"]
-        assert saved["commands"] == [{"command": "first", "dims": [4]}, {"command": "second", "dims": [8]}]
+        assert saved["commands"] == [{"command": "first", "dims": [4], "sets": ["spec"]},
+                                     {"command": "second", "dims": [8], "sets": ["spec"]}]
         text = result.markdown_path.read_text()
-        assert "- `first`: 4D" in text and "- `second`: 8D" in text and "## 4D" in text
+        assert "- `first`: 4D (spec)" in text and "- `second`: 8D (spec)" in text and "## 4D" in text
+        with pytest.raises(ValueError, match="seed"):
+            evaluate("plane", [8], {"ours": oracle}, samples=1, seed=7, out_dir=tmp_path, progress=False, merge=True)
+        # A different sample count merges: each D's results carry their own count, and the header says so.
+        result = evaluate("plane", [8], {"ours": oracle}, samples=1, out_dir=tmp_path, progress=False, merge=True)
+        assert result.results[8]["ours"].metrics.samples == 1 and result.results[4]["ours"].metrics.samples == 2
+        assert "Test set: 1 at 8D, 2 at 4D samples per D" in result.markdown_path.read_text()
+
+    def test_placement_shifted_column_and_merge_of_one_set(self, tmp_path):
+        # The oracle knows the shifted test set only: it scores 1 there and the spec row keeps the null's 0.
+        oracle = _Oracle("line", 8, 2, SHIFTED_TEST_SEED, placement_of=shifted_placement)
+        first = evaluate("line", [8], {"ours": _Null(8)}, samples=2, out_dir=tmp_path, command="spec", progress=False)
+        assert first.shifted == {}
+        result = evaluate("line", [8], {"ours": oracle}, samples=0, shifted_samples=2, out_dir=tmp_path,
+                          command="shifted", progress=False, merge=True)
+        assert result.results[8]["ours"].metrics.f1 == 0.0 and result.shifted[8]["ours"].metrics.f1 == 1.0
+        saved = json.loads(result.json_path.read_text())
+        assert saved["shifted"]["seed"] == SHIFTED_TEST_SEED and saved["shifted"]["results"]["8"]["ours"]["f1"] == 1.0
+        assert saved["samples"] == 2 and saved["results"]["8"]["ours"]["f1"] == 0.0
+        assert "| Ours (HD ConvNet) | 0.000 / 1.000 / **0.000** (0.999) |" in result.markdown_path.read_text()
         with pytest.raises(ValueError, match="samples"):
-            evaluate("plane", [8], {"ours": oracle}, samples=1, out_dir=tmp_path, progress=False, merge=True)
+            evaluate("line", [8], {"ours": oracle}, samples=0, out_dir=tmp_path, progress=False)
 
     @pytest.mark.parametrize(
         "kwargs,match",
