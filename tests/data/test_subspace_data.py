@@ -8,6 +8,8 @@ import torch.utils.data
 from scipy import stats
 
 from hdcore.data.subspace import (
+    PLACEMENTS,
+    SHIFTED_TEST_SEED,
     NOISE_STD,
     SUBSPACE_COUNTS,
     TEST_SEED,
@@ -107,6 +109,30 @@ class TestGenerateSample:
             [generate_sample("line", 8, seed, num_inliers=2, num_points=2).origin for seed in range(200)]
         )
         assert stats.kstest(origins.ravel(), stats.uniform(loc=-0.5, scale=1).cdf).pvalue > 1e-3
+
+    def test_wide_origins_are_uniform_in_the_cube(self):
+        origins = np.stack([generate_sample("line", 8, seed, num_inliers=2, num_points=2, placement="wide").origin
+                            for seed in range(200)])
+        assert stats.kstest(origins.ravel(), stats.uniform(loc=-1, scale=2).cdf).pvalue > 1e-3
+
+    def test_corner_origins_have_magnitudes_uniform_in_the_corner_range_and_both_signs(self):
+        origins = np.stack([generate_sample("plane", 8, seed, num_inliers=3, num_points=3, placement="corner").origin
+                            for seed in range(200)])
+        assert stats.kstest(np.abs(origins).ravel(), stats.uniform(loc=0.5, scale=0.5).cdf).pvalue > 1e-3
+        assert abs(np.mean(origins > 0) - 0.5) < 0.05  # 1600 signs, std 0.0125
+
+    @pytest.mark.parametrize("placement", ["wide", "corner"])
+    def test_shifted_placements_keep_the_spec_inliers_and_outliers(self, placement):
+        sample = generate_sample("line", 16, 5, placement=placement)
+        assert sample.labels.sum() == 275 and np.all(np.abs(sample.clean_inliers) <= 1 + 1e-9)
+        centred = sample.clean_inliers - sample.origin
+        np.testing.assert_allclose(centred - (centred @ sample.basis.T) @ sample.basis, 0, atol=1e-9)
+
+    def test_spec_placement_is_the_default_draw(self):
+        a, b = generate_sample("plane", 8, 3), generate_sample("plane", 8, 3, placement="spec")
+        np.testing.assert_array_equal(a.points, b.points)
+        with pytest.raises(ValueError, match="placement"):
+            generate_sample("plane", 8, 3, placement="edge")
 
     def test_directions_are_uniform_on_the_sphere(self):
         # For v uniform on S^(D-1), v_1^2 ~ Beta(1/2, (D-1)/2).
@@ -211,6 +237,13 @@ class TestLineChord:
 
 
 class TestSubspaceDataset:
+    def test_mixed_placement_cycles_through_the_placements(self):
+        dataset = SubspaceDataset("line", 8, 3, placement="mixed", num_inliers=2, num_points=2)
+        for i in range(6):
+            expected = generate_sample("line", 8, np.random.default_rng([3, i]), num_inliers=2, num_points=2,
+                                       placement=PLACEMENTS[i % 3])
+            np.testing.assert_array_equal(dataset.sample(i).origin, expected.origin)
+
     def test_sample_i_is_generate_sample_with_seed_and_index(self):
         dataset = SubspaceDataset("line", 8, seed=5)
         expected = generate_sample("line", 8, np.random.default_rng([5, 3]))
@@ -247,6 +280,8 @@ class TestSubspaceDataset:
         [
             ({"seed": -1}, "seed"),
             ({"seed": TEST_SEED}, "reserved"),
+            ({"seed": SHIFTED_TEST_SEED}, "reserved"),
+            ({"seed": 0, "placement": "edge"}, "placement"),
             ({"seed": 0, "start": -1}, "start"),
             ({"seed": 0, "rank": 2, "world_size": 2}, "rank"),
             ({"seed": 0, "kind": "cube"}, "kind"),

@@ -132,3 +132,44 @@ class TestDetect:
 
         with pytest.raises(ValueError, match="kind"):
             detect(np.zeros((3, 4)), "circle", predictor=None)
+
+
+class TestNeighbourFeatures:
+    def test_counts_match_brute_force_distances(self):
+        from scipy.spatial.distance import cdist
+
+        from hdcore.pipelines.subspace import neighbour_counts
+
+        points = np.random.default_rng(0).uniform(-1, 1, (700, 6))
+        radii = [0.3, 0.6, 0.9]
+        distance = cdist(points, points)
+        np.fill_diagonal(distance, np.inf)
+        expected = np.stack([(distance < r).sum(1) for r in radii], axis=1)
+        # no pair within float32 rounding of a radius, so the counts must agree exactly
+        assert np.min(np.abs(distance[..., None] - np.asarray(radii))) > 1e-5
+        np.testing.assert_array_equal(neighbour_counts(points, radii, block=128), expected)
+
+    def test_input_is_ones_and_log_counts_and_ignores_where_the_points_lie(self):
+        points = np.random.default_rng(1).uniform(-0.4, 0.4, (300, 8))
+        features = {"neighbour_radii": [0.5, 1.0]}
+        item = subspace_input(points, 3, features=features)
+        moved = subspace_input(points + 0.5, 3, features=features)
+        assert item.features.shape == (300, 3) and np.all(item.features[:, 0] == 1)
+        np.testing.assert_allclose(item.features, moved.features, atol=1e-6)  # translation-invariant
+        np.testing.assert_allclose(np.expm1(item.features[:, 1:]), np.round(np.expm1(item.features[:, 1:])), atol=1e-3)
+
+    @pytest.mark.parametrize("kwargs,match", [({"in_channels": 2}, "in_channels"),
+                                              ({"features": {"radius": [1.0]}}, "features"),
+                                              ({"features": {"neighbour_radii": [1.0, 0.5]}}, "radii")])
+    def test_bad_feature_settings_raise(self, kwargs, match):
+        arguments = {"in_channels": 3, "features": {"neighbour_radii": [0.5, 1.0]}} | kwargs
+        with pytest.raises(ValueError, match=match):
+            subspace_input(np.zeros((5, 4)), **arguments)
+
+
+def test_check_domain_names_points_beyond_the_tolerance():
+    from hdcore.pipelines.subspace import DOMAIN_TOLERANCE, check_domain
+
+    check_domain(np.full((3, 4), 1.0 + DOMAIN_TOLERANCE))
+    with pytest.raises(ValueError, match="points must lie in the cube"):
+        check_domain(np.full((3, 4), -1.0 - 2 * DOMAIN_TOLERANCE))
