@@ -8,9 +8,9 @@ import torch.utils.data
 from scipy import stats
 
 from hdcore.data.subspace import (
+    NOISE_STD,
     PLACEMENTS,
     SHIFTED_TEST_SEED,
-    NOISE_STD,
     SUBSPACE_COUNTS,
     TEST_SEED,
     SubspaceDataset,
