@@ -159,14 +159,21 @@ def _eval_subspace(args: argparse.Namespace) -> None:
     dims = args.dims or SUBSPACE_DIMS
     predictors: dict[str, dict[int, object]] = {}
     logs: dict[str, list] = {}
-    for method in ("ours", "pointnet", "deepsets_bn", "deepsets_in", "yi"):
+    methods = args.methods or ["ours", "pointnet", "deepsets_bn", "deepsets_in", "yi"]
+    for method in methods:
         for d in dims:
-            name = checkpoint_name(args.task, d, method)
-            path = _subspace_checkpoint_dir(args.checkpoints, method) / f"{name}.json"
+            name = checkpoint_name(args.task, d, "ours" if method == "paper" else method)
+            folder = args.paper_checkpoints if method == "paper" else _subspace_checkpoint_dir(args.checkpoints, method)
+            path = Path(folder) / f"{name}.json"
             if path.exists():
                 predictor = load_checkpoint(path).predictor
+                if method == "paper":  # the paper's protocol: occupancy only, the plain grid
+                    if predictor.in_channels != 1 or predictor.input_features is not None:
+                        raise SystemExit(f"{path}: a paper-protocol net takes occupancy only (in_channels 1)")
+                    predictor = Predictor(predictor.model, task=predictor.task, dimension=predictor.dimension,
+                                          in_channels=1, device=predictor.device)
                 predictors.setdefault(method, {})[d] = predictor
-                if predictor.grid_shifts > 1:  # the same network on the plain grid, to show what the ensemble adds
+                if predictor.grid_shifts > 1 and method != "paper":  # the same network on the plain grid alone
                     predictors.setdefault(f"{method}_1grid", {})[d] = Predictor(
                         predictor.model, task=predictor.task, dimension=predictor.dimension,
                         in_channels=predictor.in_channels, device=predictor.device,
@@ -259,6 +266,13 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--dims", type=int, nargs="*", choices=SUBSPACE_DIMS)
     ev.add_argument("--samples", type=int, default=100,
                     help="line / plane: spec test samples per D (0 with --merge: keep the spec results)")
+    ev.add_argument("--methods", nargs="*", default=None,
+                    choices=["ours", "paper", "pointnet", "deepsets_bn", "deepsets_in", "yi"],
+                    help="line / plane: methods to evaluate (default: ours and the baselines; with --merge the "
+                         "others keep their rows); paper: the occupancy-only nets of --paper-checkpoints")
+    ev.add_argument("--paper-checkpoints", default="runs/paper",
+                    help="line / plane: folder of the occupancy-only 'paper protocol' nets "
+                         "(scripts/paper_protocol_checkpoints.sh extracts them from git history)")
     ev.add_argument("--shifted-samples", type=int, default=None,
                     help="line / plane: placement-shifted test samples per D (default: --samples; 0: none)")
     ev.add_argument("--curve-dim", type=int, default=16)

@@ -55,6 +55,7 @@ METHOD_NAMES: Mapping[str, str] = MappingProxyType(
     {
         "ours": "Ours (HD ConvNet)",
         "ours_1grid": "Ours, one grid (no shift ensemble)",
+        "paper": "Ours, paper protocol (occupancy only, spec placements, one grid)",
         "pointnet": "PointNet",
         "deepsets_bn": "DeepSets + BN",
         "deepsets_in": "DeepSets + IN",
@@ -259,9 +260,10 @@ def evaluate(
         threshold: inlier decision threshold for F1 / precision / recall / MSE.
         command: the command line that produced the results, printed in the Markdown.
         progress: show a tqdm bar per D.
-        merge: keep the other dimensions of an existing ``<kind>.json`` in ``out_dir`` (written with the same
-            samples, seed and threshold) and re-evaluate only ``dims``, e.g. after retraining one checkpoint;
-            the tables then list every command that contributed and the dimensions each one evaluated.
+        merge: keep what an existing ``<kind>.json`` in ``out_dir`` (same seed and threshold) holds beyond this
+            run: other dimensions, the other test set, and at the dimensions run now the rows of methods not in
+            ``predictors`` (a method run now replaces its rows and its ``_1grid`` variant's), e.g. after
+            retraining one checkpoint; the tables then list every command that contributed and what it evaluated.
         shifted_samples: placement-shifted test samples per D (0: none; with ``merge`` the existing ones stay).
 
     Returns:
@@ -317,8 +319,12 @@ def evaluate(
         for mine, theirs in ((results, previous["results"]),
                              (shifted, previous.get("shifted", {}).get("results", {}))):
             for d, per in theirs.items():
-                if int(d) not in mine:
-                    mine[int(d)] = {m: MethodResult.from_dict(v) for m, v in per.items()}
+                # Rows of methods not run now stay; a method run now replaces its own rows and its one-grid
+                # variant's ("ours" drops a stale "ours_1grid" when its new checkpoint runs a single grid).
+                fresh = mine.get(int(d), {})
+                run_now = {m.removesuffix("_1grid") for m in fresh} if int(d) in mine else set()
+                kept = {m: MethodResult.from_dict(v) for m, v in per.items() if m.removesuffix("_1grid") not in run_now}
+                mine[int(d)] = {**kept, **fresh}
         earlier = previous.get("commands") or [{"command": previous.get("command"), "dims": sorted(results)}]
         kept = []
         for c in earlier:  # what each earlier command still contributes: its (set, D) pairs not re-evaluated now
