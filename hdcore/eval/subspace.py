@@ -175,6 +175,19 @@ def _check_probability(probability: np.ndarray, count: int, method: str, dimensi
     return probability
 
 
+def _describe_input(predictor) -> str:
+    """What a predictor's network sees besides the voxel coordinates, in words (for the tables)."""
+    features = getattr(predictor, "input_features", None)
+    channels = getattr(predictor, "in_channels", 1)
+    if features is not None and "neighbour_radii" in features:
+        radii = ", ".join(f"{r:g}" for r in features["neighbour_radii"])
+        text = f"ones + log(1 + neighbour counts within {radii})"
+    else:
+        text = {1: "ones (occupancy)", 2: "ones + radial 3|x|^2/D"}.get(channels, f"ones + coordinates ({channels})")
+    shifts = getattr(predictor, "grid_shifts", 1)
+    return text + (f", {shifts} grids" if shifts > 1 else ", 1 grid")
+
+
 def _evaluate_set(kind: str, dimension: int, active: Mapping[str, SupportsPredict], samples: int, seed: int,
                   placement_of, threshold: float, progress: bool, figure_inputs: tuple | None,
                   label: str = "spec") -> tuple[dict[str, MethodResult], tuple | None]:
@@ -286,6 +299,7 @@ def evaluate(
 
     results: dict[int, dict[str, MethodResult]] = {}
     shifted: dict[int, dict[str, MethodResult]] = {}
+    inputs: dict[int, dict[str, str]] = {}
     figure_inputs: tuple | None = None
     for dimension in dims:
         active = {
@@ -293,6 +307,7 @@ def evaluate(
             for name, value in predictors.items()
             if (p := _predictor_for(value, dimension)) is not None
         }
+        inputs[dimension] = {name: _describe_input(p) for name, p in active.items() if name in ("ours", "paper")}
         if samples:
             results[dimension], figure_inputs = _evaluate_set(
                 kind, dimension, active, samples, seed, lambda index: "spec", threshold, progress, figure_inputs)
@@ -325,6 +340,8 @@ def evaluate(
                 run_now = {m.removesuffix("_1grid") for m in fresh} if int(d) in mine else set()
                 kept = {m: MethodResult.from_dict(v) for m, v in per.items() if m.removesuffix("_1grid") not in run_now}
                 mine[int(d)] = {**kept, **fresh}
+        for d, per in previous.get("inputs", {}).items():
+            inputs[int(d)] = {**per, **inputs.get(int(d), {})}
         earlier = previous.get("commands") or [{"command": previous.get("command"), "dims": sorted(results)}]
         kept = []
         for c in earlier:  # what each earlier command still contributes: its (set, D) pairs not re-evaluated now
@@ -337,10 +354,11 @@ def evaluate(
         methods += [m for table in (results, shifted) for per in table.values() for m in per if m not in methods]
         methods = [m for m in METHOD_NAMES if m in methods] + [m for m in methods if m not in METHOD_NAMES]
         dims = sorted(set(results) | set(shifted))
-    markdown_path.write_text(_markdown(kind, dims, methods, results, shifted, samples, seed, threshold, commands))
-    json_path.write_text(
-        json.dumps(_json(kind, dims, results, shifted, samples, seed, threshold, commands), indent=2) + "\n"
-    )
+    markdown_path.write_text(
+        _markdown(kind, dims, methods, results, shifted, samples, seed, threshold, commands, inputs))
+    data = _json(kind, dims, results, shifted, samples, seed, threshold, commands)
+    data["inputs"] = {str(d): inputs[d] for d in sorted(inputs)}
+    json_path.write_text(json.dumps(data, indent=2) + "\n")
     figure_path = None
     if figure_inputs is not None:
         figure_path = out_dir / "line_fig3.png"
@@ -354,12 +372,14 @@ def _ordered_methods(predictors: Mapping[str, object]) -> list[str]:
 
 
 def _counts(results: Mapping[int, Mapping[str, MethodResult]], default: int) -> str:
-    """Samples per D of a result table, e.g. "100" or "30 at 32D, 100 at 4D, 8D" when they differ."""
-    per_d = {d: max(r.metrics.samples for r in per.values()) for d, per in results.items() if per}
-    values = sorted(set(per_d.values()))
-    if len(values) <= 1:
-        return str(values[0] if values else default)
-    return ", ".join(f"{n} at " + ", ".join(f"{d}D" for d in sorted(per_d) if per_d[d] == n) for n in values)
+    """Samples per D of a result table: "100", or "100 (40 for Ours (HD ConvNet) at 32D)" where rows differ."""
+    rows = [(d, m, r.metrics.samples) for d, per in sorted(results.items()) for m, r in per.items()]
+    if not rows:
+        return str(default)
+    counts = [n for _, _, n in rows]
+    common = max(set(counts), key=lambda n: (counts.count(n), n))  # ties: the larger count
+    odd = [f"{n} for {METHOD_NAMES.get(m, m)} at {d}D" for d, m, n in rows if n != common]
+    return str(common) + (f" ({'; '.join(odd)})" if odd else "")
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:
@@ -395,6 +415,7 @@ def _markdown(
     seed: int,
     threshold: float,
     commands: list[dict],
+    inputs: Mapping[int, Mapping[str, str]] | None = None,
 ) -> str:
     name = METHOD_NAMES.get
     results = {d: results.get(d, {}) for d in dims}
@@ -437,7 +458,23 @@ def _markdown(
             "region, `placement=\"corner\"`). Under the spec the inliers lie nearer the cube's centre than the "
             "outliers; here they do not, so a detector that learnt where the spec puts its subspaces fails here. "
             "*worst* is the smaller of the two F1.")]
+    inputs = inputs or {}
+    for method in ("ours", "paper"):
+        described = {d: inputs.get(d, {}).get(method) for d in dims}
+        described = {d: v for d, v in described.items() if v}
+        if described:
+            groups: dict[str, list[int]] = {}
+            for d, v in described.items():
+                groups.setdefault(v, []).append(d)
+            lines += ["", f"Inputs of *{name(method, method)}* beside the voxel coordinates: " + "; ".join(
+                ", ".join(f"{d}D" for d in ds) + f": {v}" for v, ds in groups.items()) + "."]
+    if "paper" in methods:
+        lines += ["", (
+            "*Paper protocol*: occupancy-only nets as the paper runs them (one grid, trained on the spec's "
+            "placements): the bundled checkpoints where they take occupancy only, else the last occupancy-only "
+            "checkpoints (commit c56bffc; `bash scripts/paper_protocol_checkpoints.sh` extracts them to runs/paper).")]
     shown = [c for c in commands if c["command"]]
+
     def what(c: dict) -> str:
         return ", ".join(f"{d}D" for d in c["dims"]) + " (" + ", ".join(c.get("sets", ["spec"])) + ")"
     if len(shown) == 1 and len(commands) == 1:
