@@ -343,13 +343,18 @@ def evaluate(
         for d, per in previous.get("inputs", {}).items():
             inputs[int(d)] = {**per, **inputs.get(int(d), {})}
         earlier = previous.get("commands") or [{"command": previous.get("command"), "dims": sorted(results)}]
+        # An earlier command's (test set, D) is superseded only where this run re-evaluated every method it had.
+        families = {m.removesuffix("_1grid") for m in predictors}
+        superseded = {(x, d) for x, table in (("spec", previous["results"]),
+                                              ("shifted", previous.get("shifted", {}).get("results", {})))
+                      for d, per in table.items() if x in sets and int(d) in dims
+                      and {m.removesuffix("_1grid") for m in per} <= families}
         kept = []
-        for c in earlier:  # what each earlier command still contributes: its (set, D) pairs not re-evaluated now
-            c_sets = c.get("sets", ["spec"])
-            left = [d for d in c["dims"] if any(x not in sets or d not in dims for x in c_sets)]
-            if left:
-                kept.append({"command": c["command"], "dims": left,
-                             "sets": [x for x in c_sets if x not in sets or any(d not in dims for d in left)]})
+        for c in earlier:  # what each earlier command still contributes
+            pairs = [(x, d) for x in c.get("sets", ["spec"]) for d in c["dims"] if (x, str(d)) not in superseded]
+            if pairs:
+                kept.append({"command": c["command"], "dims": sorted({d for _, d in pairs}),
+                             "sets": [x for x in ("spec", "shifted") if any(p[0] == x for p in pairs)]})
         commands = kept + commands
         methods += [m for table in (results, shifted) for per in table.values() for m in per if m not in methods]
         methods = [m for m in METHOD_NAMES if m in methods] + [m for m in methods if m not in METHOD_NAMES]

@@ -6,7 +6,11 @@ The service's ``/v1/subspace/detect`` and ``hdconv eval line|plane`` call these 
 1. :func:`subspace_input` quantizes the points with voxel size 1/32 (64 cells per axis of the cube
    ``[-1, 1]^D``, DESIGN.md) by handing the predictor ``grid_points = points * 32``; the predictor floors
    them, merges duplicate voxels and maps the voxel predictions back to every point.
+   The features per point are occupancy, or with it a radial feature, or (checkpoint ``input_features``)
+   counts of neighbours within a few radii, which :func:`neighbour_counts` computes by brute force.
 2. :func:`fit_subspace` fits the subspace by least squares (PCA) to the points predicted inliers.
+
+The service refuses points outside the cube (:func:`check_domain`); the Python functions here accept them.
 """
 
 from __future__ import annotations
