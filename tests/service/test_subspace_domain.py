@@ -45,3 +45,24 @@ def test_bundled_checkpoints_record_their_domain(name):
     assert domain["cube"] == [-1.0, 1.0] and domain["dimension"] == meta["dimension"]
     assert (domain["inliers"], domain["points"]) == SUBSPACE_COUNTS[meta["task"]][meta["dimension"]]
     assert domain["placement"] in ("spec", "mixed")
+
+
+@pytest.mark.slow
+def test_bundled_32d_line_net_finds_a_line_through_a_corner(bundled_server):
+    # The spec's nets learnt that inliers lie near the centre; a line through a corner region tests the detector
+    # itself. Seed 4321 is in no training, validation or test stream (those use [seed, i] sequences).
+    from tests.service.conftest import require_task
+
+    with bundled_server.client(timeout=120) as client:
+        models = [m for m in require_task(client, "line") if m["dimension"] == 32]
+        if not models:
+            pytest.skip("no bundled 32-D line checkpoint")
+        assert models[0]["domain"]["placement"] == "mixed"
+        sample = generate_sample("line", 32, 4321, placement="corner")
+        response = client.post(ROUTE, json={"points": sample.points.tolist(), "kind": "line",
+                                            "model": models[0]["name"]})
+    assert response.status_code == 200, response.text
+    predicted = np.zeros(len(sample.points), bool)
+    predicted[response.json()["inliers"]] = True
+    # every inlier found, at most one outlier with them (this sample: exact on our machine)
+    assert (predicted & sample.labels).sum() == sample.labels.sum() and predicted.sum() <= sample.labels.sum() + 1
