@@ -48,6 +48,7 @@ __all__ = [
     "SubspaceEvaluation",
     "evaluate",
     "plot_training_curves",
+    "rewrite_markdown",
 ]
 
 
@@ -55,7 +56,7 @@ METHOD_NAMES: Mapping[str, str] = MappingProxyType(
     {
         "ours": "Ours (HD ConvNet)",
         "ours_1grid": "Ours, one grid (no shift ensemble)",
-        "paper": "Ours, paper protocol (occupancy only, spec placements, one grid)",
+        "paper": "Paper protocol (ours, occupancy only)",
         "pointnet": "PointNet",
         "deepsets_bn": "DeepSets + BN",
         "deepsets_in": "DeepSets + IN",
@@ -377,14 +378,43 @@ def _ordered_methods(predictors: Mapping[str, object]) -> list[str]:
 
 
 def _counts(results: Mapping[int, Mapping[str, MethodResult]], default: int) -> str:
-    """Samples per D of a result table: "100", or "100 (40 for Ours (HD ConvNet) at 32D)" where rows differ."""
+    """Samples per D of a result table: "100", or "100 (8 at 24D, 32D; 5 for Paper protocol at 4D, 8D)"."""
     rows = [(d, m, r.metrics.samples) for d, per in sorted(results.items()) for m, r in per.items()]
     if not rows:
         return str(default)
     counts = [n for _, _, n in rows]
     common = max(set(counts), key=lambda n: (counts.count(n), n))  # ties: the larger count
-    odd = [f"{n} for {METHOD_NAMES.get(m, m)} at {d}D" for d, m, n in rows if n != common]
+    groups: dict[tuple[int, str | None], list[int]] = {}
+    for d in sorted(results):
+        per_d = [r.metrics.samples for r in results[d].values()]
+        if not per_d:
+            continue
+        usual = max(set(per_d), key=lambda n: (per_d.count(n), n))  # this D's count for most methods
+        for m, r in results[d].items():
+            n = r.metrics.samples
+            key = (n, None) if n == usual else (n, m)
+            if n != common and d not in groups.setdefault(key, []):
+                groups[key].append(d)
+    odd = [f"{n}{'' if m is None else ' for ' + METHOD_NAMES.get(m, m)} at " + ", ".join(f"{d}D" for d in ds)
+           for (n, m), ds in groups.items()]
     return str(common) + (f" ({'; '.join(odd)})" if odd else "")
+
+
+def rewrite_markdown(json_path: str | os.PathLike) -> Path:
+    """Render ``<kind>.md`` again from a written ``<kind>.json`` (same folder), without evaluating anything."""
+    json_path = Path(json_path)
+    data = json.loads(json_path.read_text())
+    table = {int(d): {m: MethodResult.from_dict(v) for m, v in per.items()} for d, per in data["results"].items()}
+    moved = {int(d): {m: MethodResult.from_dict(v) for m, v in per.items()}
+             for d, per in data.get("shifted", {}).get("results", {}).items()}
+    dims = sorted(set(table) | set(moved))
+    methods = [m for table_ in (table, moved) for per in table_.values() for m in per]
+    methods = [m for m in METHOD_NAMES if m in methods] + sorted({m for m in methods if m not in METHOD_NAMES})
+    inputs = {int(d): per for d, per in data.get("inputs", {}).items()}
+    path = json_path.with_suffix(".md")
+    path.write_text(_markdown(data["kind"], dims, methods, table, moved, data["samples"], data["seed"],
+                              data["threshold"], data["commands"], inputs))
+    return path
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:

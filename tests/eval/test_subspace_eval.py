@@ -72,7 +72,7 @@ class TestEvaluate:
         # A different sample count merges: each D's results carry their own count, and the header says so.
         result = evaluate("plane", [8], {"ours": oracle}, samples=1, out_dir=tmp_path, progress=False, merge=True)
         assert result.results[8]["ours"].metrics.samples == 1 and result.results[4]["ours"].metrics.samples == 2
-        assert "Test set: 2 (1 for Ours (HD ConvNet) at 8D) samples per D" in result.markdown_path.read_text()
+        assert "Test set: 2 (1 at 8D) samples per D" in result.markdown_path.read_text()
 
     def test_placement_shifted_column_and_merge_of_one_set(self, tmp_path):
         # The oracle knows the shifted test set only: it scores 1 there and the spec row keeps the null's 0.
