@@ -366,7 +366,7 @@ def evaluate(
     data["inputs"] = {str(d): inputs[d] for d in sorted(inputs)}
     json_path.write_text(json.dumps(data, indent=2) + "\n")
     figure_path = None
-    if figure_inputs is not None:
+    if figure_inputs is not None and "ours" in predictors:  # a run of other methods alone keeps the figure
         figure_path = out_dir / "line_fig3.png"
         _plot_line_figure(*figure_inputs, methods, threshold, figure_path)
     return SubspaceEvaluation(kind, samples, seed, results, markdown_path, json_path, figure_path, shifted)

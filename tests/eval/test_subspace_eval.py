@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hdcore.data.subspace import SHIFTED_TEST_SEED, generate_sample, shifted_placement
-from hdcore.eval.subspace import PAPER_RESULTS, TEST_SEED, evaluate, plot_training_curves
+from hdcore.eval.subspace import PAPER_RESULTS, TEST_SEED, evaluate, plot_training_curves, rewrite_markdown
 
 
 class _Oracle:
@@ -85,7 +85,9 @@ class TestEvaluate:
         saved = json.loads(result.json_path.read_text())
         assert saved["shifted"]["seed"] == SHIFTED_TEST_SEED and saved["shifted"]["results"]["8"]["ours"]["f1"] == 1.0
         assert saved["samples"] == 2 and saved["results"]["8"]["ours"]["f1"] == 0.0
-        assert "| Ours (HD ConvNet) | 0.000 / 1.000 / **0.000** (0.999) |" in result.markdown_path.read_text()
+        text = result.markdown_path.read_text()
+        assert "| Ours (HD ConvNet) | 0.000 / 1.000 / **0.000** (0.999) |" in text
+        assert rewrite_markdown(result.json_path).read_text() == text  # the JSON holds all the tables show
         with pytest.raises(ValueError, match="samples"):
             evaluate("line", [8], {"ours": oracle}, samples=0, out_dir=tmp_path, progress=False)
 
