@@ -20,9 +20,15 @@ procedural scene ray cast with ``open3d.t.geometry.RaycastingScene``:
   indoors; photometric differences per image: exposure, white balance, gamma, vignetting, blur, Gaussian noise
   and JPEG compression;
 - cameras: pinhole, width 480-800 px (aspect 4:3, 3:2 or 16:9), horizontal field of view 35-80 degrees, the
-  principal point near the centre; the two cameras of a pair differ in K unless they are one video camera.
+  principal point near the centre; the two cameras of a pair differ in K unless they are one video camera;
+- ``hard=True`` (``render_pair``, ``--hard``) widens all of this toward what makes real pairs hard: the second
+  camera rolled by up to 60 degrees and turned by up to 15, baselines up to 1.8x longer, fields of view
+  30-95 degrees, exposure changes of up to 2x, more blur (some of it motion blur), contrast reduced down to
+  35 % (low texture) and JPEG quality 30-90. Its draws come from a generator of their own, so the default
+  pairs of a seed are unchanged.
 
-``make_match_pair`` runs SIFT + the ratio test, normalizes the points and labels ground-truth inliers by the
+``make_match_pair`` runs SIFT + a matcher (the ratio test by default; ``hdcore.geometry.matching.MATCHERS``),
+normalizes the points and labels ground-truth inliers by the
 squared symmetric epipolar distance < 1e-4 (seed paper, Eq. 3). ``python -m hdcore.data.essential --split
 train|test --pairs N --out DIR`` writes ``DIR/<split>.npz``; train and test draw from disjoint seed streams and
 different texture volumes, so test scenes are unseen.
@@ -55,7 +61,13 @@ from hdcore.geometry.epipolar import (
     normalize_points,
     symmetric_epipolar_distance,
 )
-from hdcore.geometry.matching import DEFAULT_MAX_FEATURES, DEFAULT_RATIO, match_sift
+from hdcore.geometry.matching import (
+    DEFAULT_CONTRAST_THRESHOLD,
+    DEFAULT_MAX_FEATURES,
+    DEFAULT_RATIO,
+    match_sift,
+    matcher_options,
+)
 
 __all__ = [
     "MIN_GT_INLIERS",
@@ -148,6 +160,9 @@ def _rotate_camera(R_cw: np.ndarray, yaw_deg: float, pitch_deg: float, roll_deg:
     Rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
     Rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
     return (Rz @ Rx @ Ry).T @ R_cw
+
+
+HARD_FOV_DEG = (30.0, 95.0)  # horizontal field of view of the hard pairs
 
 
 def _sample_intrinsics(rng: np.random.Generator, fov_deg=(35.0, 80.0)) -> tuple[np.ndarray, int, int]:
@@ -706,10 +721,16 @@ def _shade(scene: _Scene, raycaster, camera: Camera, ray: dict, volume, lighting
     return radiance.reshape(*ray["shape"], 3)
 
 
-def _develop(radiance: np.ndarray, rng) -> np.ndarray:
-    """Camera response: exposure, white balance, vignetting, gamma, blur, noise, JPEG. Returns uint8 BGR."""
+def _develop(radiance: np.ndarray, rng, hard_rng=None) -> np.ndarray:
+    """Camera response: exposure, white balance, vignetting, gamma, blur, noise, JPEG. Returns uint8 BGR.
+
+    ``hard_rng`` (hard pairs): a wider exposure range, more and directional blur, lower contrast, lower JPEG
+    quality, drawn from that generator after the default draws.
+    """
     h, w, _ = radiance.shape
     exposure = rng.uniform(0.7, 1.3) * rng.uniform(1.0, 1.15, 3)
+    if hard_rng is not None:
+        exposure = exposure * hard_rng.uniform(0.5, 2.0)
     yy, xx = np.ogrid[0:h, 0:w]
     r2 = (((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / (w * w / 4 + h * h / 4)).astype(np.float32)
     # NaN can come from the rare degenerate triangle normal of Open3D's primitives: render such pixels black.
@@ -717,9 +738,24 @@ def _develop(radiance: np.ndarray, rng) -> np.ndarray:
     image = np.clip(image, 0, 1) ** (1 / rng.uniform(1.8, 2.4)) * 255
     blur = min(rng.uniform(0.3, 0.9) + rng.exponential(0.15), 1.6)  # optics, focus and a little motion
     image = cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur)
-    image += rng.standard_normal(image.shape, dtype=np.float32) * rng.uniform(1.0, 5.0)
+    noise = rng.uniform(1.0, 5.0)
+    quality = int(rng.integers(70, 96))
+    if hard_rng is not None:
+        if hard_rng.random() < 0.5:  # motion blur: a line kernel of 3-15 px in a random direction
+            length = int(hard_rng.integers(3, 16))
+            kernel = np.zeros((length, length), np.float32)
+            kernel[length // 2] = 1.0 / length
+            rotation = cv2.getRotationMatrix2D(((length - 1) / 2, (length - 1) / 2), hard_rng.uniform(0, 180), 1)
+            kernel = cv2.warpAffine(kernel, rotation, (length, length))
+            image = cv2.filter2D(image, -1, kernel / max(kernel.sum(), 1e-6))
+        else:
+            image = cv2.GaussianBlur(image, (0, 0), hard_rng.uniform(0.3, 2.0))
+        mean = image.mean()
+        image = mean + (image - mean) * hard_rng.uniform(0.35, 1.0)  # low contrast: less texture for SIFT
+        quality = int(hard_rng.integers(30, 91))
+    image += rng.standard_normal(image.shape, dtype=np.float32) * noise
     image = np.clip(image, 0, 255).astype(np.uint8)[..., ::-1]
-    _ok, encoded = cv2.imencode(".jpg", np.ascontiguousarray(image), [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(70, 96))])
+    _ok, encoded = cv2.imencode(".jpg", np.ascontiguousarray(image), [cv2.IMWRITE_JPEG_QUALITY, quality])
     return cv2.imdecode(encoded, cv2.IMREAD_COLOR)
 
 
@@ -775,14 +811,25 @@ def _transients(scene: _Scene, camera: Camera, raycaster, rng, count=None) -> tu
     return meshes, materials
 
 
-def _draw_cameras(scene: _Scene, raycaster, camera_sampler, rng, max_tries: int = 60):
+def _harden(poses, hard_rng):
+    """Hard pairs: camera 2 farther from camera 1 (up to 1.8x), rolled by up to 60 and turned by up to 15 degrees."""
+    (center1, rotation1), (center2, rotation2) = poses
+    center2 = center1 + (center2 - center1) * hard_rng.uniform(1.0, 1.8)
+    rotation2 = _rotate_camera(rotation2, hard_rng.uniform(-15, 15), hard_rng.uniform(-8, 8), hard_rng.uniform(-60, 60))
+    return [(center1, rotation1), (center2, rotation2)]
+
+
+def _draw_cameras(scene: _Scene, raycaster, camera_sampler, rng, max_tries: int = 60, hard_rng=None):
     same_camera = scene.outdoor is False and rng.random() < 0.7
+    fov = HARD_FOV_DEG if hard_rng is not None else (35.0, 80.0)
     for _ in range(max_tries):
         poses = camera_sampler(rng)
+        if hard_rng is not None:
+            poses = _harden(poses, hard_rng)
         if not all(scene.free(center) for center, _ in poses):
             continue
-        intrinsics = [_sample_intrinsics(rng)]
-        intrinsics.append(intrinsics[0] if same_camera else _sample_intrinsics(rng))
+        intrinsics = [_sample_intrinsics(rng, fov)]
+        intrinsics.append(intrinsics[0] if same_camera else _sample_intrinsics(rng, fov))
         cameras = [Camera(K, w, h, R_cw, center) for (center, R_cw), (K, w, h) in zip(poses, intrinsics, strict=False)]
         rays = [_cast(raycaster, camera, _LOWRES) for camera in cameras]
         if any(np.isfinite(ray["depth"]).mean() < 0.5 or np.median(ray["depth"]) < 0.5 for ray in rays):
@@ -796,13 +843,15 @@ def _draw_cameras(scene: _Scene, raycaster, camera_sampler, rng, max_tries: int 
     return None
 
 
-def render_pair(seed: int, *, bank: int = 0, kind: str | None = None) -> RenderedPair:
+def render_pair(seed: int, *, bank: int = 0, kind: str | None = None, hard: bool = False) -> RenderedPair:
     """Renders one calibrated image pair; a pure function of its arguments.
 
     Args:
         seed: pair seed (any non-negative integer).
         bank: texture volume index (train 0, test 1) so that test textures are unseen.
         kind: scene kind, or None to draw one with probabilities ``SCENE_WEIGHTS``.
+        hard: widen the pair toward hard real pairs (module docstring); its draws come from a generator of its
+            own, so ``hard=False`` pairs are the same as before it existed.
 
     Returns:
         RenderedPair whose cameras see at least ``MIN_COVISIBLE`` of each other's image.
@@ -810,11 +859,12 @@ def render_pair(seed: int, *, bank: int = 0, kind: str | None = None) -> Rendere
     if kind is not None and kind not in SCENE_KINDS:
         raise ValueError(f"kind must be one of {SCENE_KINDS}, got {kind!r}")
     rng = np.random.default_rng([DEFAULT_BASE_SEED, 11, seed])
+    hard_rng = np.random.default_rng([DEFAULT_BASE_SEED, 12, seed]) if hard else None
     kind = kind or str(rng.choice(SCENE_KINDS, p=SCENE_WEIGHTS))
     while True:
         scene, camera_sampler = _SCENE_BUILDERS[kind](rng)
         raycaster = scene.raycasting_scene()
-        drawn = _draw_cameras(scene, raycaster, camera_sampler, rng)
+        drawn = _draw_cameras(scene, raycaster, camera_sampler, rng, hard_rng=hard_rng)
         if drawn is not None:
             break
     (camera1, camera2), covisible = drawn
@@ -838,7 +888,7 @@ def render_pair(seed: int, *, bank: int = 0, kind: str | None = None) -> Rendere
         view_raycaster = scene.raycasting_scene(meshes)
         lighting = _lighting(scene, rng, lighting)
         ray = _cast(view_raycaster, camera)
-        images.append(_develop(_shade(view, view_raycaster, camera, ray, volume, lighting), rng))
+        images.append(_develop(_shade(view, view_raycaster, camera, ray, volume, lighting), rng, hard_rng))
         depths.append(ray["depth"].reshape(ray["shape"]))
     R, t = relative_pose(camera1, camera2)
     return RenderedPair(images[0], images[1], depths[0], depths[1], camera1, camera2, R, t / np.linalg.norm(t),
@@ -861,6 +911,8 @@ class EssentialPair:
         R, t: ground-truth relative pose, ``x_cam2 = R @ x_cam1 + t``, ``t`` unit norm.
         image_size1, image_size2: ``(width, height)`` in pixels.
         ratios: float32 [N] ratio-test values, or None.
+        distances: float32 [N] SIFT descriptor distances, or None (files written before they were stored).
+        mutual: bool [N] whether the match is a mutual nearest neighbour, or None (likewise).
         reprojection_error: float32 [N] pixel distance of points2 from the true image of points1 (rendered depth;
             inf where point 1 is on the sky or occluded in view 2), or None for real pairs.
         image1, image2: uint8 BGR images when kept (real pairs, figures), else None.
@@ -889,6 +941,8 @@ class EssentialPair:
     image2: np.ndarray | None = None
     seed: int | None = None
     gt_suspect: bool = False
+    distances: np.ndarray | None = None
+    mutual: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.x1)
@@ -926,8 +980,10 @@ def make_match_pair(
     ratio: float = DEFAULT_RATIO,
     mutual: bool = False,
     keep_images: bool = False,
+    matcher: str | None = None,
+    contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
 ) -> EssentialPair:
-    """SIFT + ratio-test matches of a rendered pair, normalized and labelled by the epipolar ground truth.
+    """SIFT matches of a rendered pair, normalized and labelled by the epipolar ground truth.
 
     Args:
         rendered: output of ``render_pair``.
@@ -936,11 +992,16 @@ def make_match_pair(
         ratio: Lowe's ratio threshold.
         mutual: keep only mutual nearest neighbours.
         keep_images: store the images in the result (for figures).
+        matcher: a named regime of ``hdcore.geometry.matching.MATCHERS`` (overrides ``mutual``; ``ratio`` is
+            its threshold); None: the ratio test at ``ratio``.
+        contrast_threshold: SIFT's contrast threshold.
 
     Returns:
         EssentialPair; ``labels`` = squared symmetric epipolar distance (seed paper, Eq. 3) < 1e-4.
     """
-    matches = match_sift(rendered.image1, rendered.image2, max_features, ratio=ratio, mutual=mutual)
+    options = matcher_options(matcher, ratio) if matcher else {"ratio": ratio, "mutual": mutual}
+    matches = match_sift(rendered.image1, rendered.image2, max_features, contrast_threshold=contrast_threshold,
+                         **options)
     K1, K2 = rendered.camera1.K, rendered.camera2.K
     x1 = normalize_points(matches.points1, K1, name="points1", k_name="K1")
     x2 = normalize_points(matches.points2, K2, name="points2", k_name="K2")
@@ -952,7 +1013,7 @@ def make_match_pair(
         image_size2=(rendered.camera2.width, rendered.camera2.height), ratios=matches.ratios,
         reprojection_error=_reprojection_error(rendered, matches.points1, matches.points2),
         image1=rendered.image1 if keep_images else None, image2=rendered.image2 if keep_images else None,
-        seed=rendered.seed,
+        seed=rendered.seed, distances=matches.distances, mutual=matches.mutual,
     )
 
 
@@ -974,6 +1035,9 @@ def generate_pairs(
     max_features: int = DEFAULT_MAX_FEATURES,
     ratio: float = DEFAULT_RATIO,
     progress: bool = False,
+    matcher: str | None = None,
+    contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
+    hard_fraction: float = 0.0,
 ) -> list[EssentialPair]:
     """Renders and matches ``num_pairs`` pairs of a split; deterministic in its arguments.
 
@@ -987,17 +1051,25 @@ def generate_pairs(
         start: index of the first pair (to generate a split in chunks).
         max_features, ratio: SIFT budget and ratio-test threshold.
         progress: show a tqdm bar.
+        matcher, contrast_threshold: as in ``make_match_pair``.
+        hard_fraction: fraction of the pairs rendered with ``hard=True``, in [0, 1] (which ones is a pure
+            function of the pair's index, so chunks agree with one long run).
 
     Returns:
         list of EssentialPair named ``<split>_<index:05d>``.
     """
     if int(num_pairs) != num_pairs or num_pairs < 0:
         raise ValueError(f"num_pairs must be a non-negative integer, got {num_pairs}")
+    if not 0.0 <= hard_fraction <= 1.0:
+        raise ValueError(f"hard_fraction must be in [0, 1], got {hard_fraction}")
     pairs = []
     for index in tqdm(range(start, start + num_pairs), desc=f"essential {split}", disable=not progress):
+        # Low-discrepancy choice of the hard pairs: index i is hard when floor((i+1) f) > floor(i f).
+        hard = np.floor((index + 1) * hard_fraction) > np.floor(index * hard_fraction)
         for attempt in range(1000):
-            rendered = render_pair(_pair_seed(split, index, attempt, base_seed), bank=SPLITS[split])
-            pair = make_match_pair(rendered, name=f"{split}_{index:05d}", max_features=max_features, ratio=ratio)
+            rendered = render_pair(_pair_seed(split, index, attempt, base_seed), bank=SPLITS[split], hard=bool(hard))
+            pair = make_match_pair(rendered, name=f"{split}_{index:05d}", max_features=max_features, ratio=ratio,
+                                   matcher=matcher, contrast_threshold=contrast_threshold)
             if len(pair) >= MIN_MATCHES and pair.labels.sum() >= MIN_GT_INLIERS:
                 break
         pairs.append(pair)
@@ -1005,6 +1077,7 @@ def generate_pairs(
 
 
 _PER_MATCH = ("points1", "points2", "x1", "x2", "labels", "epipolar_distance", "ratios", "reprojection_error")
+_OPTIONAL_PER_MATCH = ("distances", "mutual")  # stored when every pair has them
 
 
 def save_pairs(pairs: list[EssentialPair], path, *, config: dict | None = None) -> Path:
@@ -1012,7 +1085,7 @@ def save_pairs(pairs: list[EssentialPair], path, *, config: dict | None = None) 
 
     Keys: ``x1``, ``x2`` float64 [M, 2] (normalized), ``points1``, ``points2`` float64 [M, 2] (pixels), ``labels``
     bool [M], ``epipolar_distance`` float64 [M], ``ratios`` float32 [M], ``reprojection_error`` float32 [M] (inf:
-    no true point), ``offsets`` int64 [P + 1], ``K1``, ``K2``, ``R`` float64 [P, 3, 3], ``t`` float64 [P, 3] (unit),
+    no true point), ``distances`` float32 [M] and ``mutual`` bool [M] when every pair has them, ``offsets`` int64 [P + 1], ``K1``, ``K2``, ``R`` float64 [P, 3, 3], ``t`` float64 [P, 3] (unit),
     ``image_size1``, ``image_size2`` int64 [P, 2] (width, height), ``pair_ids``, ``kinds`` (str [P]), ``seeds``
     int64 [P], ``format_version``, ``config`` (JSON). Images are not stored (``render_pair(seed)`` remakes them).
     """
@@ -1023,6 +1096,9 @@ def save_pairs(pairs: list[EssentialPair], path, *, config: dict | None = None) 
     for key in _PER_MATCH:
         values = [getattr(p, key) if getattr(p, key) is not None else np.full(len(p), np.nan) for p in pairs]
         arrays[key] = np.concatenate(values) if values else np.zeros(0)
+    for key in _OPTIONAL_PER_MATCH:
+        if pairs and all(getattr(p, key) is not None for p in pairs):
+            arrays[key] = np.concatenate([getattr(p, key) for p in pairs])
     for key in ("K1", "K2", "R", "t"):
         arrays[key] = np.array([getattr(p, key) for p in pairs], dtype=np.float64)
     arrays["image_size1"] = np.array([p.image_size1 for p in pairs], dtype=np.int64).reshape(-1, 2)
@@ -1047,6 +1123,7 @@ def load_pairs(path) -> list[EssentialPair]:
     for i, name in enumerate(arrays["pair_ids"]):
         rows = slice(offsets[i], offsets[i + 1])
         per_match = {key: arrays[key][rows] for key in _PER_MATCH}
+        per_match.update({key: arrays[key][rows] for key in _OPTIONAL_PER_MATCH if key in arrays})
         pairs.append(EssentialPair(
             name=str(name), kind=str(arrays["kinds"][i]), **per_match, K1=arrays["K1"][i], K2=arrays["K2"][i],
             R=arrays["R"][i], t=arrays["t"][i], image_size1=tuple(int(v) for v in arrays["image_size1"][i]),
@@ -1062,8 +1139,11 @@ def load_real_pairs(
     ratio: float = DEFAULT_RATIO,
     mutual: bool = False,
     keep_images: bool = True,
+    matcher: str | None = None,
+    contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
+    rootsift: bool = False,
 ) -> list[EssentialPair]:
-    """SIFT + ratio-test matches of the developer real pairs (``<root>/pairs2d/*/``, format of its README).
+    """SIFT matches (ratio test by default) of the developer real pairs (``<root>/pairs2d/*/``, format of its README).
 
     Points are undistorted with each pair's ``dist1`` / ``dist2`` before normalization; labels use the README's
     squared symmetric epipolar distance < 1e-4 under ``E = [t]_x R``. Evaluation only: never train on these.
@@ -1072,6 +1152,7 @@ def load_real_pairs(
         root: folder holding ``pairs2d/`` (default ``../shared/data/real`` next to the repository).
         max_features, ratio, mutual: matching parameters.
         keep_images: keep the images (for figures).
+        matcher, contrast_threshold, rootsift: as in ``make_match_pair`` / ``match_sift``.
 
     Returns:
         EssentialPair per pair folder, sorted by name; ``kind`` is the pair's ``group``.
@@ -1091,7 +1172,9 @@ def load_real_pairs(
         dist2 = None if meta.get("dist2") is None else np.array(meta["dist2"], float)
         R, t = np.array(meta["R"], float), np.array(meta["t"], float)
         t = t / np.linalg.norm(t)
-        matches = match_sift(image1, image2, max_features, ratio=ratio, mutual=mutual)
+        options = matcher_options(matcher, ratio) if matcher else {"ratio": ratio, "mutual": mutual}
+        matches = match_sift(image1, image2, max_features, contrast_threshold=contrast_threshold, rootsift=rootsift,
+                             **options)
         x1 = normalize_points(matches.points1, K1, dist1, name="points1", k_name="K1")
         x2 = normalize_points(matches.points2, K2, dist2, name="points2", k_name="K2")
         distance = symmetric_epipolar_distance(x1, x2, essential_from_pose(R, t))
@@ -1100,7 +1183,8 @@ def load_real_pairs(
             x1=x1, x2=x2, labels=distance < GT_INLIER_THRESHOLD, epipolar_distance=distance, K1=K1, K2=K2, R=R, t=t,
             image_size1=(image1.shape[1], image1.shape[0]), image_size2=(image2.shape[1], image2.shape[0]),
             dist1=dist1, dist2=dist2, ratios=matches.ratios, image1=image1 if keep_images else None,
-            image2=image2 if keep_images else None, gt_suspect=bool(meta.get("gt_suspect", False))))
+            image2=image2 if keep_images else None, gt_suspect=bool(meta.get("gt_suspect", False)),
+            distances=matches.distances, mutual=matches.mutual))
     return pairs
 
 
@@ -1174,6 +1258,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--start", type=int, default=0, help="index of the first pair (chunked generation)")
     parser.add_argument("--max-features", type=int, default=DEFAULT_MAX_FEATURES)
     parser.add_argument("--ratio", type=float, default=DEFAULT_RATIO)
+    parser.add_argument("--matcher", default=None, help="matching regime (hdcore.geometry.matching.MATCHERS); "
+                        "default: the ratio test at --ratio")
+    parser.add_argument("--contrast-threshold", type=float, default=DEFAULT_CONTRAST_THRESHOLD)
+    parser.add_argument("--hard-fraction", type=float, default=0.0, help="fraction of hard pairs, in [0, 1]")
     parser.add_argument("--threads", type=int, default=1, help="CPU threads for torch / OpenCV")
     args = parser.parse_args(argv)
     if args.pairs < 1:
@@ -1182,11 +1270,13 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(args.threads)
     started = time.perf_counter()
     pairs = generate_pairs(args.split, args.pairs, base_seed=args.seed, start=args.start,
-                           max_features=args.max_features, ratio=args.ratio, progress=True)
+                           max_features=args.max_features, ratio=args.ratio, progress=True, matcher=args.matcher,
+                           contrast_threshold=args.contrast_threshold, hard_fraction=args.hard_fraction)
     seconds = time.perf_counter() - started
     name = args.split if args.start == 0 else f"{args.split}_{args.start:05d}"
     config = {"split": args.split, "pairs": args.pairs, "seed": args.seed, "start": args.start,
-              "max_features": args.max_features, "ratio": args.ratio, "seconds": round(seconds, 1),
+              "max_features": args.max_features, "ratio": args.ratio, "matcher": args.matcher,
+              "contrast_threshold": args.contrast_threshold, "hard_fraction": args.hard_fraction, "seconds": round(seconds, 1),
               "command": "python -m hdcore.data.essential " + " ".join(sys.argv[1:] if argv is None else argv)}
     path = save_pairs(pairs, args.out / f"{name}.npz", config=config)
     summary = summarize(pairs)

@@ -1,6 +1,6 @@
 """Two-view pipeline around the 4D correspondence network (seed paper, Sec. 4.3).
 
-Images -> SIFT + ratio-test matches (``match_images``) -> normalized coordinates (``normalize_matches``) -> 4D
+Images -> SIFT matches (``match_images``: the ratio test, or plain nearest neighbours for the network to filter) -> normalized coordinates (``normalize_matches``) -> 4D
 network input (``correspondence_input``) -> ``Predictor.predict`` (hdcore.inference) -> essential matrix and
 relative pose from the inlier probabilities (``estimate_essential``).
 
@@ -26,11 +26,22 @@ from hdcore.geometry.epipolar import (
     validate_intrinsics,
     weighted_eight_point,
 )
-from hdcore.geometry.matching import DEFAULT_MAX_FEATURES, DEFAULT_RATIO, match_sift
+from hdcore.geometry.matching import (
+    DEFAULT_CONTRAST_THRESHOLD,
+    DEFAULT_MAX_FEATURES,
+    DEFAULT_RATIO,
+    MATCHERS,
+    match_sift,
+    matcher_options,
+)
 from hdcore.inference import NetworkInput
 
 __all__ = [
+    "DEFAULT_ESTIMATOR",
+    "DEFAULT_MATCHER",
     "ESTIMATORS",
+    "MATCHERS",
+    "MAX_FEATURES_LIMIT",
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
@@ -44,6 +55,10 @@ __all__ = [
 ]
 
 ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac")
+# The measured best (docs/results/essential.md; DESIGN.md): PoseLib LO-RANSAC with PROSAC sampling by probability.
+DEFAULT_ESTIMATOR = "poselib_prosac"
+DEFAULT_MATCHER = "ratio"  # the putative matches the bundled networks are measured best on (essential.md)
+MAX_FEATURES_LIMIT = 20_000  # SIFT keypoints per image at most (a 20k x 20k descriptor distance matrix: 1.6 GB)
 MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
 # Probability threshold that suits PROSAC ordering (see estimate_essential): keep every match the network does not
 # clearly reject and let the ordering put the confident ones first.
@@ -231,7 +246,7 @@ def estimate_essential(
     x2,
     probability,
     *,
-    estimator: str = "magsac",
+    estimator: str = DEFAULT_ESTIMATOR,
     threshold: float | None = None,
     ransac_threshold: float | None = None,
     refine: bool = True,
@@ -260,7 +275,7 @@ def estimate_essential(
     Args:
         x1, x2: float [N, 2] normalized coordinates.
         probability: float [N] in [0, 1], e.g. ``Predictor.predict``'s output.
-        estimator: one of ``ESTIMATORS``.
+        estimator: one of ``ESTIMATORS``; default :data:`DEFAULT_ESTIMATOR` (``"poselib_prosac"``).
         threshold: probability at or above which a match is a predicted inlier, in [0, 1]; None:
             ``default_threshold(estimator)``.
         ransac_threshold: Sampson-distance threshold of RANSAC / MAGSAC / PoseLib, normalized units (> 0);
@@ -335,17 +350,28 @@ def match_images(
     *,
     ratio: float = DEFAULT_RATIO,
     mutual: bool = False,
+    matcher: str | None = None,
+    contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """SIFT keypoints and ratio-test nearest-neighbour matches between two images.
+    """SIFT keypoints and nearest-neighbour matches between two images.
 
     Args:
         image1, image2: uint8 images [H, W] gray or [H, W, 3] BGR.
-        max_features: SIFT keypoints per image (the strongest).
-        ratio: Lowe's ratio threshold.
-        mutual: keep only mutual nearest neighbours.
+        max_features: SIFT keypoints per image (the strongest), in [1, :data:`MAX_FEATURES_LIMIT`].
+        ratio: Lowe's ratio threshold in (0, 1] (the ``"ratio"`` and ``"mutual_ratio"`` matchers).
+        mutual: keep only mutual nearest neighbours (when ``matcher`` is None).
+        matcher: one of :data:`MATCHERS` (``"ratio"``, ``"nn"``, ``"mutual_nn"``, ``"mutual_ratio"``, ``"top2"``);
+            None: the ratio test at ``ratio``, mutual if ``mutual``.
+        contrast_threshold: SIFT's contrast threshold (> 0; lower finds more keypoints on low texture).
 
     Returns:
         ``(points1, points2)``: float64 [N, 2] pixel coordinates, row i of each one match.
+
+    Raises:
+        ValueError: naming ``max_features``, ``matcher``, ``ratio`` or ``contrast_threshold``.
     """
-    matches = match_sift(image1, image2, max_features, ratio=ratio, mutual=mutual)
+    if int(max_features) != max_features or not 1 <= max_features <= MAX_FEATURES_LIMIT:
+        raise ValueError(f"max_features must be an integer in [1, {MAX_FEATURES_LIMIT}], got {max_features}")
+    options = matcher_options(matcher, ratio) if matcher is not None else {"ratio": ratio, "mutual": mutual}
+    matches = match_sift(image1, image2, max_features, contrast_threshold=contrast_threshold, **options)
     return matches.points1, matches.points2

@@ -211,6 +211,29 @@ def decode_image(data: bytes, field: str, max_pixels: int) -> np.ndarray:
     return gray
 
 
+def _params_help() -> str:
+    """The ``params`` form field's OpenAPI description, generated from ``EssentialImagesParams`` so it cannot drift."""
+    lines = ["A JSON object (a string) with these fields; bad values get 422 naming `params.<field>`:"]
+    for name, info in EssentialImagesParams.model_fields.items():
+        bounds = [f"{key} {value}" for key, value in (
+            (">=", getattr(info, "ge", None)), (">", getattr(info, "gt", None)), ("<=", getattr(info, "le", None)))
+            if value is not None]
+        for item in info.metadata:
+            for key, attribute in ((">=", "ge"), (">", "gt"), ("<=", "le")):
+                if getattr(item, attribute, None) is not None:
+                    bounds.append(f"{key} {getattr(item, attribute)}")
+        default = "required" if info.is_required() else f"default {info.default!r}"
+        choices = getattr(info.annotation, "__args__", ())
+        options = f"; one of {', '.join(repr(c) for c in choices if isinstance(c, str))}" if choices and all(
+            isinstance(c, str) for c in choices) else ""
+        lines.append(f"- `{name}` ({default}{options}{'; ' + ', '.join(bounds) if bounds else ''}): "
+                     f"{info.description or ''}")
+    return "\n".join(lines)
+
+
+_PARAMS_HELP = _params_help()
+
+
 def _parse_params(text: str) -> EssentialImagesParams:
     # A malformed params string is a malformed body: FastAPI's 422, located under body.params.
     try:
@@ -224,12 +247,16 @@ def _parse_params(text: str) -> EssentialImagesParams:
 async def images(
     image1: Annotated[UploadFile, File(description="PNG or JPEG, camera 1")],
     image2: Annotated[UploadFile, File(description="PNG or JPEG, camera 2")],
-    params: Annotated[str, Form(description="JSON: K1, K2, dist1, dist2, max_features, estimator, threshold")],
+    params: Annotated[str, Form(description=_PARAMS_HELP)],
     request: Request,
     registry: RegistryDep,
     settings: SettingsDep,
 ):
-    """Two images and their intrinsics: SIFT, ratio-test matching, network filtering, then E, R, t."""
+    """Two images and their intrinsics: SIFT, matching (``matcher``), network filtering, then E, R, t.
+
+    Fewer matches than the estimator's minimal sample (5, or 8 for weighted8pt) is an answer, not an error: 200
+    with ``essential: null`` and a ``reason``.
+    """
     timer = StageTimer(request)
     options = _parse_params(params)
     K1, K2, dist1, dist2 = _check_cameras(options, "params.")
@@ -239,7 +266,10 @@ async def images(
     gray2 = await run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)
     timer.mark("decode")
     with pipeline_errors("image1"):
-        points1, points2 = await run_in_worker(request, match_images, gray1, gray2, options.max_features)
+        points1, points2 = await run_in_worker(
+            request, match_images, gray1, gray2, options.max_features, ratio=options.ratio,
+            matcher=options.matcher, contrast_threshold=options.contrast_threshold,
+        )
     timer.mark("matching")
     points1 = np.asarray(points1, dtype=np.float64).reshape(-1, 2)
     points2 = np.asarray(points2, dtype=np.float64).reshape(-1, 2)
@@ -248,7 +278,8 @@ async def images(
     if len(points1) < least:
         timer.mark("estimate")
         response = _response(model, np.zeros(len(points1), np.float32), options.threshold, None, encoding, timer)
-        response["reason"] = f"{len(points1)} SIFT matches (the {options.estimator} estimator needs >= {least})"
+        response["reason"] = (f"{len(points1)} SIFT matches with matcher {options.matcher!r} (the "
+                              f"{options.estimator} estimator needs >= {least})")
     else:
         with pipeline_errors("params"):
             x1, x2 = normalize_matches(points1, points2, K1, K2, dist1, dist2)

@@ -10,7 +10,15 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from hdcore.pipelines.essential import ESTIMATORS, default_threshold
+from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD, DEFAULT_MAX_FEATURES, DEFAULT_RATIO
+from hdcore.pipelines.essential import (
+    DEFAULT_ESTIMATOR,
+    DEFAULT_MATCHER,
+    ESTIMATORS,
+    MATCHERS,
+    MAX_FEATURES_LIMIT,
+    default_threshold,
+)
 from service.arrays import Array1D, Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
@@ -31,9 +39,16 @@ __all__ = [
 ]
 
 EssentialEstimator = Literal[ESTIMATORS]  # the pipeline's names, so the two cannot drift apart
+EssentialMatcher = Literal[MATCHERS]
 _ESTIMATOR_HELP = (
-    "weighted eight-point on the probabilities, MAGSAC++ on the inliers (default), RANSAC, PoseLib LO-RANSAC, or "
-    "PoseLib with PROSAC sampling in order of decreasing probability (default threshold 0.05)"
+    "weighted eight-point on the probabilities, MAGSAC++ on the inliers, RANSAC, PoseLib LO-RANSAC, or "
+    "PoseLib with PROSAC sampling in order of decreasing probability (the default, the measured best; default "
+    "threshold 0.05)"
+)
+_MATCHER_HELP = (
+    "putative matches: 'ratio' (Lowe's ratio test at `ratio`), 'nn' (every nearest neighbour, no ratio test: the "
+    "network filters), 'mutual_nn' (mutual nearest neighbours), 'mutual_ratio' (both checks) or 'top2' (the two "
+    "nearest neighbours of each keypoint)"
 )
 
 
@@ -46,7 +61,7 @@ _THRESHOLD_HELP = (
 class _Estimation(RequestModel):
     """Estimator options shared by both routes; a missing ``threshold`` becomes the estimator's default."""
 
-    estimator: EssentialEstimator = Field(default="magsac", description=_ESTIMATOR_HELP)
+    estimator: EssentialEstimator = Field(default=DEFAULT_ESTIMATOR, description=_ESTIMATOR_HELP)
     threshold: Threshold | None = Field(default=None, description=_THRESHOLD_HELP)
 
     @model_validator(mode="after")
@@ -103,7 +118,14 @@ class EssentialBatchResponse(ResponseModel):
 class EssentialImagesParams(_Cameras):
     """The ``params`` form field of ``/v1/essential/images`` (a JSON string)."""
 
-    max_features: int = Field(default=2000, ge=8, le=100_000, description="SIFT keypoints per image at most")
+    max_features: int = Field(default=DEFAULT_MAX_FEATURES, ge=8, le=MAX_FEATURES_LIMIT,
+                              description=f"SIFT keypoints per image at most, 8..{MAX_FEATURES_LIMIT}")
+    matcher: EssentialMatcher = Field(default=DEFAULT_MATCHER, description=_MATCHER_HELP)
+    ratio: float = Field(default=DEFAULT_RATIO, gt=0.0, le=1.0,
+                         description="Lowe's ratio threshold in (0, 1] of the 'ratio' and 'mutual_ratio' matchers")
+    contrast_threshold: float = Field(
+        default=DEFAULT_CONTRAST_THRESHOLD, gt=0.0, le=1.0,
+        description="SIFT's contrast threshold in (0, 1]; lower values find more keypoints on low-texture images")
     model: ModelName = None
     array_encoding: EncodingField = "list"
 

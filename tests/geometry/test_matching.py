@@ -108,3 +108,66 @@ class TestMatchDescriptors:
             match_descriptors(np.zeros((3, 128)), np.zeros((3, 64)))
         with pytest.raises(ValueError, match="ratio must be > 0"):
             match_descriptors(np.zeros((3, 8)), np.zeros((3, 8)), ratio=0.0)
+
+
+class TestMatchers:
+    def test_regimes_nest_as_documented(self):
+        from hdcore.geometry.matching import MATCHERS, matcher_options
+
+        image1, image2 = warped_pair(seed=6)
+        found = {m: match_sift(image1, image2, max_features=600, **matcher_options(m)) for m in MATCHERS}
+        keys = {m: set(zip(r.index1.tolist(), r.index2.tolist(), strict=True)) for m, r in found.items()}
+        keypoints = len(detect_sift(image1, 600).points)
+        assert len(found["nn"]) == keypoints  # one nearest neighbour per keypoint of image 1, no test
+        assert len(found["top2"]) == 2 * keypoints and keys["nn"] < keys["top2"]
+        assert keys["ratio"] < keys["nn"] and keys["mutual_nn"] < keys["nn"]
+        assert keys["mutual_ratio"] == keys["ratio"] & keys["mutual_nn"]
+        nn = found["nn"]
+        np.testing.assert_array_equal(nn.ratios < 0.8, np.isin(nn.index1, found["ratio"].index1))
+        assert nn.mutual.dtype == bool and np.array_equal(np.isin(nn.index1, found["mutual_nn"].index1), nn.mutual)
+
+    def test_distances_ratios_and_mutual_flags_match_brute_force(self):
+        rng = np.random.default_rng(0)
+        d1, d2 = rng.random((40, 8)).astype(np.float32), rng.random((30, 8)).astype(np.float32)
+        index1, index2, distances, ratios = match_descriptors(d1, d2, ratio=2.0, neighbours=2)
+        full = np.linalg.norm(d1[:, None] - d2[None], axis=2)
+        order = np.argsort(full, axis=1)
+        np.testing.assert_array_equal(index1, np.repeat(np.arange(40), 2))
+        np.testing.assert_array_equal(index2, order[:, :2].ravel())
+        np.testing.assert_allclose(distances, np.take_along_axis(full, order[:, :2], 1).ravel(), rtol=1e-4)
+        expected_ratio = full[np.arange(40), order[:, 0]] / full[np.arange(40), order[:, 1]]
+        np.testing.assert_allclose(ratios, np.repeat(expected_ratio, 2), rtol=1e-4)
+        mutual1, mutual2, _, _ = match_descriptors(d1, d2, ratio=2.0, mutual=True)
+        back = full.argmin(axis=0)
+        assert all(back[j] == i for i, j in zip(mutual1, mutual2, strict=True))
+        assert len(mutual1) == sum(back[order[i, 0]] == i for i in range(40))
+
+    def test_bad_matcher_ratio_and_neighbours_are_rejected_naming_them(self):
+        from hdcore.geometry.matching import matcher_options
+
+        with pytest.raises(ValueError, match="matcher"):
+            matcher_options("lmeds")
+        for bad in (0.0, 1.5):
+            with pytest.raises(ValueError, match="ratio"):
+                matcher_options("ratio", bad)
+        with pytest.raises(ValueError, match="neighbours"):
+            match_descriptors(np.zeros((2, 4), np.float32), np.zeros((2, 4), np.float32), neighbours=3)
+
+
+class TestDetectOptions:
+    def test_a_lower_contrast_threshold_finds_more_keypoints_on_a_faint_image(self):
+        faint = np.uint8(128 + (textured_image(seed=7).astype(np.float32) - 128) * 0.06)
+        default = detect_sift(faint, max_features=5000)
+        low = detect_sift(faint, max_features=5000, contrast_threshold=0.005)
+        assert len(low.points) > 2 * len(default.points)
+        with pytest.raises(ValueError, match="contrast_threshold"):
+            detect_sift(faint, contrast_threshold=0.0)
+
+    def test_rootsift_is_the_square_root_of_the_l1_normalized_descriptor(self):
+        image = textured_image(seed=8)
+        plain = detect_sift(image, max_features=100)
+        root = detect_sift(image, max_features=100, rootsift=True)
+        np.testing.assert_array_equal(plain.points, root.points)
+        expected = np.sqrt(plain.descriptors / plain.descriptors.sum(axis=1, keepdims=True))
+        np.testing.assert_allclose(root.descriptors, expected, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(np.linalg.norm(root.descriptors, axis=1), 1.0, rtol=1e-4)

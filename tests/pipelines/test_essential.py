@@ -178,3 +178,23 @@ class TestMatchImages:
         points1, points2 = match_images(image1, image2, max_features=500)
         assert points1.shape == points2.shape and points1.shape[1] == 2 and len(points1) >= 50
         assert points1.dtype == np.float64
+
+    def test_matchers_and_bad_arguments(self):
+        image1, image2 = warped_pair(seed=10)
+        ratio = match_images(image1, image2, max_features=400)
+        nn = match_images(image1, image2, max_features=400, matcher="nn")
+        top2 = match_images(image1, image2, max_features=400, matcher="top2")
+        assert len(ratio[0]) < len(nn[0]) <= 400 and len(top2[0]) == 2 * len(nn[0])
+        for kwargs, field in (({"max_features": 0}, "max_features"), ({"max_features": 20_001}, "max_features"),
+                              ({"matcher": "x"}, "matcher"), ({"ratio": 1.5, "matcher": "ratio"}, "ratio"),
+                              ({"contrast_threshold": -1.0}, "contrast_threshold")):
+            with pytest.raises(ValueError, match=field):
+                match_images(image1, image2, **{"max_features": 400, **kwargs})
+
+
+def test_the_default_estimator_is_poselib_prosac_at_its_threshold():
+    scene = two_view_scene(seed=21, n=200, outlier_ratio=0.3, noise_px=0.3)
+    probability = np.random.default_rng(2).uniform(0.0, 1.0, 200)
+    estimate = estimate_essential(scene.x1, scene.x2, probability)
+    assert estimate.estimator == "poselib_prosac"
+    np.testing.assert_array_equal(estimate.inliers, np.flatnonzero(probability >= 0.05))

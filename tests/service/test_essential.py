@@ -51,7 +51,9 @@ class TestCorrespondences:
         result = client.post(ROUTE, json=body(scene, K2=scene.K.tolist())).json()
         probability = np.asarray(result["inlier_probability"])
         assert probability.shape == (120,) and np.all((probability >= 0) & (probability <= 1))
-        assert result["inliers"] == np.flatnonzero(probability >= 0.5).tolist()
+        # The default estimator is poselib_prosac (DESIGN.md), at its default threshold 0.05.
+        assert result["estimator"] == "poselib_prosac"
+        assert result["inliers"] == np.flatnonzero(probability >= 0.05).tolist()
         assert result["num_inliers"] == len(result["inliers"]) and result["model"] == "essential-test"
         assert {"parse", "prepare", "queue", "network", "estimate", "total"} <= set(result["timing_ms"])
 

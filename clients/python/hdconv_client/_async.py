@@ -227,6 +227,9 @@ class AsyncClient:
         estimator: str | None = None,
         threshold: float | None = None,
         model: str | None = None,
+        matcher: str | None = None,
+        ratio: float | None = None,
+        contrast_threshold: float | None = None,
     ) -> EssentialResult:
         """POST /v1/essential/images; see :meth:`Client.essential_images`.
 
@@ -248,6 +251,9 @@ class AsyncClient:
             threshold=threshold,
             model=model,
             encoding=self.array_encoding,
+            matcher=matcher,
+            ratio=ratio,
+            contrast_threshold=contrast_threshold,
         )
         return await self._send(spec)
 

@@ -374,6 +374,9 @@ def build_essential_images(
     threshold: float | None,
     model: str | None,
     encoding: str,
+    matcher: str | None = None,
+    ratio: float | None = None,
+    contrast_threshold: float | None = None,
 ) -> RequestSpec[EssentialResult]:
     """POST /v1/essential/images (multipart: ``image1``, ``image2`` and the JSON string ``params``).
 
@@ -382,6 +385,10 @@ def build_essential_images(
         K1, K2, dist1, dist2, estimator, threshold, model: as in :class:`EssentialPair` (validated here).
         max_features: SIFT keypoints per image (> 0), or None for the server's default.
         encoding: response array encoding requested.
+        matcher: ``"ratio"``, ``"nn"``, ``"mutual_nn"``, ``"mutual_ratio"`` or ``"top2"`` (the server checks the
+            name), or None for the server's default.
+        ratio: Lowe's ratio threshold in (0, 1], or None.
+        contrast_threshold: SIFT contrast threshold (> 0), or None.
     """
     # EssentialPair validates K / dist / threshold the same way as the correspondence route.
     empty = np.zeros((0, 2))
@@ -393,7 +400,12 @@ def build_essential_images(
     params = _essential_body(pair, "list")
     for key in ("points1", "points2"):
         del params[key]
-    params.update(_body({"max_features": max_features}, encoding))
+    if ratio is not None and not 0.0 < check_positive(ratio, "ratio") <= 1.0:
+        raise ValueError(f"ratio must be in (0, 1], got {ratio!r}")
+    if contrast_threshold is not None:
+        check_positive(contrast_threshold, "contrast_threshold")
+    params.update(_body({"max_features": max_features, "matcher": check_option(matcher, "matcher"), "ratio": ratio,
+                         "contrast_threshold": contrast_threshold}, encoding))
     return RequestSpec(
         "POST",
         "/v1/essential/images",

@@ -301,8 +301,8 @@ class Client:
             points2: float [N, 2] pixels in image 2; row i matches ``points1[i]``.
             K1: float [3, 3] intrinsics of camera 1; K2: of camera 2 (None: same as K1).
             dist1, dist2: OpenCV distortion coefficients, or None.
-            estimator: ``"weighted8pt"``, ``"magsac"`` (server default), ``"ransac"``, ``"poselib"`` or
-                ``"poselib_prosac"`` (PROSAC in order of probability, the most accurate).
+            estimator: ``"weighted8pt"``, ``"magsac"``, ``"ransac"``, ``"poselib"`` or ``"poselib_prosac"``
+                (PROSAC in order of probability, the most accurate; the server's default).
             threshold: inlier probability threshold in [0, 1]; None: server default (0.5, or 0.05 for
                 ``"poselib_prosac"``).
             model: checkpoint name; None: the server's default.
@@ -340,6 +340,9 @@ class Client:
         estimator: str | None = None,
         threshold: float | None = None,
         model: str | None = None,
+        matcher: str | None = None,
+        ratio: float | None = None,
+        contrast_threshold: float | None = None,
     ) -> EssentialResult:
         """Relative pose from two images: SIFT, match, filter, estimate (on the server).
 
@@ -347,7 +350,12 @@ class Client:
             image1, image2: a PNG / JPEG file path, its bytes, or a uint8 array [H, W] / [H, W, 3] (BGR, as
                 OpenCV reads it; sent as PNG).
             K1, K2, dist1, dist2, estimator, threshold, model: as in :meth:`essential_correspondences`.
-            max_features: SIFT keypoints per image (> 0); None: the server's default.
+            max_features: SIFT keypoints per image (8 to the server's limit, 20,000); None: the server's default.
+            matcher: putative matches: ``"ratio"`` (Lowe's ratio test), ``"nn"`` (every nearest neighbour: the
+                network filters), ``"mutual_nn"``, ``"mutual_ratio"`` or ``"top2"``; None: the server's default.
+            ratio: Lowe's ratio threshold in (0, 1] of the ratio matchers; None: the server's default (0.8).
+            contrast_threshold: SIFT contrast threshold (> 0; lower finds more keypoints on low texture); None:
+                the server's default (0.04).
 
         Returns:
             The estimate plus ``num_correspondences`` and the matches used, ``points1`` / ``points2``
@@ -365,6 +373,9 @@ class Client:
             threshold=threshold,
             model=model,
             encoding=self.array_encoding,
+            matcher=matcher,
+            ratio=ratio,
+            contrast_threshold=contrast_threshold,
         )
         return self._send(spec)
 

@@ -119,8 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
     essential.add_argument("--K2", type=_intrinsics, help="camera 2 intrinsics when they differ from --K")
     essential.add_argument("--max-features", type=int, help="SIFT keypoints per image")
     essential.add_argument(
-        "--estimator", help="magsac (default) | weighted8pt | ransac | poselib | poselib_prosac"
+        "--estimator", help="poselib_prosac (default) | poselib | magsac | ransac | weighted8pt"
     )
+    essential.add_argument(
+        "--matcher", help="putative matches: ratio (server default) | nn | mutual_nn | mutual_ratio | top2"
+    )
+    essential.add_argument("--ratio", type=float, help="Lowe's ratio threshold in (0, 1]")
+    essential.add_argument("--contrast-threshold", type=float, help="SIFT contrast threshold (> 0)")
     essential.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
     essential.add_argument("--model", help="checkpoint name (see `models`)")
 
@@ -140,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     corr.add_argument(
         "--estimator",
         help="registration: procrustes | ransac | fgr | none; "
-        "essential: magsac | weighted8pt | ransac | poselib | poselib_prosac",
+        "essential: poselib_prosac (default) | poselib | magsac | ransac | weighted8pt",
     )
     corr.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
     corr.add_argument("--model", help="checkpoint name (see `models`)")
@@ -253,6 +258,9 @@ def _run(args: argparse.Namespace, client: Client, out: TextIO) -> int:
             estimator=args.estimator,
             threshold=args.threshold,
             model=args.model,
+            matcher=args.matcher,
+            ratio=args.ratio,
+            contrast_threshold=args.contrast_threshold,
         )
         _emit_json(result.to_dict(), out) if args.json else _print_essential(result, out)
         return 0 if result.essential is not None else EXIT_NO_ESTIMATE

@@ -1,0 +1,124 @@
+"""/v1/essential/images request fields (matcher, ratio, max_features, contrast_threshold) and the defaults."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from hdcore.geometry.matching import MATCHERS
+from hdcore.pipelines.essential import MAX_FEATURES_LIMIT
+from tests.service.test_essential import ROUTE, body, essential_scene
+
+IMAGES = "/v1/essential/images"
+K = [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]
+
+
+def textured(seed: int, size=(240, 320)) -> np.ndarray:
+    """Blurred noise with discs: plenty of SIFT keypoints."""
+    rng = np.random.default_rng(seed)
+    image = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8), size[::-1],
+                       interpolation=cv2.INTER_CUBIC)
+    for _ in range(40):
+        centre = (int(rng.integers(0, size[1])), int(rng.integers(0, size[0])))
+        cv2.circle(image, centre, int(rng.integers(3, 15)), int(rng.integers(0, 256)), -1)
+    return image
+
+
+def shifted_pair(seed: int = 0):
+    """Image 2 is image 1 moved 12 px right and 5 px down."""
+    image = textured(seed)
+    shifted = np.zeros_like(image)
+    shifted[5:, 12:] = image[:-5, :-12]
+    return image, shifted
+
+
+def post_images(client, image1, image2, **params):
+    png1, png2 = (cv2.imencode(".png", image)[1].tobytes() for image in (image1, image2))
+    return client.post(IMAGES, files={"image1": ("a.png", png1, "image/png"), "image2": ("b.png", png2, "image/png"),
+                                      "params": (None, json.dumps({"K1": K, **params}))})
+
+
+def error_fields(response) -> list[str]:
+    return [".".join(str(part) for part in error["loc"][1:]) for error in response.json()["detail"]]
+
+
+class TestDefaults:
+    def test_correspondences_default_to_poselib_prosac_at_its_threshold(self, client):
+        scene = essential_scene(seed=3, n=120)
+        result = client.post(ROUTE, json=body(scene)).json()
+        probability = np.asarray(result["inlier_probability"])
+        assert result["estimator"] == "poselib_prosac"
+        assert np.any((probability >= 0.05) & (probability < 0.5)), "0.05 and 0.5 must select differently"
+        assert result["inliers"] == np.flatnonzero(probability >= 0.05).tolist()
+
+    def test_images_default_to_poselib_prosac(self, client):
+        result = post_images(client, *shifted_pair(), max_features=300).json()
+        assert result["estimator"] == "poselib_prosac"
+
+
+class TestMatchers:
+    def test_nearest_neighbours_are_a_superset_of_the_ratio_test_matches(self, client):
+        image1, image2 = shifted_pair(1)
+        results = {m: post_images(client, image1, image2, max_features=400, matcher=m).json() for m in MATCHERS}
+        pairs = {m: {(tuple(a), tuple(b)) for a, b in zip(r["points1"], r["points2"], strict=True)}
+                 for m, r in results.items()}
+        assert pairs["ratio"] < pairs["nn"], "the ratio test drops some nearest neighbours"
+        assert pairs["mutual_nn"] <= pairs["nn"] and pairs["mutual_ratio"] <= pairs["ratio"]
+        assert pairs["nn"] < pairs["top2"]
+        # Every keypoint of image 1 has one nearest neighbour (nn: one match per keypoint, <= 400), two for top2.
+        assert results["top2"]["num_correspondences"] == 2 * results["nn"]["num_correspondences"]
+        assert results["nn"]["num_correspondences"] <= 400
+        for result in results.values():
+            assert result["num_correspondences"] == len(result["inlier_probability"])
+        # The true matches follow the shift under every matcher.
+        points1, points2 = np.asarray(results["ratio"]["points1"]), np.asarray(results["ratio"]["points2"])
+        assert np.mean(np.linalg.norm(points2 - points1 - [12, 5], axis=1) < 1.0) > 0.9
+
+    def test_a_stricter_ratio_keeps_fewer_matches(self, client):
+        image1, image2 = shifted_pair(2)
+        loose = post_images(client, image1, image2, max_features=400, ratio=0.95).json()
+        strict = post_images(client, image1, image2, max_features=400, ratio=0.5).json()
+        assert 0 < strict["num_correspondences"] < loose["num_correspondences"]
+
+    def test_a_lower_contrast_threshold_finds_more_keypoints_on_a_faint_image(self, client):
+        image1, image2 = shifted_pair(3)
+        faint1, faint2 = (np.uint8(128 + (image.astype(np.float32) - 128) * 0.08) for image in (image1, image2))
+        default = post_images(client, faint1, faint2, max_features=2000, matcher="nn").json()
+        low = post_images(client, faint1, faint2, max_features=2000, matcher="nn", contrast_threshold=0.005).json()
+        assert low["num_correspondences"] > default["num_correspondences"]
+
+    def test_images_without_enough_matches_get_200_and_a_reason(self, client):
+        blank = np.full((64, 64), 128, np.uint8)
+        response = post_images(client, blank, blank)
+        assert response.status_code == 200, response.text
+        result = response.json()
+        assert result["essential"] is None and result["rotation"] is None and result["translation"] is None
+        assert result["num_correspondences"] == 0 and "needs >= 5" in result["reason"]
+
+
+@pytest.mark.parametrize("params, field", [
+    ({"max_features": 7}, "params.max_features"),
+    ({"max_features": MAX_FEATURES_LIMIT + 1}, "params.max_features"),
+    ({"max_features": 100.5}, "params.max_features"),
+    ({"matcher": "lmeds"}, "params.matcher"),
+    ({"ratio": 0.0}, "params.ratio"),
+    ({"ratio": 1.01}, "params.ratio"),
+    ({"ratio": "x"}, "params.ratio"),
+    ({"contrast_threshold": 0.0}, "params.contrast_threshold"),
+], ids=["features-7", "features-over-limit", "features-float", "matcher", "ratio-0", "ratio-above-1", "ratio-str",
+        "contrast-0"])
+def test_bad_image_params_get_422_naming_the_field(client, params, field):
+    response = post_images(client, *shifted_pair(), **params)
+    assert response.status_code == 422, response.text
+    assert field in error_fields(response), response.text
+
+
+def test_the_openapi_description_lists_the_fields(client):
+    schema = client.get("/openapi.json").json()
+    text = json.dumps(schema)
+    for name in ("max_features", "matcher", "ratio", "contrast_threshold", "poselib_prosac", "mutual_nn", "top2"):
+        assert name in text
+    assert f"<= {MAX_FEATURES_LIMIT}" in text
