@@ -228,6 +228,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="registration / essential: checkpoint JSON whose weights start the run (fine-tuning)")
     train.add_argument("--val-pairs", type=int, default=40,
                        help="essential: training pairs held out for validation, the last ones (at most 1/8)")
+    train.add_argument("--features", default=None, choices=["coords", "coords+ratio"],
+                       help="essential: network input features (default coords; coords+ratio adds the SIFT ratio)")
+    train.add_argument("--name", default=None, help="essential: checkpoint name (default from --method)")
     train.add_argument("--essential-loss", type=float, default=0.0,
                        help="essential: weight of Yi et al.'s essential-matrix loss beside the balanced BCE")
     train.add_argument("--calibrate-only", action="store_true",

@@ -982,6 +982,7 @@ def make_match_pair(
     keep_images: bool = False,
     matcher: str | None = None,
     contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
+    rootsift: bool = False,
 ) -> EssentialPair:
     """SIFT matches of a rendered pair, normalized and labelled by the epipolar ground truth.
 
@@ -995,13 +996,14 @@ def make_match_pair(
         matcher: a named regime of ``hdcore.geometry.matching.MATCHERS`` (overrides ``mutual``; ``ratio`` is
             its threshold); None: the ratio test at ``ratio``.
         contrast_threshold: SIFT's contrast threshold.
+        rootsift: RootSIFT descriptors (``detect_sift``).
 
     Returns:
         EssentialPair; ``labels`` = squared symmetric epipolar distance (seed paper, Eq. 3) < 1e-4.
     """
     options = matcher_options(matcher, ratio) if matcher else {"ratio": ratio, "mutual": mutual}
     matches = match_sift(rendered.image1, rendered.image2, max_features, contrast_threshold=contrast_threshold,
-                         **options)
+                         rootsift=rootsift, **options)
     K1, K2 = rendered.camera1.K, rendered.camera2.K
     x1 = normalize_points(matches.points1, K1, name="points1", k_name="K1")
     x2 = normalize_points(matches.points2, K2, name="points2", k_name="K2")

@@ -1,14 +1,18 @@
 """Two-view evaluation in the layout of the seed paper's Table 4, and a picture like its Fig. 7.
 
-Every row starts from the same SIFT + ratio-test matches of a pair (``EssentialPair``). Rows differ in the
-filter (none, or a network's probabilities thresholded at 0.5) and the estimator run on what is left:
+Every row starts from the same SIFT keypoints of a pair (``EssentialPair``). The stored matches are either
+ratio-test matches, or every nearest neighbour (``--matcher nn`` data, with each match's ratio and mutual flag),
+from which the ratio-test matches are the subset with ratio < 0.8 (:data:`REGIMES`: ``"ratio"``, ``"nn"`` = all
+stored, ``"mutual_nn"``). Rows differ in the regime, the filter (none, or a network's probabilities) and the
+estimator run on what is left:
 
 | row | filter | estimator |
 | --- | --- | --- |
-| SIFT + RANSAC / MAGSAC / PoseLib | - | OpenCV RANSAC, OpenCV USAC MAGSAC, PoseLib LO-RANSAC on all matches |
-| SIFT + <net> + weighted 8-point | net | weighted eight-point on the network's probabilities (>= 0.5) |
-| SIFT + <net> + MAGSAC / PoseLib | net | MAGSAC / PoseLib on the network's inliers |
-| SIFT + <net> + PoseLib PROSAC by p | net, p >= 0.05 | PoseLib, PROSAC sampling in order of decreasing probability |
+| SIFT + ratio + MAGSAC / PoseLib | ratio test | OpenCV USAC MAGSAC, PoseLib LO-RANSAC |
+| SIFT NN + PoseLib | - | PoseLib LO-RANSAC on every nearest neighbour |
+| SIFT <regime> + <net> + weighted 8-point | net | weighted eight-point on the network's probabilities (>= 0.5) |
+| SIFT <regime> + <net> + MAGSAC / PoseLib | net | MAGSAC / PoseLib on the network's inliers |
+| SIFT <regime> + <net> + PoseLib PROSAC by p | net, p >= 0.05 | PoseLib, PROSAC sampling by decreasing p |
 
 (every predictor gets the four network rows; the best of them is marked, which gives the paper's
 "Ours + SC + best estimator" row). All estimators then run ``cv2.recoverPose``; OpenCV's are polished by a
@@ -18,9 +22,10 @@ Metrics per row, per dataset:
 - precision / recall / F1 of the inlier classification against the ground truth (squared symmetric epipolar
   distance < 1e-4): the network's probability >= 0.5 for network rows, the estimator's final consensus set for
   the classical rows; computed per pair (an empty prediction has precision 0) and averaged over pairs;
-- pose mAP at 5, 10, 20 degrees of ``max(rotation error, translation-direction error)`` (YFCC protocol: the
-  cumulative fraction of pairs under 5, 10, 15, 20 degrees averaged over the bins up to the threshold; a pair
-  without an estimate counts as a failure); median errors;
+- pose AUC at 5, 10, 20 degrees of ``max(rotation error, translation-direction error)`` (SuperGlue / LightGlue:
+  the area under the recall-vs-error curve, ``hdcore.geometry.epipolar.pose_auc``), and pose mAP (YFCC
+  protocol: the cumulative fraction of pairs under 5, 10, 15, 20 degrees averaged over the bins up to the
+  threshold); a pair without an estimate counts as a failure; median errors;
 - time per pair (network forward of that pair + estimator), milliseconds; SIFT, shared by all rows, is excluded.
 
 :func:`evaluate` writes ``essential.md``, ``essential.json`` and ``essential_fig7.png`` under ``out_dir``. A
@@ -43,15 +48,30 @@ import numpy as np
 from tqdm import tqdm
 
 from hdcore.data.essential import REAL_ROOT, SPLITS, EssentialPair, load_pairs, load_real_pairs, render_pair
-from hdcore.geometry.epipolar import pose_errors, pose_map
+from hdcore.geometry.epipolar import pose_auc, pose_errors, pose_map
+from hdcore.geometry.matching import DEFAULT_RATIO
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.essential import PROSAC_THRESHOLD, correspondence_input, estimate_essential
 
-__all__ = ["Row", "SupportsPredict", "classification_scores", "estimate_pose_errors", "evaluate", "main"]
+__all__ = [
+    "REGIMES",
+    "Row",
+    "SupportsPredict",
+    "classification_scores",
+    "estimate_pose_errors",
+    "evaluate",
+    "main",
+    "network_input",
+    "regime_view",
+    "split_suspect",
+]
 
 PROBABILITY_THRESHOLD = 0.5  # predicted inlier: probability >= this (Table 4)
 MAP_THRESHOLDS = (5, 10, 20)  # degrees
-CLASSICAL = (("SIFT + RANSAC", "ransac"), ("SIFT + MAGSAC", "magsac"), ("SIFT + PoseLib", "poselib"))
+REGIMES = ("ratio", "nn", "mutual_nn")
+# (row label, estimator, regime); the ratio rows are the classical pipeline on the same keypoints
+CLASSICAL = (("SIFT + ratio + MAGSAC", "magsac", "ratio"),
+             ("SIFT + ratio + PoseLib", "poselib", "ratio"), ("SIFT NN + PoseLib", "poselib", "nn"))
 # (row label, estimator, probability threshold of the matches it gets)
 NETWORK_ESTIMATORS = (("weighted 8-point", "weighted8pt", PROBABILITY_THRESHOLD), ("MAGSAC", "magsac", PROBABILITY_THRESHOLD),
                       ("PoseLib", "poselib", PROBABILITY_THRESHOLD),
@@ -71,7 +91,7 @@ class Row:
     Attributes:
         method: row label; predictor: predictor name or None; estimator: estimator name.
         precision, recall, f1: inlier classification scores (per-pair means).
-        map: ``{threshold_deg: mAP}``; median_rotation_deg, median_translation_deg: medians over all pairs
+        auc: ``{threshold_deg: pose AUC}``; map: ``{threshold_deg: mAP}``; median_rotation_deg, median_translation_deg: medians over all pairs
             (a failed pair counts as 180 / 90 degrees).
         failures: pairs without an estimate; ms_per_pair: network + estimator time per pair.
         max_errors_deg: per-pair max(rotation, translation) error (inf on failure), in pair order.
@@ -83,6 +103,7 @@ class Row:
     precision: float
     recall: float
     f1: float
+    auc: dict
     map: dict
     median_rotation_deg: float
     median_translation_deg: float
@@ -115,7 +136,7 @@ def _row(method, predictor, estimator, scores, errors, times) -> Row:
     errors = np.asarray(errors, float).reshape(-1, 2)
     worst = np.max(errors, axis=1)
     return Row(method, predictor, estimator, *(float(v) for v in scores.mean(axis=0)),
-               pose_map(worst, MAP_THRESHOLDS), float(np.median(errors[:, 0])), float(np.median(errors[:, 1])),
+               pose_auc(worst, MAP_THRESHOLDS), pose_map(worst, MAP_THRESHOLDS), float(np.median(errors[:, 0])), float(np.median(errors[:, 1])),
                int(np.sum(~np.isfinite(worst) | (errors[:, 0] >= 180))), float(np.mean(times) * 1e3),
                tuple(float(e) for e in worst))
 
@@ -128,44 +149,92 @@ def estimate_pose_errors(pair: EssentialPair, estimate) -> tuple[float, float]:
     return pose_errors(estimate.rotation, estimate.translation, pair.R, pair.t)
 
 
-def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, SupportsPredict], desc: str):
+def regime_view(pair: EssentialPair, regime: str) -> EssentialPair:
+    """The pair's matches of one regime: ``"nn"`` all stored, ``"ratio"`` those with ratio < 0.8, ``"mutual_nn"``
+    the mutual ones (all stored when the pair lacks the ratios or the mutual flags)."""
+    if regime not in REGIMES:
+        raise ValueError(f"regime must be one of {REGIMES}, got {regime!r}")
+    if regime == "nn" or (regime == "ratio" and pair.ratios is None) or (regime == "mutual_nn" and pair.mutual is None):
+        return pair
+    keep = pair.ratios < DEFAULT_RATIO if regime == "ratio" else np.asarray(pair.mutual, bool)
+    per_match = {key: None if getattr(pair, key) is None else getattr(pair, key)[keep]
+                 for key in ("points1", "points2", "x1", "x2", "labels", "epipolar_distance", "ratios",
+                             "reprojection_error", "distances", "mutual")}
+    return EssentialPair(**{**pair.__dict__, **per_match})
+
+
+def network_input(predictor, pair: EssentialPair) -> NetworkInput:
+    """The predictor's input for a pair: coordinates, and the SIFT ratio when it takes 5 channels."""
+    if int(getattr(predictor, "in_channels", 4)) == 5:
+        if pair.ratios is None:
+            raise ValueError(f"pair {pair.name}: the network takes SIFT ratios, the pair has none")
+        return correspondence_input(pair.x1, pair.x2, np.clip(pair.ratios, 0, 1))
+    return correspondence_input(pair.x1, pair.x2)
+
+
+def split_suspect(pairs: Sequence[EssentialPair], name: str) -> dict[str, list[EssentialPair]]:
+    """``{name: trusted pairs, name + ", gt_suspect": flagged pairs}`` (the second only when there are some)."""
+    trusted = [p for p in pairs if not p.gt_suspect]
+    suspect = [p for p in pairs if p.gt_suspect]
+    return {name: trusted, **({f"{name}, gt_suspect": suspect} if suspect else {})}
+
+
+def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, SupportsPredict], desc: str,
+                      regimes: Mapping[str, str]):
     rows, probabilities = [], {}
-    for method, estimator in CLASSICAL:
+    has_nn = any(p.ratios is not None and np.any(p.ratios >= DEFAULT_RATIO) for p in pairs)
+    for method, estimator, regime in CLASSICAL:
+        if regime != "ratio" and not has_nn:
+            continue  # ratio-test data: the NN rows would repeat the ratio rows
         scores, errors, times = [], [], []
         for pair in tqdm(pairs, desc=f"{desc}: {method}", leave=False):
+            view = regime_view(pair, regime)
             started = time.perf_counter()
-            estimate = estimate_essential(pair.x1, pair.x2, np.ones(len(pair)), estimator=estimator, threshold=0.0)
+            estimate = estimate_essential(view.x1, view.x2, np.ones(len(view)), estimator=estimator, threshold=0.0)
             times.append(time.perf_counter() - started)
-            predicted = np.zeros(len(pair), bool)
+            predicted = np.zeros(len(view), bool)
             predicted[estimate.model_inliers] = True
-            scores.append(classification_scores(predicted, pair.labels))
-            errors.append(estimate_pose_errors(pair, estimate))
+            scores.append(classification_scores(predicted, view.labels))
+            errors.append(estimate_pose_errors(view, estimate))
         rows.append(_row(method, None, estimator, scores, errors, times))
     for name, predictor in predictors.items():
+        regime = regimes.get(name, "nn" if has_nn else "ratio")
+        views = [regime_view(pair, regime) for pair in pairs]
         network_times, outputs = [], []
-        for pair in tqdm(pairs, desc=f"{desc}: {name} forward", leave=False):
+        for view in tqdm(views, desc=f"{desc}: {name} forward", leave=False):
             started = time.perf_counter()
-            outputs.append(np.asarray(predictor.predict([correspondence_input(pair.x1, pair.x2)])[0], np.float64))
+            if len(view) == 0:
+                outputs.append(np.zeros(0))
+            else:
+                outputs.append(np.asarray(predictor.predict([network_input(predictor, view)])[0], np.float64))
             network_times.append(time.perf_counter() - started)
         probabilities[name] = outputs
-        scores = [classification_scores(p >= PROBABILITY_THRESHOLD, pair.labels) for p, pair in zip(outputs, pairs, strict=False)]
+        scores = [classification_scores(p >= PROBABILITY_THRESHOLD, view.labels)
+                  for p, view in zip(outputs, views, strict=True)]
+        prefix = "SIFT + ratio" if regime == "ratio" else f"SIFT {regime.replace('_', ' ').upper()}"
         for label, estimator, selection in NETWORK_ESTIMATORS:
             errors, times = [], []
-            for pair, probability, network_time in zip(pairs, outputs, network_times, strict=False):
+            for view, probability, network_time in zip(views, outputs, network_times, strict=True):
                 started = time.perf_counter()
-                estimate = estimate_essential(pair.x1, pair.x2, probability, estimator=estimator,
+                estimate = estimate_essential(view.x1, view.x2, probability, estimator=estimator,
                                               threshold=selection)
                 times.append(network_time + time.perf_counter() - started)
-                errors.append(estimate_pose_errors(pair, estimate))
-            rows.append(_row(f"SIFT + {name} + {label}", name, estimator, scores, errors, times))
+                errors.append(estimate_pose_errors(view, estimate))
+            rows.append(_row(f"{prefix} + {name} + {label}", name, estimator, scores, errors, times))
     return rows, probabilities
 
 
 def _dataset_stats(pairs: Sequence[EssentialPair]) -> dict:
-    counts = np.array([len(p) for p in pairs])
-    ratios = np.array([p.inlier_ratio for p in pairs])
-    return {"pairs": len(pairs), "matches_median": float(np.median(counts)), "matches_mean": float(counts.mean()),
-            "inlier_ratio_median": float(np.median(ratios)), "inlier_ratio_mean": float(ratios.mean())}
+    stats = {}
+    for regime in ("nn", "ratio"):
+        views = [regime_view(p, regime) for p in pairs]
+        counts = np.array([len(v) for v in views])
+        ratios = np.array([v.inlier_ratio for v in views])
+        suffix = "" if regime == "nn" else "_ratio"
+        stats.update({f"matches_median{suffix}": float(np.median(counts)), f"matches_mean{suffix}": float(counts.mean()),
+                      f"inlier_ratio_median{suffix}": float(np.median(ratios)),
+                      f"inlier_ratio_mean{suffix}": float(ratios.mean())})
+    return {"pairs": len(pairs), **stats}
 
 
 def _markdown(results: dict) -> str:
@@ -173,25 +242,29 @@ def _markdown(results: dict) -> str:
              "Generated by `python -m hdcore.eval.essential` (hdcore/eval/essential.py); protocol in its docstring.",
              "Precision / recall / F1: inlier classification vs. the ground truth (squared symmetric epipolar",
              "distance < 1e-4), per-pair means; network rows use probability >= 0.5, classical rows the",
-             "estimator's consensus set. mAP: YFCC protocol on max(rotation, translation-direction) error.",
+             "estimator's consensus set. AUC: SuperGlue's pose AUC, mAP: YFCC protocol, both on",
+             "max(rotation, translation-direction) error.",
              "ms / pair: network forward + estimator (SIFT excluded; shared by all rows).", ""]
     for dataset, result in results["datasets"].items():
         stats = result["stats"]
         lines += [f"## {dataset}", "",
-                  (f"{stats['pairs']} pairs, median {stats['matches_median']:.0f} SIFT ratio-test matches per pair, "
-                  f"median ground-truth inlier ratio {stats['inlier_ratio_median']:.3f}."), "",
-                  "| Method | Precision | Recall | F1 | mAP@5° | mAP@10° | mAP@20° | median R° / t° | fail | ms / pair |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+                  (f"{stats['pairs']} pairs; median {stats['matches_median']:.0f} stored matches per pair at ground-truth "
+                   f"inlier ratio {stats['inlier_ratio_median']:.3f}, of which {stats['matches_median_ratio']:.0f} pass "
+                   f"the ratio test at inlier ratio {stats['inlier_ratio_median_ratio']:.3f} (medians)."), "",
+                  "| Method | Precision | Recall | F1 | AUC@5° | AUC@10° | AUC@20° | mAP@5° | mAP@10° | mAP@20° | "
+                  "median R° / t° | fail | ms / pair |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         best = {}
         for row in result["rows"]:
             if row["predictor"] is not None:
                 key = row["predictor"]
-                if key not in best or row["map"]["10"] > best[key]["map"]["10"]:
+                if key not in best or row["auc"]["10"] > best[key]["auc"]["10"]:
                     best[key] = row
         for row in result["rows"]:
             mark = " (best estimator)" if row["predictor"] is not None and best[row["predictor"]] is row else ""
-            m = row["map"]
+            m, a = row["map"], row["auc"]
             lines.append(f"| {row['method']}{mark} | {row['precision']:.3f} | {row['recall']:.3f} | {row['f1']:.3f} | "
+                         f"{a['5']:.3f} | {a['10']:.3f} | {a['20']:.3f} | "
                          f"{m['5']:.3f} | {m['10']:.3f} | {m['20']:.3f} | {row['median_rotation_deg']:.2f} / "
                          f"{row['median_translation_deg']:.2f} | {row['failures']} | {row['ms_per_pair']:.1f} |")
         lines.append("")
@@ -222,8 +295,9 @@ def _figure(datasets, probabilities, path: Path) -> Path | None:
     for dataset, pairs in datasets.items():
         chosen = [(i, p) for i, p in enumerate(pairs) if p.image1 is not None][: FIGURE_PAIRS // len(datasets) or 1]
         for index, pair in chosen:
-            if probabilities.get(dataset):
-                name, outputs = next(iter(probabilities[dataset].items()))
+            usable = {k: v for k, v in (probabilities.get(dataset) or {}).items() if len(v[index]) == len(pair)}
+            if usable:  # a network that saw all of the pair's stored matches
+                name, outputs = next(iter(usable.items()))
                 predicted, source = outputs[index] >= PROBABILITY_THRESHOLD, f"{name} p > 0.5"
             else:
                 estimate = estimate_essential(pair.x1, pair.x2, np.ones(len(pair)), estimator="magsac", threshold=0.0)
@@ -250,6 +324,7 @@ def evaluate(
     out_dir="docs/results",
     *,
     name: str = "essential",
+    regimes: Mapping[str, str] | None = None,
 ) -> dict:
     """Runs every row of Table 4 on every dataset and writes ``<name>.md``, ``<name>.json``, ``<name>_fig7.png``.
 
@@ -259,6 +334,8 @@ def evaluate(
         predictors: ``{name: predictor}``, e.g. ``{"Ours": ..., "Ours+SC": ...}``; none: classical rows only.
         out_dir: output folder.
         name: file name stem.
+        regimes: ``{predictor name: regime}`` (:data:`REGIMES`) of the matches each network gets; default
+            ``"nn"`` (all stored) on nearest-neighbour data, ``"ratio"`` on ratio-test data.
 
     Returns:
         The JSON-serializable results: ``{"datasets": {name: {"stats", "rows"}}, "machine", "files"}``.
@@ -275,10 +352,11 @@ def evaluate(
                "probability_threshold": PROBABILITY_THRESHOLD}
     probabilities = {}
     for dataset, items in datasets.items():
-        rows, probabilities[dataset] = _evaluate_dataset(items, predictors, dataset)
+        rows, probabilities[dataset] = _evaluate_dataset(items, predictors, dataset, dict(regimes or {}))
         results["datasets"][dataset] = {
             "stats": _dataset_stats(items),
-            "rows": [{**row.__dict__, "map": {str(k): v for k, v in row.map.items()}} for row in rows]}
+            "rows": [{**row.__dict__, "map": {str(k): v for k, v in row.map.items()},
+                      "auc": {str(k): v for k, v in row.auc.items()}} for row in rows]}
     out_dir.mkdir(parents=True, exist_ok=True)
     figure = _figure(datasets, probabilities, out_dir / f"{name}_fig7.png")
     results["files"] = [str(out_dir / f"{name}.md"), str(out_dir / f"{name}.json")] + ([str(figure)] if figure else [])
@@ -287,34 +365,64 @@ def evaluate(
     return results
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m hdcore.eval.essential [--test NPZ] [--pairs N] [--real ROOT] [--checkpoint JSON ...]``."""
-    parser = argparse.ArgumentParser(description="Table 4 of the seed paper on synthetic and real pairs")
-    parser.add_argument("--test", default="data_cache/essential/test.npz", help="test split npz ('' to skip)")
-    parser.add_argument("--pairs", type=int, default=None, help="first N test pairs only")
-    parser.add_argument("--real", default=str(REAL_ROOT), help="real data root ('' to skip)")
-    parser.add_argument("--checkpoint", action="append", default=[], help="checkpoint JSON (repeatable)")
-    parser.add_argument("--figure-pairs", type=int, default=2, help="synthetic test pairs re-rendered for the figure")
-    parser.add_argument("--out", default="docs/results")
-    args = parser.parse_args(argv)
+_METHOD_LABELS = {"ours": "Ours", "ours-sc": "Ours+SC", "yi": "Yi et al."}
+
+
+def load_predictors(paths) -> tuple[dict, dict]:
+    """Checkpoints -> (``{label: predictor}``, ``{label: regime}``).
+
+    Labels come from the checkpoint's method (Ours, Ours+SC, Yi et al.), with "(NN)" for networks trained on
+    nearest-neighbour matches (metadata ``matcher``), which get the ``"nn"`` regime; the others get ``"ratio"``.
+    """
+    from hdcore.checkpoints import load_checkpoint
+
+    predictors, regimes = {}, {}
+    for path in paths:
+        loaded = load_checkpoint(path)
+        matcher = loaded.meta.get("matcher") or "ratio"
+        label = _METHOD_LABELS.get(loaded.meta.get("method"), loaded.name)
+        if matcher != "ratio":
+            label += " (NN" + (", ratio feature)" if loaded.meta.get("features") == "coords+ratio" else ")")
+        while label in predictors:
+            label += "'"
+        predictors[label], regimes[label] = loaded.predictor, ("nn" if matcher != "ratio" else "ratio")
+    return predictors, regimes
+
+
+def load_datasets(test, real, *, pairs: int | None = None, figure_pairs: int = 2, max_features: int = 8000,
+                  matcher: str = "nn") -> dict[str, list[EssentialPair]]:
+    """The synthetic test split (``test`` npz, '' to skip) and the real dev pairs (``real`` root, '' to skip),
+    matched with ``max_features`` SIFT keypoints and ``matcher``; the real ones split by ``gt_suspect``."""
     datasets = {}
-    if args.test:
-        synthetic = load_pairs(args.test)[: args.pairs]
-        for i, pair in enumerate(synthetic[: args.figure_pairs]):  # images are not stored: render them again
+    if test:
+        synthetic = load_pairs(test)[:pairs]
+        for i, pair in enumerate(synthetic[:figure_pairs]):  # images are not stored: render them again
             if pair.seed is not None:
                 rendered = render_pair(pair.seed, bank=SPLITS["test"])
                 synthetic[i] = EssentialPair(**{**pair.__dict__, "image1": rendered.image1, "image2": rendered.image2})
         datasets["synthetic test"] = synthetic
-    if args.real:
-        datasets["real pairs2d"] = load_real_pairs(args.real)
-    predictors = {}
-    if args.checkpoint:
-        from hdcore.checkpoints import load_checkpoint
+    if real:
+        datasets.update(split_suspect(load_real_pairs(real, max_features=max_features, matcher=matcher), "real pairs2d"))
+    return datasets
 
-        for path in args.checkpoint:
-            loaded = load_checkpoint(path)
-            predictors[loaded.name] = loaded.predictor
-    results = evaluate(datasets, predictors, args.out)
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m hdcore.eval.essential [--test NPZ] [--pairs N] [--real ROOT] [--checkpoint JSON ...]``."""
+    parser = argparse.ArgumentParser(description="Table 4 of the seed paper on synthetic and real pairs")
+    parser.add_argument("--test", default="data_cache/essential_nn/test.npz", help="test split npz ('' to skip)")
+    parser.add_argument("--pairs", type=int, default=None, help="first N test pairs only")
+    parser.add_argument("--real", default=str(REAL_ROOT), help="real data root ('' to skip)")
+    parser.add_argument("--max-features", type=int, default=8000, help="SIFT keypoints per real image")
+    parser.add_argument("--matcher", default="nn", help="matcher of the real pairs (the ratio rows use a subset)")
+    parser.add_argument("--checkpoint", action="append", default=[], help="checkpoint JSON (repeatable)")
+    parser.add_argument("--figure-pairs", type=int, default=2, help="synthetic test pairs re-rendered for the figure")
+    parser.add_argument("--out", default="docs/results")
+    parser.add_argument("--name", default="essential", help="output file stem")
+    args = parser.parse_args(argv)
+    datasets = load_datasets(args.test, args.real, pairs=args.pairs, figure_pairs=args.figure_pairs,
+                             max_features=args.max_features, matcher=args.matcher)
+    predictors, regimes = load_predictors(args.checkpoint)
+    results = evaluate(datasets, predictors, args.out, name=args.name, regimes=regimes)
     print(Path(results["files"][0]).read_text())
     return 0
 

@@ -22,6 +22,7 @@ __all__ = [
     "GT_INLIER_THRESHOLD",
     "essential_from_pose",
     "normalize_points",
+    "pose_auc",
     "pose_errors",
     "pose_map",
     "recover_pose",
@@ -309,6 +310,40 @@ def pose_errors(R, t, R_gt, t_gt) -> tuple[float, float]:
     t = _as_matrix(t, "t", (3,))
     t_gt = _as_matrix(t_gt, "t_gt", (3,))
     return float(rotation_error_deg(R, R_gt)), float(translation_angle_deg(t, t_gt))
+
+
+def pose_auc(max_errors_deg: Sequence[float] | np.ndarray, thresholds: Sequence[float] = (5, 10, 20)) -> dict:
+    """Pose AUC (SuperGlue, LightGlue; their ``pose_auc``): area under the recall-vs-error curve up to T, over T.
+
+    With the per-pair errors ``e = max(rotation error, translation-direction error)`` sorted, the curve joins
+    ``(0, 0)``, ``(e_1, 1/P)``, ``(e_2, 2/P)``, ... linearly (trapezoids) and stays flat from the last error below
+    ``T`` to ``T``; ``AUC@T`` is its area over ``[0, T]`` divided by ``T``. A pair without an estimate (inf or
+    NaN) never counts as recalled.
+
+    Args:
+        max_errors_deg: float [P] per-pair errors in degrees.
+        thresholds: thresholds in degrees, > 0.
+
+    Returns:
+        ``{threshold: AUC}`` with values in [0, 1] (keys as given, ints where integral).
+    """
+    errors = np.asarray(max_errors_deg, dtype=np.float64).ravel()
+    if errors.size == 0:
+        raise ValueError("max_errors_deg must contain at least one pair")
+    errors = np.sort(np.where(np.isnan(errors), np.inf, errors))
+    recall = np.arange(1, len(errors) + 1) / len(errors)
+    errors, recall = np.concatenate([[0.0], errors]), np.concatenate([[0.0], recall])
+    result = {}
+    for threshold in thresholds:
+        if not threshold > 0:
+            raise ValueError(f"thresholds must be > 0, got {threshold}")
+        last = int(np.searchsorted(errors, threshold))  # errors[:last] < threshold
+        curve_recall = np.concatenate([recall[:last], [recall[last - 1]]])
+        curve_error = np.concatenate([errors[:last], [threshold]])
+        area = float(np.sum(np.diff(curve_error) * (curve_recall[1:] + curve_recall[:-1]) / 2))
+        key = int(threshold) if float(threshold).is_integer() else float(threshold)
+        result[key] = area / threshold
+    return result
 
 
 def pose_map(

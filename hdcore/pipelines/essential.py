@@ -142,19 +142,30 @@ def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> 
     return x1, x2
 
 
-def correspondence_input(x1, x2) -> NetworkInput:
-    """The 4D network input of N matches: grid ``(x1, x2) / 0.01`` and the 4 coordinates as features.
+def correspondence_input(x1, x2, ratios=None) -> NetworkInput:
+    """The 4D network input of N matches: grid ``(x1, x2) / 0.01`` and the 4 coordinates (+ ratio) as features.
 
     Args:
         x1, x2: float [N, 2] normalized coordinates (``normalize_matches``).
+        ratios: optional float [N] SIFT ratios (nearest over second-nearest descriptor distance, in [0, 1]) of
+            the matches, a fifth feature for networks trained with it (``in_channels`` 5).
 
     Returns:
         NetworkInput with ``grid_points`` float64 [N, 4] (the predictor floors them into voxels of 0.01
-        normalized units and merges duplicates) and ``features`` float32 [N, 4] = ``(x1, x2)``.
+        normalized units and merges duplicates) and ``features`` float32 [N, 4] = ``(x1, x2)``, or [N, 5] =
+        ``(x1, x2, ratio)``.
     """
     x1, x2 = _as_pair(x1, x2, "x1", "x2")
     coordinates = np.concatenate([x1, x2], axis=1)
-    return NetworkInput(grid_points=coordinates / QUANTIZATION, features=coordinates.astype(np.float32))
+    features = coordinates
+    if ratios is not None:
+        ratios = np.asarray(ratios, dtype=np.float64)
+        if ratios.shape != (len(x1),):
+            raise ValueError(f"ratios must have shape [{len(x1)}], got {list(ratios.shape)}")
+        if not np.all(np.isfinite(ratios)) or np.any((ratios < 0) | (ratios > 1)):
+            raise ValueError("ratios must be finite and in [0, 1]")
+        features = np.concatenate([coordinates, ratios[:, None]], axis=1)
+    return NetworkInput(grid_points=coordinates / QUANTIZATION, features=features.astype(np.float32))
 
 
 def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
@@ -352,7 +363,8 @@ def match_images(
     mutual: bool = False,
     matcher: str | None = None,
     contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
-) -> tuple[np.ndarray, np.ndarray]:
+    return_ratios: bool = False,
+) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SIFT keypoints and nearest-neighbour matches between two images.
 
     Args:
@@ -363,9 +375,11 @@ def match_images(
         matcher: one of :data:`MATCHERS` (``"ratio"``, ``"nn"``, ``"mutual_nn"``, ``"mutual_ratio"``, ``"top2"``);
             None: the ratio test at ``ratio``, mutual if ``mutual``.
         contrast_threshold: SIFT's contrast threshold (> 0; lower finds more keypoints on low texture).
+        return_ratios: also return the matches' SIFT ratios (a network feature, ``correspondence_input``).
 
     Returns:
-        ``(points1, points2)``: float64 [N, 2] pixel coordinates, row i of each one match.
+        ``(points1, points2)``: float64 [N, 2] pixel coordinates, row i of each one match; with
+        ``return_ratios``, ``(points1, points2, ratios)`` with ratios float32 [N] in [0, 1].
 
     Raises:
         ValueError: naming ``max_features``, ``matcher``, ``ratio`` or ``contrast_threshold``.
@@ -374,4 +388,6 @@ def match_images(
         raise ValueError(f"max_features must be an integer in [1, {MAX_FEATURES_LIMIT}], got {max_features}")
     options = matcher_options(matcher, ratio) if matcher is not None else {"ratio": ratio, "mutual": mutual}
     matches = match_sift(image1, image2, max_features, contrast_threshold=contrast_threshold, **options)
+    if return_ratios:
+        return matches.points1, matches.points2, matches.ratios
     return matches.points1, matches.points2

@@ -8,6 +8,8 @@ coordinates as features; the true matches lie on the hyper-conic u'^T E u = 0. A
 
 from __future__ import annotations
 
+import functools
+import json
 from pathlib import Path
 from typing import Any
 
@@ -29,39 +31,54 @@ __all__ = [
 ]
 
 DATA_DIR = Path("data_cache/essential")
+NN_DATA_DIR = Path("data_cache/essential_nn")  # 8,000 SIFT keypoints, every nearest neighbour (the eval's data)
 MAX_TRAIN_MATCHES = 2000
 VALIDATION_PAIRS = 40  # default held-out count (the bundled checkpoints' split)
 CHECKPOINT_NAMES = {"ours": "essential", "ours-sc": "essential-sc"}
 
 
-def default_architecture(method: str = "ours") -> dict[str, Any]:
-    """The 4-D U-Net (3^4 cube kernels; ``ours-sc`` adds context-normalization blocks) or a baseline."""
+FEATURES = ("coords", "coords+ratio")  # network input features: the 4 coordinates, and the SIFT ratio beside
+
+
+def default_architecture(method: str = "ours", features: str = "coords") -> dict[str, Any]:
+    """The 4-D U-Net (3^4 cube kernels; ``ours-sc`` adds context-normalization blocks) or a baseline.
+
+    ``features="coords+ratio"`` gives the U-Nets a fifth input channel, the SIFT ratio of each match.
+    """
+    if features not in FEATURES:
+        raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
     if method in ("ours", "ours-sc"):
-        return {"type": "unet", "dimension": 4, "in_channels": 4, "channels": [32, 48, 64, 96], "blocks": 1,
+        return {"type": "unet", "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4, "channels": [32, 48, 64, 96], "blocks": 1,
                 "kernel_size": 3, "region": "cube", "down": "pool", "up": "unpool", "norm": "batch",
                 "context_blocks": 1 if method == "ours-sc" else 0}
     # Baselines see grid coordinates (normalized / 0.01); 1/100 gives back the normalized coordinates.
     return {"type": method, "dimension": 4, "in_channels": 4, "coordinate_scale": 0.01}
 
 
-def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = MAX_TRAIN_MATCHES) -> Sample:
+def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = MAX_TRAIN_MATCHES,
+                     with_ratios: bool = False) -> Sample:
     """Network input + labels of one stored pair; with ``rng``, subsampled and randomly image-swapped.
 
     Args:
         pair: a ``hdcore.data.essential.EssentialPair`` (normalized x1, x2 [N, 2], labels bool [N], R, t).
         rng: augmentation generator, or None for the pair as stored.
+        max_matches: matches kept (a random subset) when augmenting.
+        with_ratios: the pair's SIFT ratios as a fifth feature (``correspondence_input``). A swap keeps them:
+            the ratio is measured from image 1, as the service measures it, so the swap is only approximate.
     Returns:
         the Sample, with ``epipolar = (x1, x2, E)`` as the network sees them (E transposed when swapped).
     """
     x1, x2, labels = pair.x1, pair.x2, pair.labels
+    ratios = np.clip(np.asarray(pair.ratios, np.float64), 0, 1) if with_ratios else None
     E = essential_from_pose(pair.R, pair.t)
     if rng is not None:
         if len(labels) > max_matches:
             keep = rng.choice(len(labels), size=max_matches, replace=False)
             x1, x2, labels = x1[keep], x2[keep], labels[keep]
+            ratios = None if ratios is None else ratios[keep]
         if rng.random() < 0.5:
             x1, x2, E = x2, x1, E.T
-    return Sample(correspondence_input(x1, x2), np.asarray(labels, dtype=bool), (x1, x2, E))
+    return Sample(correspondence_input(x1, x2, ratios), np.asarray(labels, dtype=bool), (x1, x2, E))
 
 
 def _load(path: Path):
@@ -91,32 +108,48 @@ def split_validation(pairs: list, held_out: int = VALIDATION_PAIRS) -> tuple[lis
 
 
 def train_cli(args) -> None:
-    """``hdconv train essential [--method ours|ours-sc|yi] [--data DIR]``."""
+    """``hdconv train essential [--method ours|ours-sc|yi] [--data DIR] [--features coords|coords+ratio]
+    [--train-points N] [--name NAME]``."""
     data = Path(args.data) if args.data else DATA_DIR
     pairs = load_training_pairs(data)
     train_pairs, val_pairs = split_validation(pairs, args.val_pairs)
     held_out = len(val_pairs)
-    val = [essential_sample(p, None) for p in val_pairs]
-    name = CHECKPOINT_NAMES.get(args.method, f"essential-{args.method}")
+    features = getattr(args, "features", None) or "coords"
+    architecture = default_architecture(args.method, features)
+    with_ratios = architecture.get("in_channels") == 5
+    max_matches = getattr(args, "train_points", None) or MAX_TRAIN_MATCHES
+    make_sample = functools.partial(essential_sample, max_matches=max_matches, with_ratios=with_ratios)
+    val = [make_sample(p, None) for p in val_pairs]
+    name = getattr(args, "name", None) or CHECKPOINT_NAMES.get(args.method, f"essential-{args.method}")
     ratios = [p.inlier_ratio for p in train_pairs]
-    fit(task="essential", name=name, dimension=4, architecture=default_architecture(args.method),
-        train_pairs=train_pairs, val_samples=val, make_sample=essential_sample, args=args,
+    config = {}
+    summary = data / "train_summary.json"
+    if summary.exists():
+        config = json.loads(summary.read_text())
+    matcher = config.get("matcher") or "ratio"
+    fit(task="essential", name=name, dimension=4, architecture=architecture,
+        train_pairs=train_pairs, val_samples=val, make_sample=make_sample, args=args,
         data_description=(f"{data / 'train*.npz'}: {len(train_pairs)} rendered calibrated image pairs "
-                          f"(hdcore.data.essential), SIFT + ratio-test matches, median inlier ratio "
-                          f"{np.median(ratios):.3f}; last {held_out} pairs held out for validation"))
+                          f"(hdcore.data.essential), {config.get('max_features', 2000)} SIFT keypoints, matcher "
+                          f"{matcher!r}, hard fraction {config.get('hard_fraction', 0.0)}, median inlier ratio "
+                          f"{np.median(ratios):.3f}; last {held_out} pairs held out for validation; at most "
+                          f"{max_matches} matches per training sample"),
+        extra_meta={"features": features, "matcher": matcher})
 
 
 def eval_cli(args) -> None:
-    """``hdconv eval essential``: Table 4 on the synthetic test split and the real dev pairs."""
-    from ..checkpoints import load_checkpoint
-    from ..data.essential import load_real_pairs
-    from ..eval.essential import evaluate
+    """``hdconv eval essential``: Table 4 on the synthetic test split and the real dev pairs (8,000 SIFT
+    keypoints, nearest-neighbour matches; the ratio rows use their ratio-test subset)."""
+    from ..data.essential import REAL_ROOT
+    from ..eval.essential import evaluate, load_datasets, load_predictors
 
     checkpoints = Path(args.checkpoints)
-    labels = {"essential": "Ours", "essential-sc": "Ours+SC", "baselines/essential-yi": "Yi et al."}
-    predictors = {label: load_checkpoint(checkpoints / f"{name}.json").predictor
-                  for name, label in labels.items() if (checkpoints / f"{name}.json").exists()}
-    data = Path(args.data) if args.data else DATA_DIR
-    datasets = {"synthetic test": _load(data / "test.npz"), "real pairs2d": load_real_pairs()}
-    results = evaluate(datasets, predictors, args.out)
+    names = ["essential", "essential-sc", "baselines/essential-yi"]
+    names += sorted(p.stem for p in checkpoints.glob("essential-nn*.json"))
+    names += sorted(f"baselines/{p.stem}" for p in (checkpoints / "baselines").glob("essential-nn*.json"))
+    predictors, regimes = load_predictors([checkpoints / f"{n}.json" for n in names
+                                           if (checkpoints / f"{n}.json").exists()])
+    data = Path(args.data) if args.data else NN_DATA_DIR
+    datasets = load_datasets(data / "test.npz", REAL_ROOT)
+    results = evaluate(datasets, predictors, args.out, regimes=regimes)
     print(Path(results["files"][0]).read_text())

@@ -104,10 +104,23 @@ def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, set
         )
     K1, K2, dist1, dist2 = _check_cameras(body, prefix)
     model = registry.select(TASK, name=body.model, field=f"{prefix}model")
+    ratios = None
+    if _takes_ratios(model):
+        field = f"{prefix}ratios"
+        if body.ratios is None:
+            raise InputError(f"{field}: model {model.name!r} takes each match's SIFT ratio as a feature; send "
+                             f"ratios [N] in [0, 1]", field=field)
+        ratios = check_array(body.ratios, field, ndim=1, rows=len(points1), min_rows=0)
     with pipeline_errors(f"{prefix}points1"):
         x1, x2 = normalize_matches(points1, points2, K1, K2, dist1, dist2)
-        item = correspondence_input(x1, x2)
+    with pipeline_errors(f"{prefix}ratios"):
+        item = correspondence_input(x1, x2, ratios)
     return _Prepared(body, x1, x2, model, item, prefix)
+
+
+def _takes_ratios(model: ServedModel) -> bool:
+    """Whether the model's input has the SIFT ratio beside the 4 coordinates (5 channels)."""
+    return int(getattr(model.predictor, "in_channels", 4)) == 5
 
 
 async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> dict[str, Any]:
@@ -266,9 +279,9 @@ async def images(
     gray2 = await run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)
     timer.mark("decode")
     with pipeline_errors("image1"):
-        points1, points2 = await run_in_worker(
+        points1, points2, ratios = await run_in_worker(
             request, match_images, gray1, gray2, options.max_features, ratio=options.ratio,
-            matcher=options.matcher, contrast_threshold=options.contrast_threshold,
+            matcher=options.matcher, contrast_threshold=options.contrast_threshold, return_ratios=True,
         )
     timer.mark("matching")
     points1 = np.asarray(points1, dtype=np.float64).reshape(-1, 2)
@@ -283,7 +296,7 @@ async def images(
     else:
         with pipeline_errors("params"):
             x1, x2 = normalize_matches(points1, points2, K1, K2, dist1, dist2)
-            item = correspondence_input(x1, x2)
+            item = correspondence_input(x1, x2, np.clip(ratios, 0, 1) if _takes_ratios(model) else None)
         result = await run_network(request, model, item, timer)
         with pipeline_errors("params"):
             estimate = await run_in_worker(

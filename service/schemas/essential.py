@@ -83,6 +83,10 @@ class EssentialCorrespondencesRequest(_Cameras):
 
     points1: Array2D = Field(description="float [N, 2], pixels in image 1")
     points2: Array2D = Field(description="float [N, 2], pixels in image 2")
+    ratios: Array1D | None = Field(
+        default=None, description="float [N] in [0, 1]: each match's SIFT ratio (nearest over second-nearest "
+        "descriptor distance, from image 1); required by models that take it as a feature (/v1/models: "
+        "architecture.in_channels 5), ignored by the others")
     model: ModelName = None
     array_encoding: EncodingField = "list"
 

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from hdcore.geometry.epipolar import (
     essential_from_pose,
     normalize_points,
+    pose_auc,
     pose_errors,
     pose_map,
     recover_pose,
@@ -268,6 +269,31 @@ class TestPoseErrors:
     def test_translation_error_ignores_sign_and_scale(self):
         _, translation_error = pose_errors(np.eye(3), [-2.0, 0.0, 0.0], np.eye(3), [1.0, 0.0, 0.0])
         assert translation_error == pytest.approx(0.0, abs=1e-6)
+
+
+class TestPoseAuc:
+    def test_hand_computation(self):
+        # Curve (0, 0) -> (1, 1/3) -> (3, 2/3), flat to T (the inf pair is never recalled).
+        # AUC@5 = (1 * 1/6 + 2 * 1/2 + 2 * 2/3) / 5 = 2.5 / 5; AUC@2 = (1/6 + 1/3) / 2.
+        result = pose_auc([3.0, np.inf, 1.0], thresholds=(5, 2))
+        assert result == pytest.approx({5: 0.5, 2: 0.25})
+
+    def test_matches_the_integral_of_the_interpolated_recall_curve(self):
+        errors = np.random.default_rng(0).exponential(8.0, 200)
+        errors[::17] = np.nan
+        finite = np.sort(errors[np.isfinite(errors)])
+        recall = np.arange(1, len(finite) + 1) / len(errors)
+        grid = np.linspace(0.0, 10.0, 200_001)
+        curve = np.interp(grid, np.concatenate([[0.0], finite]), np.concatenate([[0.0], recall]))
+        assert pose_auc(errors, thresholds=(10,))[10] == pytest.approx(curve.mean(), abs=1e-4)
+
+    def test_all_failures_and_bad_thresholds(self):
+        assert pose_auc([np.inf, np.nan], thresholds=(5, 10, 20)) == {5: 0.0, 10: 0.0, 20: 0.0}
+        assert pose_auc([0.0, 0.0])[10] == pytest.approx(1.0)
+        with pytest.raises(ValueError, match="thresholds must be > 0"):
+            pose_auc([1.0], thresholds=(0,))
+        with pytest.raises(ValueError, match="at least one pair"):
+            pose_auc([])
 
 
 class TestPoseMap:
