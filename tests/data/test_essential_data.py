@@ -146,6 +146,43 @@ class TestSaveLoadPairs:
                 original.image_size1, original.image_size2, original.seed, original.kind)
 
 
+    def test_distances_and_mutual_flags_round_trip_and_are_optional(self, tmp_path):
+        import dataclasses
+
+        pairs = [dataclasses.replace(hand_made_pair(n, 4 + i, i), distances=np.arange(4 + i, dtype=np.float32),
+                                     mutual=np.arange(4 + i) % 2 == 0) for i, n in enumerate("ab")]
+        loaded = load_pairs(save_pairs(pairs, tmp_path / "nn.npz"))
+        for original, copy in zip(pairs, loaded, strict=True):
+            np.testing.assert_array_equal(copy.distances, original.distances)
+            np.testing.assert_array_equal(copy.mutual, original.mutual)
+            assert copy.mutual.dtype == bool
+        legacy = load_pairs(save_pairs([hand_made_pair("c", 3, 5)], tmp_path / "ratio.npz"))
+        assert legacy[0].distances is None and legacy[0].mutual is None
+
+
+class TestNearestNeighbourPairs:
+    def test_nn_matches_contain_the_ratio_test_matches_with_their_labels(self, rendered, matched):
+        nn = make_match_pair(rendered, max_features=1500, matcher="nn")
+        assert len(nn) > len(matched) and nn.mutual is not None and nn.distances is not None
+        ratio = nn.ratios < 0.8
+        np.testing.assert_array_equal(nn.points1[ratio], matched.points1)
+        np.testing.assert_array_equal(nn.labels[ratio], matched.labels)
+        assert nn.inlier_ratio < matched.inlier_ratio  # the ratio test filters: fewer outliers survive it
+
+    def test_hard_pairs_leave_the_default_pairs_unchanged(self, rendered):
+        again = render_pair(3, kind="objects", hard=False)
+        np.testing.assert_array_equal(again.image1, rendered.image1)
+        hard = render_pair(3, kind="objects", hard=True)
+        assert not np.array_equal(hard.R, rendered.R)  # camera 2 rolled / turned
+        width, height = hard.camera1.width, hard.camera1.height
+        fov = np.degrees(2 * np.arctan(width / 2 / hard.camera1.K[0, 0]))
+        assert 30.0 <= fov <= 95.0 and hard.image1.shape == (height, width, 3)
+        # still the pose convention: camera-1 points map into camera 2 by R, t (up to the scale of t)
+        R, t = relative_pose(hard.camera1, hard.camera2)
+        np.testing.assert_allclose(R, hard.R, atol=1e-12)
+        np.testing.assert_allclose(t / np.linalg.norm(t), hard.t, atol=1e-12)
+
+
 class TestLoadRealPairs:
     @pytest.mark.skipif(not (REAL_ROOT / "pairs2d").is_dir(), reason="the developer real data is not on this machine")
     def test_undistorted_matches_agree_with_the_recorded_ground_truth(self, tmp_path):

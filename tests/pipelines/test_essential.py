@@ -198,3 +198,15 @@ def test_the_default_estimator_is_poselib_prosac_at_its_threshold():
     estimate = estimate_essential(scene.x1, scene.x2, probability)
     assert estimate.estimator == "poselib_prosac"
     np.testing.assert_array_equal(estimate.inliers, np.flatnonzero(probability >= 0.05))
+
+
+def test_correspondence_input_takes_the_ratio_as_a_fifth_feature():
+    x1, x2 = np.random.default_rng(3).normal(size=(2, 6, 2))
+    ratios = np.linspace(0.1, 1.0, 6)
+    item = correspondence_input(x1, x2, ratios)
+    np.testing.assert_allclose(item.features, np.column_stack([x1, x2, ratios]).astype(np.float32))
+    np.testing.assert_allclose(item.grid_points, np.column_stack([x1, x2]) / 0.01)
+    assert correspondence_input(x1, x2).features.shape == (6, 4)
+    for bad in (np.ones(5), np.full(6, 1.5), np.full(6, np.nan)):
+        with pytest.raises(ValueError, match="ratios"):
+            correspondence_input(x1, x2, bad)

@@ -1,0 +1,60 @@
+"""hdcore.eval.essential: regimes of nearest-neighbour pairs, gt_suspect split, AUC beside mAP in the rows."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hdcore.eval.essential import evaluate, network_input, regime_view, split_suspect
+from tests.data.test_essential_data import hand_made_pair
+from tests.geometry.test_epipolar import two_view_scene
+
+
+def scene_pair(name: str, seed: int, gt_suspect: bool = False):
+    """A pair with exact inliers (ratio 0.5) and random outliers (ratio 0.95), half of them mutual."""
+    scene = two_view_scene(seed=seed, n=120, outlier_ratio=0.5, noise_px=0.0)
+    base = hand_made_pair(name, 120, seed)
+    ratios = np.where(scene.inlier, 0.5, 0.95).astype(np.float32)
+    return dataclasses.replace(base, x1=scene.x1, x2=scene.x2, labels=scene.inlier, R=scene.R, t=scene.t,
+                               ratios=ratios, mutual=np.arange(120) % 2 == 0,
+                               distances=np.ones(120, np.float32), gt_suspect=gt_suspect)
+
+
+def test_regime_views_select_the_documented_matches():
+    pair = scene_pair("a", 1)
+    ratio, mutual, nn = (regime_view(pair, r) for r in ("ratio", "mutual_nn", "nn"))
+    assert nn is pair
+    np.testing.assert_array_equal(ratio.x1, pair.x1[pair.ratios < 0.8])
+    assert ratio.labels.all() and len(ratio) == pair.labels.sum()  # only the inliers pass the ratio test here
+    np.testing.assert_array_equal(mutual.x2, pair.x2[::2])
+    with pytest.raises(ValueError, match="regime"):
+        regime_view(pair, "top2")
+
+
+def test_split_suspect_keeps_the_flagged_pairs_apart():
+    pairs = [scene_pair("a", 1), scene_pair("b", 2, gt_suspect=True), scene_pair("c", 3)]
+    split = split_suspect(pairs, "real")
+    assert [p.name for p in split["real"]] == ["a", "c"] and [p.name for p in split["real, gt_suspect"]] == ["b"]
+    assert list(split_suspect(pairs[:1], "real")) == ["real"]
+
+
+class FivePredictor:
+    in_channels = 5
+
+    def predict(self, items):
+        return [1.0 - item.features[:, 4] for item in items]  # a low ratio: a probable inlier
+
+
+def test_rows_report_auc_and_map_and_a_ratio_network_sees_the_ratios(tmp_path):
+    pairs = [scene_pair(f"p{i}", 10 + i) for i in range(3)]
+    assert network_input(FivePredictor(), pairs[0]).features.shape == (120, 5)
+    results = evaluate({"synthetic": pairs}, {"ratio net": FivePredictor()}, tmp_path)
+    rows = {row["method"]: row for row in results["datasets"]["synthetic"]["rows"]}
+    ratio_poselib = rows["SIFT + ratio + PoseLib"]
+    # exact matches: every pose is (numerically) right, so AUC and mAP are ~1 at every threshold
+    assert ratio_poselib["auc"]["10"] > 0.95 and ratio_poselib["map"]["10"] == 1.0
+    network = rows["SIFT NN + ratio net + PoseLib PROSAC by p, p >= 0.05"]
+    assert network["precision"] == pytest.approx(1.0) and network["recall"] == pytest.approx(1.0)
+    assert "AUC@10°" in (tmp_path / "essential.md").read_text()
