@@ -4,8 +4,10 @@ Inputs are real samples of the synthetic test splits, with no two samples sharin
 
 - ``registration`` (default N = 5,000 and 50,000): FPFH correspondences of ``data_cache/registration/test.npz``,
   the room pairs at voxel 0.05 m, each pair shifted 50 m further along x.
-- ``essential`` (default N = 2,000): SIFT matches of ``data_cache/essential/test.npz`` in normalized coordinates,
-  each pair shifted 10 units further (the 4-D grid is 0.01).
+- ``essential`` (default N = 2,000): SIFT matches of ``--data`` (default ``data_cache/essential/test.npz``; the
+  nearest-neighbour split ``data_cache/essential_nn/test.npz`` for the 8,000-match regime) in normalized
+  coordinates, each pair shifted 10 units further (the 4-D grid is 0.01), with the SIFT ratios for networks
+  that take them.
 
 The samples are concatenated and cut to N. Voxelization is included (it is part of ``predict``). Reported: the
 median of ``--repeats`` calls after one warm-up.
@@ -48,20 +50,21 @@ def registration_items(sizes: list[int]) -> list:
     raise SystemExit(f"the test split has only {total} correspondences at voxel {VOXEL} m")
 
 
-def essential_items(sizes: list[int]) -> list:
+def essential_items(sizes: list[int], data: str = "data_cache/essential/test.npz", ratios: bool = False) -> list:
     """Per N: the first N test matches (normalized coordinates), each pair shifted 10 units further."""
     from hdcore.data.essential import load_pairs
     from hdcore.pipelines.essential import correspondence_input
 
     n = max(sizes)
-    first, second, total = [], [], 0
-    for index, pair in enumerate(load_pairs("data_cache/essential/test.npz")):
+    first, second, side, total = [], [], [], 0
+    for index, pair in enumerate(load_pairs(data)):
         first.append(pair.x1 + 10.0 * index)
         second.append(pair.x2 + 10.0 * index)
+        side.append(np.clip(pair.ratios, 0, 1))
         total += len(pair.x1)
         if total >= n:
-            x1, x2 = np.concatenate(first), np.concatenate(second)
-            return [correspondence_input(x1[:m], x2[:m]) for m in sizes]
+            x1, x2, r = np.concatenate(first), np.concatenate(second), np.concatenate(side)
+            return [correspondence_input(x1[:m], x2[:m], r[:m] if ratios else None) for m in sizes]
     raise SystemExit(f"the test split has only {total} matches")
 
 
@@ -73,13 +76,17 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="*", default=None)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--data", default="data_cache/essential/test.npz", help="essential: matches npz")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     model, sizes = DEFAULTS[args.task]
     model, sizes = args.model or model, args.sizes or sizes
     predictor = load_checkpoint(args.checkpoints / f"{model}.json").predictor
-    make_items = registration_items if args.task == "registration" else essential_items
-    for n, item in zip(sizes, make_items(sizes), strict=False):
+    if args.task == "registration":
+        items = registration_items(sizes)
+    else:
+        items = essential_items(sizes, args.data, ratios=int(getattr(predictor, "in_channels", 4)) == 5)
+    for n, item in zip(sizes, items, strict=False):
         predictor.predict([item])
         times = []
         for _ in range(args.repeats):

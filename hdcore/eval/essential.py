@@ -9,7 +9,7 @@ estimator run on what is left:
 | row | filter | estimator |
 | --- | --- | --- |
 | SIFT + ratio + MAGSAC / PoseLib | ratio test | OpenCV USAC MAGSAC, PoseLib LO-RANSAC |
-| SIFT NN + PoseLib | - | PoseLib LO-RANSAC on every nearest neighbour |
+| SIFT NN / mutual NN + PoseLib | - | PoseLib LO-RANSAC on every (mutual) nearest neighbour |
 | SIFT <regime> + <net> + weighted 8-point | net | weighted eight-point on the network's probabilities (>= 0.5) |
 | SIFT <regime> + <net> + MAGSAC / PoseLib | net | MAGSAC / PoseLib on the network's inliers |
 | SIFT <regime> + <net> + PoseLib PROSAC by p | net, p >= 0.05 | PoseLib, PROSAC sampling by decreasing p |
@@ -71,7 +71,8 @@ MAP_THRESHOLDS = (5, 10, 20)  # degrees
 REGIMES = ("ratio", "nn", "mutual_nn")
 # (row label, estimator, regime); the ratio rows are the classical pipeline on the same keypoints
 CLASSICAL = (("SIFT + ratio + MAGSAC", "magsac", "ratio"),
-             ("SIFT + ratio + PoseLib", "poselib", "ratio"), ("SIFT NN + PoseLib", "poselib", "nn"))
+             ("SIFT + ratio + PoseLib", "poselib", "ratio"), ("SIFT NN + PoseLib", "poselib", "nn"),
+             ("SIFT mutual NN + PoseLib", "poselib", "mutual_nn"))
 # (row label, estimator, probability threshold of the matches it gets)
 NETWORK_ESTIMATORS = (("weighted 8-point", "weighted8pt", PROBABILITY_THRESHOLD), ("MAGSAC", "magsac", PROBABILITY_THRESHOLD),
                       ("PoseLib", "poselib", PROBABILITY_THRESHOLD),
@@ -411,6 +412,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Table 4 of the seed paper on synthetic and real pairs")
     parser.add_argument("--test", default="data_cache/essential_nn/test.npz", help="test split npz ('' to skip)")
     parser.add_argument("--pairs", type=int, default=None, help="first N test pairs only")
+    parser.add_argument("--validation", default="", help="training data folder: evaluate its held-out pairs "
+                        "(the last --val-pairs of train*.npz) as 'synthetic validation' instead of the test split")
+    parser.add_argument("--val-pairs", type=int, default=30)
     parser.add_argument("--real", default=str(REAL_ROOT), help="real data root ('' to skip)")
     parser.add_argument("--max-features", type=int, default=8000, help="SIFT keypoints per real image")
     parser.add_argument("--matcher", default="nn", help="matcher of the real pairs (the ratio rows use a subset)")
@@ -419,8 +423,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="docs/results")
     parser.add_argument("--name", default="essential", help="output file stem")
     args = parser.parse_args(argv)
-    datasets = load_datasets(args.test, args.real, pairs=args.pairs, figure_pairs=args.figure_pairs,
-                             max_features=args.max_features, matcher=args.matcher)
+    datasets = load_datasets("" if args.validation else args.test, args.real, pairs=args.pairs,
+                             figure_pairs=args.figure_pairs, max_features=args.max_features, matcher=args.matcher)
+    if args.validation:
+        from hdcore.training.essential import load_training_pairs, split_validation
+
+        datasets = {"synthetic validation": split_validation(load_training_pairs(Path(args.validation)),
+                                                             args.val_pairs)[1], **datasets}
     predictors, regimes = load_predictors(args.checkpoint)
     results = evaluate(datasets, predictors, args.out, name=args.name, regimes=regimes)
     print(Path(results["files"][0]).read_text())

@@ -43,7 +43,7 @@ FEATURES = ("coords", "coords+ratio")  # network input features: the 4 coordinat
 def default_architecture(method: str = "ours", features: str = "coords") -> dict[str, Any]:
     """The 4-D U-Net (3^4 cube kernels; ``ours-sc`` adds context-normalization blocks) or a baseline.
 
-    ``features="coords+ratio"`` gives the U-Nets a fifth input channel, the SIFT ratio of each match.
+    ``features="coords+ratio"`` gives the networks a fifth input channel, the SIFT ratio of each match.
     """
     if features not in FEATURES:
         raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
@@ -52,7 +52,8 @@ def default_architecture(method: str = "ours", features: str = "coords") -> dict
                 "kernel_size": 3, "region": "cube", "down": "pool", "up": "unpool", "norm": "batch",
                 "context_blocks": 1 if method == "ours-sc" else 0}
     # Baselines see grid coordinates (normalized / 0.01); 1/100 gives back the normalized coordinates.
-    return {"type": method, "dimension": 4, "in_channels": 4, "coordinate_scale": 0.01}
+    return {"type": method, "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4,
+            "coordinate_scale": 0.01}
 
 
 def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = MAX_TRAIN_MATCHES,
