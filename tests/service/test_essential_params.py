@@ -122,3 +122,35 @@ def test_the_openapi_description_lists_the_fields(client):
     for name in ("max_features", "matcher", "ratio", "contrast_threshold", "poselib_prosac", "mutual_nn", "top2"):
         assert name in text
     assert f"<= {MAX_FEATURES_LIMIT}" in text
+
+
+@pytest.fixture(scope="module")
+def ratio_server(tmp_path_factory):
+    """A server whose only essential model takes the SIFT ratio as a fifth input channel."""
+    from tests.service.conftest import start, write_checkpoints
+
+    directory = write_checkpoints(tmp_path_factory.mktemp("ratio-checkpoints"),
+                                  {"essential-ratio-test": ("essential", 4, 5)})
+    running = start(tmp_path_factory.mktemp("ratio-logs"), directory)
+    yield running
+    running.stop()
+
+
+class TestRatioFeatureModels:
+    def test_correspondences_need_the_ratios_and_use_them(self, ratio_server):
+        scene = essential_scene(seed=5, n=80)
+        with ratio_server.client() as http:
+            missing = http.post(ROUTE, json=body(scene))
+            assert missing.status_code == 400 and missing.json()["field"] == "ratios", missing.text
+            short = http.post(ROUTE, json=body(scene, ratios=[0.5] * 79))
+            assert short.status_code == 400 and short.json()["field"] == "ratios", short.text
+            low = http.post(ROUTE, json=body(scene, ratios=[0.1] * 80)).json()
+            high = http.post(ROUTE, json=body(scene, ratios=[0.9] * 80)).json()
+        # The fifth channel reaches the network: other ratios, other probabilities (an untrained net).
+        assert not np.allclose(low["inlier_probability"], high["inlier_probability"])
+
+    def test_images_compute_the_ratios_themselves(self, ratio_server):
+        with ratio_server.client() as http:
+            response = post_images(http, *shifted_pair(4), max_features=300, matcher="nn")
+        assert response.status_code == 200, response.text
+        assert response.json()["num_correspondences"] == len(response.json()["inlier_probability"]) > 0
