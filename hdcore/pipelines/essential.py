@@ -38,10 +38,12 @@ from hdcore.inference import NetworkInput
 
 __all__ = [
     "DEFAULT_ESTIMATOR",
+    "DEFAULT_IMAGE_FEATURES",
     "DEFAULT_MATCHER",
     "ESTIMATORS",
     "MATCHERS",
     "MAX_FEATURES_LIMIT",
+    "PREFERRED_MODELS",
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
@@ -58,6 +60,10 @@ ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac")
 # The measured best (docs/results/essential.md; DESIGN.md): PoseLib LO-RANSAC with PROSAC sampling by probability.
 DEFAULT_ESTIMATOR = "poselib_prosac"
 DEFAULT_MATCHER = "ratio"  # the putative matches the bundled networks are measured best on (essential.md)
+DEFAULT_IMAGE_FEATURES = DEFAULT_MAX_FEATURES  # SIFT keypoints per image of /v1/essential/images by default
+# The network each matching regime's matches go to when a request names none (a name absent from the served
+# models falls back to the registry's default): the nets trained on nearest-neighbour matches for those regimes.
+PREFERRED_MODELS = {"nn": "essential-nn-sc", "mutual_nn": "essential-nn-sc", "top2": "essential-nn-sc"}
 MAX_FEATURES_LIMIT = 20_000  # SIFT keypoints per image at most (a 20k x 20k descriptor distance matrix: 1.6 GB)
 MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
 # Probability threshold that suits PROSAC ordering (see estimate_essential): keep every match the network does not

@@ -18,6 +18,7 @@ from pydantic import ValidationError
 from hdcore.geometry.epipolar import validate_intrinsics
 from hdcore.pipelines.essential import (
     MIN_SAMPLE,
+    PREFERRED_MODELS,
     correspondence_input,
     estimate_essential,
     match_images,
@@ -273,7 +274,10 @@ async def images(
     timer = StageTimer(request)
     options = _parse_params(params)
     K1, K2, dist1, dist2 = _check_cameras(options, "params.")
-    model = registry.select(TASK, name=options.model, field="params.model")
+    name = options.model
+    if name is None and PREFERRED_MODELS.get(options.matcher) in registry.models:
+        name = PREFERRED_MODELS[options.matcher]  # the net trained for this regime's matches
+    model = registry.select(TASK, name=name, field="params.model")
     data1, data2 = await image1.read(), await image2.read()
     gray1 = await run_in_worker(request, decode_image, data1, "image1", settings.max_image_pixels)
     gray2 = await run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)

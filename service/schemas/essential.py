@@ -10,9 +10,10 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD, DEFAULT_MAX_FEATURES, DEFAULT_RATIO
+from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD, DEFAULT_RATIO
 from hdcore.pipelines.essential import (
     DEFAULT_ESTIMATOR,
+    DEFAULT_IMAGE_FEATURES,
     DEFAULT_MATCHER,
     ESTIMATORS,
     MATCHERS,
@@ -122,7 +123,7 @@ class EssentialBatchResponse(ResponseModel):
 class EssentialImagesParams(_Cameras):
     """The ``params`` form field of ``/v1/essential/images`` (a JSON string)."""
 
-    max_features: int = Field(default=DEFAULT_MAX_FEATURES, ge=8, le=MAX_FEATURES_LIMIT,
+    max_features: int = Field(default=DEFAULT_IMAGE_FEATURES, ge=8, le=MAX_FEATURES_LIMIT,
                               description=f"SIFT keypoints per image at most, 8..{MAX_FEATURES_LIMIT}")
     matcher: EssentialMatcher = Field(default=DEFAULT_MATCHER, description=_MATCHER_HELP)
     ratio: float = Field(default=DEFAULT_RATIO, gt=0.0, le=1.0,
