@@ -10,26 +10,15 @@ import pytest
 
 from hdcore.geometry.matching import MATCHERS
 from hdcore.pipelines.essential import MAX_FEATURES_LIMIT
-from tests.service.test_essential import ROUTE, body, essential_scene
+from tests.service.test_essential import ROUTE, _textured, body, essential_scene
 
 IMAGES = "/v1/essential/images"
 K = [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]
 
 
-def textured(seed: int, size=(240, 320)) -> np.ndarray:
-    """Blurred noise with discs: plenty of SIFT keypoints."""
-    rng = np.random.default_rng(seed)
-    image = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8), size[::-1],
-                       interpolation=cv2.INTER_CUBIC)
-    for _ in range(40):
-        centre = (int(rng.integers(0, size[1])), int(rng.integers(0, size[0])))
-        cv2.circle(image, centre, int(rng.integers(3, 15)), int(rng.integers(0, 256)), -1)
-    return image
-
-
 def shifted_pair(seed: int = 0):
     """Image 2 is image 1 moved 12 px right and 5 px down."""
-    image = textured(seed)
+    image = _textured(seed)
     shifted = np.zeros_like(image)
     shifted[5:, 12:] = image[:-5, :-12]
     return image, shifted
