@@ -76,7 +76,8 @@ CLASSICAL = (("SIFT + ratio + MAGSAC", "magsac", "ratio"),
 # (row label, estimator, probability threshold of the matches it gets)
 NETWORK_ESTIMATORS = (("weighted 8-point", "weighted8pt", PROBABILITY_THRESHOLD), ("MAGSAC", "magsac", PROBABILITY_THRESHOLD),
                       ("PoseLib", "poselib", PROBABILITY_THRESHOLD),
-                      ("PoseLib PROSAC by p, p >= 0.05", "poselib_prosac", PROSAC_THRESHOLD))
+                      ("PoseLib PROSAC by p, p >= 0.05", "poselib_prosac", PROSAC_THRESHOLD),
+                      ("PoseLib PROSAC by p, p >= 0.5", "poselib_prosac", PROBABILITY_THRESHOLD))
 FIGURE_PAIRS = 4  # pairs drawn in the Fig. 7-like picture
 FIGURE_WIDTH = 1000  # pixels: the picture is scaled down to this width
 

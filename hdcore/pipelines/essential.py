@@ -249,12 +249,15 @@ def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool
     return R, t / np.linalg.norm(t), inliers
 
 
-def default_threshold(estimator: str) -> float:
+def default_threshold(estimator: str, model_thresholds: dict | None = None) -> float:
     """The probability threshold an estimator runs at unless told otherwise.
 
     :data:`PROSAC_THRESHOLD` (0.05) for ``"poselib_prosac"``, whose ordering wants the doubtful matches kept;
-    0.5 for the others.
+    0.5 for the others. ``model_thresholds`` (a checkpoint's ``estimator_thresholds`` metadata, ``{estimator:
+    threshold}``, measured on validation for that network) overrides these.
     """
+    if model_thresholds and estimator in model_thresholds:
+        return float(model_thresholds[estimator])
     return PROSAC_THRESHOLD if estimator == "poselib_prosac" else 0.5
 
 

@@ -126,15 +126,16 @@ def _takes_ratios(model: ServedModel) -> bool:
 
 async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> dict[str, Any]:
     body = prepared.body
+    threshold = body.threshold_for(prepared.model.meta)
     result = await run_network(request, prepared.model, prepared.item, timer)
     with pipeline_errors(f"{prepared.prefix}points1"):
         estimate = await run_in_worker(
             request, estimate_essential, prepared.x1, prepared.x2, result.probability,
-            estimator=body.estimator, threshold=body.threshold,
+            estimator=body.estimator, threshold=threshold,
         )
     timer.mark("estimate")
     request.app.state.metrics.points.labels("/v1/essential/correspondences").inc(len(prepared.x1))
-    return _response(prepared.model, result.probability, body.threshold, estimate, body.array_encoding, timer)
+    return _response(prepared.model, result.probability, threshold, estimate, body.array_encoding, timer)
 
 
 def _response(model: ServedModel, probability: np.ndarray, threshold: float, estimate: Any, encoding: str,
@@ -278,6 +279,7 @@ async def images(
     if name is None and PREFERRED_MODELS.get(options.matcher) in registry.models:
         name = PREFERRED_MODELS[options.matcher]  # the net trained for this regime's matches
     model = registry.select(TASK, name=name, field="params.model")
+    threshold = options.threshold_for(model.meta)
     data1, data2 = await image1.read(), await image2.read()
     gray1 = await run_in_worker(request, decode_image, data1, "image1", settings.max_image_pixels)
     gray2 = await run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)
@@ -294,7 +296,7 @@ async def images(
     least = MIN_MATCHES[options.estimator]
     if len(points1) < least:
         timer.mark("estimate")
-        response = _response(model, np.zeros(len(points1), np.float32), options.threshold, None, encoding, timer)
+        response = _response(model, np.zeros(len(points1), np.float32), threshold, None, encoding, timer)
         response["reason"] = (f"{len(points1)} SIFT matches with matcher {options.matcher!r} (the "
                               f"{options.estimator} estimator needs >= {least})")
     else:
@@ -305,10 +307,10 @@ async def images(
         with pipeline_errors("params"):
             estimate = await run_in_worker(
                 request, estimate_essential, x1, x2, result.probability,
-                estimator=options.estimator, threshold=options.threshold,
+                estimator=options.estimator, threshold=threshold,
             )
         timer.mark("estimate")
-        response = _response(model, result.probability, options.threshold, estimate, encoding, timer)
+        response = _response(model, result.probability, threshold, estimate, encoding, timer)
     request.app.state.metrics.points.labels("/v1/essential/images").inc(len(points1))
     response.update({
         "num_correspondences": len(points1),

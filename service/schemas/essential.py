@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, PrivateAttr, model_validator
 
 from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD, DEFAULT_RATIO
 from hdcore.pipelines.essential import (
@@ -55,7 +55,7 @@ _MATCHER_HELP = (
 
 _THRESHOLD_HELP = (
     "inlier probability threshold in [0, 1]; default 0.5, or 0.05 for poselib_prosac (its ordering wants the "
-    "doubtful matches kept)"
+    "doubtful matches kept), unless the model's metadata (/v1/models: estimator_thresholds) gives its own"
 )
 
 
@@ -65,11 +65,21 @@ class _Estimation(RequestModel):
     estimator: EssentialEstimator = Field(default=DEFAULT_ESTIMATOR, description=_ESTIMATOR_HELP)
     threshold: Threshold | None = Field(default=None, description=_THRESHOLD_HELP)
 
+    _threshold_given: bool = PrivateAttr(default=False)
+
     @model_validator(mode="after")
     def _estimator_threshold(self):
+        self._threshold_given = self.threshold is not None
         if self.threshold is None:
             self.threshold = default_threshold(self.estimator)
         return self
+
+    def threshold_for(self, model_meta: dict) -> float:
+        """The threshold to run at: the request's, else the served model's measured default for the estimator
+        (its ``estimator_thresholds`` metadata), else the estimator's (``default_threshold``)."""
+        if self._threshold_given:
+            return float(self.threshold)
+        return default_threshold(self.estimator, model_meta.get("estimator_thresholds"))
 
 
 class _Cameras(_Estimation):

@@ -120,6 +120,10 @@ def ratio_server(tmp_path_factory):
 
     directory = write_checkpoints(tmp_path_factory.mktemp("ratio-checkpoints"),
                                   {"essential-ratio-test": ("essential", 4, 5)})
+    meta_path = directory / "essential-ratio-test.json"
+    meta = json.loads(meta_path.read_text())
+    meta["estimator_thresholds"] = {"poselib_prosac": 0.999}  # a per-model default (far from 0.05)
+    meta_path.write_text(json.dumps(meta))
     running = start(tmp_path_factory.mktemp("ratio-logs"), directory)
     yield running
     running.stop()
@@ -143,3 +147,13 @@ class TestRatioFeatureModels:
             response = post_images(http, *shifted_pair(4), max_features=300, matcher="nn")
         assert response.status_code == 200, response.text
         assert response.json()["num_correspondences"] == len(response.json()["inlier_probability"]) > 0
+
+    def test_the_models_own_threshold_applies_unless_the_request_gives_one(self, ratio_server):
+        scene = essential_scene(seed=6, n=120)
+        with ratio_server.client() as http:
+            default = http.post(ROUTE, json=body(scene, ratios=[0.5] * 120)).json()
+            explicit = http.post(ROUTE, json=body(scene, ratios=[0.5] * 120, threshold=0.0)).json()
+        probability = np.asarray(default["inlier_probability"])
+        assert np.any(probability < 0.999), "the two thresholds must select differently"
+        assert default["inliers"] == np.flatnonzero(probability >= 0.999).tolist()
+        assert explicit["inliers"] == list(range(120))
