@@ -59,8 +59,12 @@ __all__ = [
 ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac")
 # The measured best (docs/results/essential.md; DESIGN.md): PoseLib LO-RANSAC with PROSAC sampling by probability.
 DEFAULT_ESTIMATOR = "poselib_prosac"
-DEFAULT_MATCHER = "ratio"  # the putative matches the bundled networks are measured best on (essential.md)
-DEFAULT_IMAGE_FEATURES = DEFAULT_MAX_FEATURES  # SIFT keypoints per image of /v1/essential/images by default
+# /v1/essential/images defaults: every nearest neighbour of up to 8,000 SIFT keypoints, filtered by the net trained
+# on such matches (PREFERRED_MODELS), then PROSAC at its measured threshold. Chosen on the held-out training pairs
+# (docs/results/essential_validation.md: AUC@10 0.556 against 0.554 for the ratio test + Ours+SC + PROSAC and 0.477
+# for the ratio test + PoseLib); test and real results in docs/results/essential.md.
+DEFAULT_MATCHER = "nn"
+DEFAULT_IMAGE_FEATURES = 8000
 # The network each matching regime's matches go to when a request names none (a name absent from the served
 # models falls back to the registry's default): the nets trained on nearest-neighbour matches for those regimes.
 PREFERRED_MODELS = {"nn": "essential-nn-sc", "mutual_nn": "essential-nn-sc", "top2": "essential-nn-sc"}

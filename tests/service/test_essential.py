@@ -117,7 +117,7 @@ class TestImages:
         shifted = np.zeros_like(image)
         shifted[5:, 12:] = image[:-5, :-12]
         png1, png2 = (cv2.imencode(".png", im)[1].tobytes() for im in (image, shifted))
-        params = {"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]], "max_features": 500}
+        params = {"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]], "max_features": 500, "matcher": "ratio"}
         response = client.post("/v1/essential/images", files={
             "image1": ("a.png", png1, "image/png"), "image2": ("b.png", png2, "image/png"),
             "params": (None, json.dumps(params))})
