@@ -246,7 +246,8 @@ def _markdown(results: dict) -> str:
              "distance < 1e-4), per-pair means; network rows use probability >= 0.5, classical rows the",
              "estimator's consensus set. AUC: SuperGlue's pose AUC, mAP: YFCC protocol, both on",
              "max(rotation, translation-direction) error.",
-             "ms / pair: network forward + estimator (SIFT excluded; shared by all rows).", ""]
+             "ms / pair: network forward + estimator (SIFT excluded; shared by all rows).",
+             "The regimes, the service defaults, the targets and their ceiling: essential_nn.md.", ""]
     for dataset, result in results["datasets"].items():
         stats = result["stats"]
         lines += [f"## {dataset}", "",

@@ -59,15 +59,14 @@ __all__ = [
 ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac")
 # The measured best (docs/results/essential.md; DESIGN.md): PoseLib LO-RANSAC with PROSAC sampling by probability.
 DEFAULT_ESTIMATOR = "poselib_prosac"
-# /v1/essential/images defaults: every nearest neighbour of up to 8,000 SIFT keypoints, filtered by the net trained
-# on such matches (PREFERRED_MODELS), then PROSAC at its measured threshold. Chosen on the held-out training pairs
-# (docs/results/essential_validation.md: AUC@10 0.556 against 0.554 for the ratio test + Ours+SC + PROSAC and 0.477
-# for the ratio test + PoseLib); test and real results in docs/results/essential.md.
-DEFAULT_MATCHER = "nn"
+# /v1/essential/images defaults: the ratio test on up to 8,000 SIFT keypoints, Ours+SC (PREFERRED_MODELS), PROSAC.
+# On the 30 held-out training pairs (docs/results/essential_validation.md) this ties the NN regime + essential-nn-sc
+# + PROSAC at p >= 0.5 (AUC@10 0.554 against 0.556; one pair is 3.3 points); the tie went to the ratio regime, with a
+# 20x smaller network input. docs/results/essential_nn.md says how, and what the real pairs showed.
+DEFAULT_MATCHER = "ratio"
 DEFAULT_IMAGE_FEATURES = 8000
-# The network each matching regime's matches go to when a request names none (a name absent from the served
-# models falls back to the registry's default): the nets trained on nearest-neighbour matches for those regimes.
-PREFERRED_MODELS = {"nn": "essential-nn-sc", "mutual_nn": "essential-nn-sc", "top2": "essential-nn-sc"}
+PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
+                    "mutual_nn": "essential-nn-sc", "top2": "essential-nn-sc"}
 MAX_FEATURES_LIMIT = 20_000  # SIFT keypoints per image at most (a 20k x 20k descriptor distance matrix: 1.6 GB)
 MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
 # Probability threshold that suits PROSAC ordering (see estimate_essential): keep every match the network does not
