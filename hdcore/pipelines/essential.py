@@ -1,6 +1,6 @@
 """Two-view pipeline around the 4D correspondence network (seed paper, Sec. 4.3).
 
-Images -> SIFT + ratio-test matches (``match_images``) -> normalized coordinates (``normalize_matches``) -> 4D
+Images -> SIFT matches (``match_images``: the ratio test, or plain nearest neighbours for the network to filter) -> normalized coordinates (``normalize_matches``) -> 4D
 network input (``correspondence_input``) -> ``Predictor.predict`` (hdcore.inference) -> essential matrix and
 relative pose from the inlier probabilities (``estimate_essential``).
 
@@ -26,11 +26,24 @@ from hdcore.geometry.epipolar import (
     validate_intrinsics,
     weighted_eight_point,
 )
-from hdcore.geometry.matching import DEFAULT_MAX_FEATURES, DEFAULT_RATIO, match_sift
+from hdcore.geometry.matching import (
+    DEFAULT_CONTRAST_THRESHOLD,
+    DEFAULT_MAX_FEATURES,
+    DEFAULT_RATIO,
+    MATCHERS,
+    match_sift,
+    matcher_options,
+)
 from hdcore.inference import NetworkInput
 
 __all__ = [
+    "DEFAULT_ESTIMATOR",
+    "DEFAULT_IMAGE_FEATURES",
+    "DEFAULT_MATCHER",
     "ESTIMATORS",
+    "MATCHERS",
+    "MAX_FEATURES_LIMIT",
+    "PREFERRED_MODELS",
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
@@ -44,6 +57,17 @@ __all__ = [
 ]
 
 ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac")
+# The measured best (docs/results/essential.md; DESIGN.md): PoseLib LO-RANSAC with PROSAC sampling by probability.
+DEFAULT_ESTIMATOR = "poselib_prosac"
+# /v1/essential/images defaults: the ratio test on up to 8,000 SIFT keypoints, Ours+SC (PREFERRED_MODELS), PROSAC.
+# On the 30 held-out training pairs (docs/results/essential_validation.md) this ties the NN regime + essential-nn-sc
+# + PROSAC at p >= 0.5 (AUC@10 0.554 against 0.556; one pair is 3.3 points); the tie went to the ratio regime, with a
+# 20x smaller network input. docs/results/essential_nn.md says how, and what the real pairs showed.
+DEFAULT_MATCHER = "ratio"
+DEFAULT_IMAGE_FEATURES = 8000
+PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
+                    "mutual_nn": "essential-nn-sc", "top2": "essential-nn-sc"}
+MAX_FEATURES_LIMIT = 20_000  # SIFT keypoints per image at most (a 20k x 20k descriptor distance matrix: 1.6 GB)
 MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
 # Probability threshold that suits PROSAC ordering (see estimate_essential): keep every match the network does not
 # clearly reject and let the ordering put the confident ones first.
@@ -127,19 +151,30 @@ def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> 
     return x1, x2
 
 
-def correspondence_input(x1, x2) -> NetworkInput:
-    """The 4D network input of N matches: grid ``(x1, x2) / 0.01`` and the 4 coordinates as features.
+def correspondence_input(x1, x2, ratios=None) -> NetworkInput:
+    """The 4D network input of N matches: grid ``(x1, x2) / 0.01`` and the 4 coordinates (+ ratio) as features.
 
     Args:
         x1, x2: float [N, 2] normalized coordinates (``normalize_matches``).
+        ratios: optional float [N] SIFT ratios (nearest over second-nearest descriptor distance, in [0, 1]) of
+            the matches, a fifth feature for networks trained with it (``in_channels`` 5).
 
     Returns:
         NetworkInput with ``grid_points`` float64 [N, 4] (the predictor floors them into voxels of 0.01
-        normalized units and merges duplicates) and ``features`` float32 [N, 4] = ``(x1, x2)``.
+        normalized units and merges duplicates) and ``features`` float32 [N, 4] = ``(x1, x2)``, or [N, 5] =
+        ``(x1, x2, ratio)``.
     """
     x1, x2 = _as_pair(x1, x2, "x1", "x2")
     coordinates = np.concatenate([x1, x2], axis=1)
-    return NetworkInput(grid_points=coordinates / QUANTIZATION, features=coordinates.astype(np.float32))
+    features = coordinates
+    if ratios is not None:
+        ratios = np.asarray(ratios, dtype=np.float64)
+        if ratios.shape != (len(x1),):
+            raise ValueError(f"ratios must have shape [{len(x1)}], got {list(ratios.shape)}")
+        if not np.all(np.isfinite(ratios)) or np.any((ratios < 0) | (ratios > 1)):
+            raise ValueError("ratios must be finite and in [0, 1]")
+        features = np.concatenate([coordinates, ratios[:, None]], axis=1)
+    return NetworkInput(grid_points=coordinates / QUANTIZATION, features=features.astype(np.float32))
 
 
 def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
@@ -217,12 +252,15 @@ def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool
     return R, t / np.linalg.norm(t), inliers
 
 
-def default_threshold(estimator: str) -> float:
+def default_threshold(estimator: str, model_thresholds: dict | None = None) -> float:
     """The probability threshold an estimator runs at unless told otherwise.
 
     :data:`PROSAC_THRESHOLD` (0.05) for ``"poselib_prosac"``, whose ordering wants the doubtful matches kept;
-    0.5 for the others.
+    0.5 for the others. ``model_thresholds`` (a checkpoint's ``estimator_thresholds`` metadata, ``{estimator:
+    threshold}``, measured on validation for that network) overrides these.
     """
+    if model_thresholds and estimator in model_thresholds:
+        return float(model_thresholds[estimator])
     return PROSAC_THRESHOLD if estimator == "poselib_prosac" else 0.5
 
 
@@ -231,7 +269,7 @@ def estimate_essential(
     x2,
     probability,
     *,
-    estimator: str = "magsac",
+    estimator: str = DEFAULT_ESTIMATOR,
     threshold: float | None = None,
     ransac_threshold: float | None = None,
     refine: bool = True,
@@ -260,7 +298,7 @@ def estimate_essential(
     Args:
         x1, x2: float [N, 2] normalized coordinates.
         probability: float [N] in [0, 1], e.g. ``Predictor.predict``'s output.
-        estimator: one of ``ESTIMATORS``.
+        estimator: one of ``ESTIMATORS``; default :data:`DEFAULT_ESTIMATOR` (``"poselib_prosac"``).
         threshold: probability at or above which a match is a predicted inlier, in [0, 1]; None:
             ``default_threshold(estimator)``.
         ransac_threshold: Sampson-distance threshold of RANSAC / MAGSAC / PoseLib, normalized units (> 0);
@@ -335,17 +373,33 @@ def match_images(
     *,
     ratio: float = DEFAULT_RATIO,
     mutual: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
-    """SIFT keypoints and ratio-test nearest-neighbour matches between two images.
+    matcher: str | None = None,
+    contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
+    return_ratios: bool = False,
+) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """SIFT keypoints and nearest-neighbour matches between two images.
 
     Args:
         image1, image2: uint8 images [H, W] gray or [H, W, 3] BGR.
-        max_features: SIFT keypoints per image (the strongest).
-        ratio: Lowe's ratio threshold.
-        mutual: keep only mutual nearest neighbours.
+        max_features: SIFT keypoints per image (the strongest), in [1, :data:`MAX_FEATURES_LIMIT`].
+        ratio: Lowe's ratio threshold in (0, 1] (the ``"ratio"`` and ``"mutual_ratio"`` matchers).
+        mutual: keep only mutual nearest neighbours (when ``matcher`` is None).
+        matcher: one of :data:`MATCHERS` (``"ratio"``, ``"nn"``, ``"mutual_nn"``, ``"mutual_ratio"``, ``"top2"``);
+            None: the ratio test at ``ratio``, mutual if ``mutual``.
+        contrast_threshold: SIFT's contrast threshold (> 0; lower finds more keypoints on low texture).
+        return_ratios: also return the matches' SIFT ratios (a network feature, ``correspondence_input``).
 
     Returns:
-        ``(points1, points2)``: float64 [N, 2] pixel coordinates, row i of each one match.
+        ``(points1, points2)``: float64 [N, 2] pixel coordinates, row i of each one match; with
+        ``return_ratios``, ``(points1, points2, ratios)`` with ratios float32 [N] in [0, 1].
+
+    Raises:
+        ValueError: naming ``max_features``, ``matcher``, ``ratio`` or ``contrast_threshold``.
     """
-    matches = match_sift(image1, image2, max_features, ratio=ratio, mutual=mutual)
+    if int(max_features) != max_features or not 1 <= max_features <= MAX_FEATURES_LIMIT:
+        raise ValueError(f"max_features must be an integer in [1, {MAX_FEATURES_LIMIT}], got {max_features}")
+    options = matcher_options(matcher, ratio) if matcher is not None else {"ratio": ratio, "mutual": mutual}
+    matches = match_sift(image1, image2, max_features, contrast_threshold=contrast_threshold, **options)
+    if return_ratios:
+        return matches.points1, matches.points2, matches.ratios
     return matches.points1, matches.points2

@@ -18,6 +18,7 @@ from pydantic import ValidationError
 from hdcore.geometry.epipolar import validate_intrinsics
 from hdcore.pipelines.essential import (
     MIN_SAMPLE,
+    PREFERRED_MODELS,
     correspondence_input,
     estimate_essential,
     match_images,
@@ -104,23 +105,37 @@ def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, set
         )
     K1, K2, dist1, dist2 = _check_cameras(body, prefix)
     model = registry.select(TASK, name=body.model, field=f"{prefix}model")
+    ratios = None
+    if _takes_ratios(model):
+        field = f"{prefix}ratios"
+        if body.ratios is None:
+            raise InputError(f"{field}: model {model.name!r} takes each match's SIFT ratio as a feature; send "
+                             f"ratios [N] in [0, 1]", field=field)
+        ratios = check_array(body.ratios, field, ndim=1, rows=len(points1), min_rows=0)
     with pipeline_errors(f"{prefix}points1"):
         x1, x2 = normalize_matches(points1, points2, K1, K2, dist1, dist2)
-        item = correspondence_input(x1, x2)
+    with pipeline_errors(f"{prefix}ratios"):
+        item = correspondence_input(x1, x2, ratios)
     return _Prepared(body, x1, x2, model, item, prefix)
+
+
+def _takes_ratios(model: ServedModel) -> bool:
+    """Whether the model's input has the SIFT ratio beside the 4 coordinates (5 channels)."""
+    return int(getattr(model.predictor, "in_channels", 4)) == 5
 
 
 async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> dict[str, Any]:
     body = prepared.body
+    threshold = body.threshold_for(prepared.model.meta)
     result = await run_network(request, prepared.model, prepared.item, timer)
     with pipeline_errors(f"{prepared.prefix}points1"):
         estimate = await run_in_worker(
             request, estimate_essential, prepared.x1, prepared.x2, result.probability,
-            estimator=body.estimator, threshold=body.threshold,
+            estimator=body.estimator, threshold=threshold,
         )
     timer.mark("estimate")
     request.app.state.metrics.points.labels("/v1/essential/correspondences").inc(len(prepared.x1))
-    return _response(prepared.model, result.probability, body.threshold, estimate, body.array_encoding, timer)
+    return _response(prepared.model, result.probability, threshold, estimate, body.array_encoding, timer)
 
 
 def _response(model: ServedModel, probability: np.ndarray, threshold: float, estimate: Any, encoding: str,
@@ -211,6 +226,29 @@ def decode_image(data: bytes, field: str, max_pixels: int) -> np.ndarray:
     return gray
 
 
+def _params_help() -> str:
+    """The ``params`` form field's OpenAPI description, generated from ``EssentialImagesParams`` so it cannot drift."""
+    lines = ["A JSON object (a string) with these fields; bad values get 422 naming `params.<field>`:"]
+    for name, info in EssentialImagesParams.model_fields.items():
+        bounds = [f"{key} {value}" for key, value in (
+            (">=", getattr(info, "ge", None)), (">", getattr(info, "gt", None)), ("<=", getattr(info, "le", None)))
+            if value is not None]
+        for item in info.metadata:
+            for key, attribute in ((">=", "ge"), (">", "gt"), ("<=", "le")):
+                if getattr(item, attribute, None) is not None:
+                    bounds.append(f"{key} {getattr(item, attribute)}")
+        default = "required" if info.is_required() else f"default {info.default!r}"
+        choices = getattr(info.annotation, "__args__", ())
+        options = f"; one of {', '.join(repr(c) for c in choices if isinstance(c, str))}" if choices and all(
+            isinstance(c, str) for c in choices) else ""
+        lines.append(f"- `{name}` ({default}{options}{'; ' + ', '.join(bounds) if bounds else ''}): "
+                     f"{info.description or ''}")
+    return "\n".join(lines)
+
+
+_PARAMS_HELP = _params_help()
+
+
 def _parse_params(text: str) -> EssentialImagesParams:
     # A malformed params string is a malformed body: FastAPI's 422, located under body.params.
     try:
@@ -224,22 +262,33 @@ def _parse_params(text: str) -> EssentialImagesParams:
 async def images(
     image1: Annotated[UploadFile, File(description="PNG or JPEG, camera 1")],
     image2: Annotated[UploadFile, File(description="PNG or JPEG, camera 2")],
-    params: Annotated[str, Form(description="JSON: K1, K2, dist1, dist2, max_features, estimator, threshold")],
+    params: Annotated[str, Form(description=_PARAMS_HELP)],
     request: Request,
     registry: RegistryDep,
     settings: SettingsDep,
 ):
-    """Two images and their intrinsics: SIFT, ratio-test matching, network filtering, then E, R, t."""
+    """Two images and their intrinsics: SIFT, matching (``matcher``), network filtering, then E, R, t.
+
+    Fewer matches than the estimator's minimal sample (5, or 8 for weighted8pt) is an answer, not an error: 200
+    with ``essential: null`` and a ``reason``.
+    """
     timer = StageTimer(request)
     options = _parse_params(params)
     K1, K2, dist1, dist2 = _check_cameras(options, "params.")
-    model = registry.select(TASK, name=options.model, field="params.model")
+    name = options.model
+    if name is None and PREFERRED_MODELS.get(options.matcher) in registry.models:
+        name = PREFERRED_MODELS[options.matcher]  # the net trained for this regime's matches
+    model = registry.select(TASK, name=name, field="params.model")
+    threshold = options.threshold_for(model.meta)
     data1, data2 = await image1.read(), await image2.read()
     gray1 = await run_in_worker(request, decode_image, data1, "image1", settings.max_image_pixels)
     gray2 = await run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)
     timer.mark("decode")
     with pipeline_errors("image1"):
-        points1, points2 = await run_in_worker(request, match_images, gray1, gray2, options.max_features)
+        points1, points2, ratios = await run_in_worker(
+            request, match_images, gray1, gray2, options.max_features, ratio=options.ratio,
+            matcher=options.matcher, contrast_threshold=options.contrast_threshold, return_ratios=True,
+        )
     timer.mark("matching")
     points1 = np.asarray(points1, dtype=np.float64).reshape(-1, 2)
     points2 = np.asarray(points2, dtype=np.float64).reshape(-1, 2)
@@ -247,20 +296,21 @@ async def images(
     least = MIN_MATCHES[options.estimator]
     if len(points1) < least:
         timer.mark("estimate")
-        response = _response(model, np.zeros(len(points1), np.float32), options.threshold, None, encoding, timer)
-        response["reason"] = f"{len(points1)} SIFT matches (the {options.estimator} estimator needs >= {least})"
+        response = _response(model, np.zeros(len(points1), np.float32), threshold, None, encoding, timer)
+        response["reason"] = (f"{len(points1)} SIFT matches with matcher {options.matcher!r} (the "
+                              f"{options.estimator} estimator needs >= {least})")
     else:
         with pipeline_errors("params"):
             x1, x2 = normalize_matches(points1, points2, K1, K2, dist1, dist2)
-            item = correspondence_input(x1, x2)
+            item = correspondence_input(x1, x2, np.clip(ratios, 0, 1) if _takes_ratios(model) else None)
         result = await run_network(request, model, item, timer)
         with pipeline_errors("params"):
             estimate = await run_in_worker(
                 request, estimate_essential, x1, x2, result.probability,
-                estimator=options.estimator, threshold=options.threshold,
+                estimator=options.estimator, threshold=threshold,
             )
         timer.mark("estimate")
-        response = _response(model, result.probability, options.threshold, estimate, encoding, timer)
+        response = _response(model, result.probability, threshold, estimate, encoding, timer)
     request.app.state.metrics.points.labels("/v1/essential/images").inc(len(points1))
     response.update({
         "num_correspondences": len(points1),

@@ -8,9 +8,18 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, PrivateAttr, model_validator
 
-from hdcore.pipelines.essential import ESTIMATORS, default_threshold
+from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD, DEFAULT_RATIO
+from hdcore.pipelines.essential import (
+    DEFAULT_ESTIMATOR,
+    DEFAULT_IMAGE_FEATURES,
+    DEFAULT_MATCHER,
+    ESTIMATORS,
+    MATCHERS,
+    MAX_FEATURES_LIMIT,
+    default_threshold,
+)
 from service.arrays import Array1D, Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
@@ -31,29 +40,46 @@ __all__ = [
 ]
 
 EssentialEstimator = Literal[ESTIMATORS]  # the pipeline's names, so the two cannot drift apart
+EssentialMatcher = Literal[MATCHERS]
 _ESTIMATOR_HELP = (
-    "weighted eight-point on the probabilities, MAGSAC++ on the inliers (default), RANSAC, PoseLib LO-RANSAC, or "
-    "PoseLib with PROSAC sampling in order of decreasing probability (default threshold 0.05)"
+    "weighted eight-point on the probabilities, MAGSAC++ on the inliers, RANSAC, PoseLib LO-RANSAC, or "
+    "PoseLib with PROSAC sampling in order of decreasing probability (the default, the measured best; default "
+    "threshold 0.05)"
+)
+_MATCHER_HELP = (
+    "putative matches: 'ratio' (Lowe's ratio test at `ratio`), 'nn' (every nearest neighbour, no ratio test: the "
+    "network filters), 'mutual_nn' (mutual nearest neighbours), 'mutual_ratio' (both checks) or 'top2' (the two "
+    "nearest neighbours of each keypoint)"
 )
 
 
 _THRESHOLD_HELP = (
     "inlier probability threshold in [0, 1]; default 0.5, or 0.05 for poselib_prosac (its ordering wants the "
-    "doubtful matches kept)"
+    "doubtful matches kept), unless the model's metadata (/v1/models: estimator_thresholds) gives its own"
 )
 
 
 class _Estimation(RequestModel):
     """Estimator options shared by both routes; a missing ``threshold`` becomes the estimator's default."""
 
-    estimator: EssentialEstimator = Field(default="magsac", description=_ESTIMATOR_HELP)
+    estimator: EssentialEstimator = Field(default=DEFAULT_ESTIMATOR, description=_ESTIMATOR_HELP)
     threshold: Threshold | None = Field(default=None, description=_THRESHOLD_HELP)
+
+    _threshold_given: bool = PrivateAttr(default=False)
 
     @model_validator(mode="after")
     def _estimator_threshold(self):
+        self._threshold_given = self.threshold is not None
         if self.threshold is None:
             self.threshold = default_threshold(self.estimator)
         return self
+
+    def threshold_for(self, model_meta: dict) -> float:
+        """The threshold to run at: the request's, else the served model's measured default for the estimator
+        (its ``estimator_thresholds`` metadata), else the estimator's (``default_threshold``)."""
+        if self._threshold_given:
+            return float(self.threshold)
+        return default_threshold(self.estimator, model_meta.get("estimator_thresholds"))
 
 
 class _Cameras(_Estimation):
@@ -68,6 +94,10 @@ class EssentialCorrespondencesRequest(_Cameras):
 
     points1: Array2D = Field(description="float [N, 2], pixels in image 1")
     points2: Array2D = Field(description="float [N, 2], pixels in image 2")
+    ratios: Array1D | None = Field(
+        default=None, description="float [N] in [0, 1]: each match's SIFT ratio (nearest over second-nearest "
+        "descriptor distance, from image 1); required by models that take it as a feature (/v1/models: "
+        "architecture.in_channels 5), ignored by the others")
     model: ModelName = None
     array_encoding: EncodingField = "list"
 
@@ -103,7 +133,14 @@ class EssentialBatchResponse(ResponseModel):
 class EssentialImagesParams(_Cameras):
     """The ``params`` form field of ``/v1/essential/images`` (a JSON string)."""
 
-    max_features: int = Field(default=2000, ge=8, le=100_000, description="SIFT keypoints per image at most")
+    max_features: int = Field(default=DEFAULT_IMAGE_FEATURES, ge=8, le=MAX_FEATURES_LIMIT,
+                              description=f"SIFT keypoints per image at most, 8..{MAX_FEATURES_LIMIT}")
+    matcher: EssentialMatcher = Field(default=DEFAULT_MATCHER, description=_MATCHER_HELP)
+    ratio: float = Field(default=DEFAULT_RATIO, gt=0.0, le=1.0,
+                         description="Lowe's ratio threshold in (0, 1] of the 'ratio' and 'mutual_ratio' matchers")
+    contrast_threshold: float = Field(
+        default=DEFAULT_CONTRAST_THRESHOLD, gt=0.0, le=1.0,
+        description="SIFT's contrast threshold in (0, 1]; lower values find more keypoints on low-texture images")
     model: ModelName = None
     array_encoding: EncodingField = "list"
 

@@ -51,7 +51,9 @@ class TestCorrespondences:
         result = client.post(ROUTE, json=body(scene, K2=scene.K.tolist())).json()
         probability = np.asarray(result["inlier_probability"])
         assert probability.shape == (120,) and np.all((probability >= 0) & (probability <= 1))
-        assert result["inliers"] == np.flatnonzero(probability >= 0.5).tolist()
+        # The default estimator is poselib_prosac (DESIGN.md), at its default threshold 0.05.
+        assert result["estimator"] == "poselib_prosac"
+        assert result["inliers"] == np.flatnonzero(probability >= 0.05).tolist()
         assert result["num_inliers"] == len(result["inliers"]) and result["model"] == "essential-test"
         assert {"parse", "prepare", "queue", "network", "estimate", "total"} <= set(result["timing_ms"])
 
@@ -115,7 +117,7 @@ class TestImages:
         shifted = np.zeros_like(image)
         shifted[5:, 12:] = image[:-5, :-12]
         png1, png2 = (cv2.imencode(".png", im)[1].tobytes() for im in (image, shifted))
-        params = {"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]], "max_features": 500}
+        params = {"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]], "max_features": 500, "matcher": "ratio"}
         response = client.post("/v1/essential/images", files={
             "image1": ("a.png", png1, "image/png"), "image2": ("b.png", png2, "image/png"),
             "params": (None, json.dumps(params))})
