@@ -95,7 +95,12 @@ def load_checkpoint(json_path: str | Path, device: str | torch.device = "cpu") -
         raise CheckpointError(f"{json_path}: metadata lacks {missing}")
     if meta["task"] not in TASKS:
         raise CheckpointError(f"{json_path}: task must be one of {TASKS}, got {meta['task']!r}")
-    weights = json_path.parent / meta["weights"]
+    folder = json_path.parent.resolve()
+    weights = (folder / str(meta["weights"])).resolve()
+    # The weights must be a file of the checkpoint's own folder: a metadata file must not point the loader at an
+    # arbitrary path ("../../x", "/abs/x", a symlink out of the folder).
+    if weights.parent != folder:
+        raise CheckpointError(f"{json_path}: weights {meta['weights']!r} is not a file name in {folder}")
     if not weights.is_file():
         raise CheckpointError(f"{json_path}: weights file {weights} is missing")
     actual = sha256_file(weights)

@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from .sparse.batch import collate, split
-from .sparse.quantize import Voxelized, voxelize
+from .sparse.quantize import MAX_GRID_COORDINATE, Voxelized, voxelize
 from .sparse.tensor import SparseTensor
 
 __all__ = ["DEFAULT_SHIFT_SPAN", "NetworkInput", "Predictor", "grid_offsets", "prepare_batch"]
@@ -95,16 +95,31 @@ class Predictor:
         """
         return [torch.sigmoid(torch.from_numpy(logit)).numpy().astype(np.float32) for logit in self.point_logits(items)]
 
+    def validate(self, item: NetworkInput) -> None:
+        """Check that ``item`` can run, alone or in any batch, before it joins one.
+
+        Raises:
+            ValueError: grid_points not [N, dimension], features not [N, in_channels], or a grid coordinate (with
+                the largest grid shift added) beyond ``MAX_GRID_COORDINATE`` (2^52), where voxelization would fail.
+        """
+        if item.grid_points.shape[1] != self.dimension:
+            raise ValueError(f"grid_points must be [N, {self.dimension}], got D = {item.grid_points.shape[1]}")
+        if item.features.shape[1] != self.in_channels:
+            raise ValueError(f"features must be [N, {self.in_channels}], got C = {item.features.shape[1]}")
+        if item.grid_points.size:
+            largest = float(np.abs(item.grid_points).max()) + (self.shift_span if self.grid_shifts > 1 else 0.0) + 1
+            if largest > MAX_GRID_COORDINATE:
+                raise ValueError(f"grid coordinates (points / quantization size) reach {largest:.3g}, beyond the "
+                                 f"sparse engine's range of {MAX_GRID_COORDINATE:.3g}: use a larger voxel size")
+
     @torch.inference_mode()
     def point_logits(self, items: list[NetworkInput]) -> list[np.ndarray]:
         """Logits float64 [N_i] per point of every item: the mean over the predictor's grids (see predict)."""
         for i, item in enumerate(items):
-            if item.grid_points.shape[1] != self.dimension:
-                raise ValueError(f"item {i}: grid_points must be [N, {self.dimension}], "
-                                 f"got D = {item.grid_points.shape[1]}")
-            if item.features.shape[1] != self.in_channels:
-                raise ValueError(f"item {i}: features must be [N, {self.in_channels}], "
-                                 f"got C = {item.features.shape[1]}")
+            try:
+                self.validate(item)
+            except ValueError as exc:
+                raise ValueError(f"item {i}: {exc}") from None
         if not items or sum(item.grid_points.shape[0] for item in items) == 0:
             return [np.zeros(item.grid_points.shape[0]) for item in items]
         total = [np.zeros(item.grid_points.shape[0]) for item in items]

@@ -9,7 +9,12 @@ Lifespan, in order:
 3. start one dynamic batcher per model, then warm the models up in the background; ``/readyz`` turns 200
    only after that (``/healthz`` is 200 throughout). A warm-up failure marks the instance failed and asks the
    server to exit (``app.state.request_exit``, set by :func:`service.main.serve`);
-4. on shutdown (after uvicorn has finished the in-flight requests): stop the batchers and the threads.
+4. on shutdown (after :func:`drain` and uvicorn have finished the in-flight requests): stop the batchers, cancel
+   the estimator jobs still queued, and stop the threads.
+
+Shutdown (:func:`drain`, started by ``service.main`` on SIGTERM): ``/readyz`` turns 503 at once and new inference
+requests get 503, so a load balancer stops sending; in-flight requests may finish for HDCONV_SHUTDOWN_GRACE_S;
+those still running then are ended with 503 and their queued work cancelled.
 """
 
 from __future__ import annotations
@@ -24,12 +29,13 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
 from service.batcher import Admission, DynamicBatcher
-from service.errors import BodyLimitMiddleware, install_error_handlers
+from service.errors import JsonResponse, install_error_handlers
+from service.guard import TIMEOUT_HEADER, InFlight, RequestGuard
 from service.observability import REQUEST_ID_HEADER, Metrics, RequestContextMiddleware
 from service.registry import ModelRegistry, StartupError
 from service.settings import Settings
 
-__all__ = ["create_app"]
+__all__ = ["create_app", "drain"]
 
 logger = logging.getLogger("hdconv.service")
 
@@ -38,7 +44,8 @@ _DESCRIPTION = """High-dimensional sparse convolutional networks for geometric p
 
 Arrays are nested lists or `{"dtype": "float32" | "float64", "shape": [...], "data": "<base64>"}`;
 `"array_encoding": "base64"` asks for the latter in responses. Errors: 422 malformed body, 400 unusable values,
-413 over a limit, 415 wrong content type, 401 missing API key, 503 + Retry-After when busy or unavailable."""
+413 over a limit, 415 wrong content type, 401 missing API key (decided before the body is read), 408 body too
+slow, 503 + Retry-After when busy, unavailable or shutting down, 504 when the request's time budget ran out."""
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -49,8 +56,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     Returns:
         The FastAPI app. ``app.state`` holds ``settings`` and ``metrics`` at once, and, during the lifespan,
-        ``registry`` (:class:`ModelRegistry`), ``batchers`` (model name -> :class:`DynamicBatcher`),
-        ``admission`` and ``estimator_executor``.
+        ``admission`` (:class:`Admission`), ``in_flight`` (:class:`~service.guard.InFlight`) and ``draining``
+        at once, and, during the lifespan, ``registry`` (:class:`ModelRegistry`), ``batchers`` (model name ->
+        :class:`DynamicBatcher`) and ``estimator_executor``.
     """
     settings = settings if settings is not None else Settings()
     metrics = Metrics()
@@ -78,6 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 name, model.predictor.predict, model_executor,
                 max_batch=settings.max_batch, delay_s=settings.batch_delay_ms / 1e3,
                 max_queue=settings.max_queue, metrics=metrics,
+                validate=model.predictor.validate, size=_rows, max_batch_points=settings.max_batch_points,
             )
             for name, model in registry.models.items()
         }
@@ -85,7 +94,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             batcher.start()
         app.state.batchers = batchers
         app.state.estimator_executor = estimator_executor
-        app.state.admission = Admission(settings.max_queue + settings.max_batch)
         app.state.registry = registry
         warm = loop.create_task(_warm_up(app, registry, model_executor, settings.warmup_delay_ms / 1e3))
         logger.info("serving %d model(s) from %s", len(registry.models), settings.checkpoint_dir)
@@ -95,8 +103,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             warm.cancel()
             for batcher in batchers.values():
                 await batcher.stop()
-            model_executor.shutdown(wait=True)
-            estimator_executor.shutdown(wait=True)
+            # cancel_futures: jobs of requests that are gone must not run; a running one finishes (bounded).
+            model_executor.shutdown(wait=True, cancel_futures=True)
+            estimator_executor.shutdown(wait=True, cancel_futures=True)
             logger.info("stopped")
 
     app = FastAPI(
@@ -105,21 +114,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="High-dimensional convolutional networks for geometric pattern recognition",
         description=_DESCRIPTION,
         lifespan=lifespan,
+        default_response_class=JsonResponse,
     )
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.startup_failure = None
     app.state.request_exit = None
+    app.state.admission = Admission(settings.max_queue + settings.max_batch)
+    app.state.in_flight = InFlight()
+    app.state.draining = False
     install_error_handlers(app)
     # add_middleware wraps what is there: the last added runs first. Order, outermost first:
-    # request context (ids, metrics, access log) -> CORS (so errors carry CORS headers too) -> body limit.
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    # request context (ids, metrics, access log) -> CORS (so refusals carry CORS headers too, and preflights
+    # need no key) -> the guard (key, size, admission, body timeout, time budget, 500s).
+    app.add_middleware(RequestGuard, state=app.state)
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
             allow_origins=settings.cors_origins,
             allow_methods=["GET", "POST"],
-            allow_headers=["Authorization", "X-API-Key", "Content-Type", REQUEST_ID_HEADER],
+            allow_headers=["Authorization", "X-API-Key", "Content-Type", REQUEST_ID_HEADER, TIMEOUT_HEADER],
             expose_headers=[REQUEST_ID_HEADER, "Retry-After"],
         )
     app.add_middleware(RequestContextMiddleware, metrics=metrics)
@@ -150,6 +164,36 @@ def _document_without_auth(app: FastAPI) -> None:
         return app.openapi_schema
 
     app.openapi = openapi
+
+
+def _rows(item) -> int:
+    return int(item.grid_points.shape[0])
+
+
+async def drain(app: FastAPI, grace_s: float, poll_s: float = 0.05) -> None:
+    """Graceful shutdown's first part: refuse new work, let in-flight requests finish, end the rest.
+
+    ``/readyz`` turns 503 and new inference requests get 503 at once; requests already admitted may finish for
+    up to ``grace_s`` seconds. Those still running then are ended with 503 (their queued estimator and model
+    jobs cancelled) and queued batcher items fail. Returns when no admitted request is left (or 5 s after
+    ending them, whichever is first); the caller then stops the server.
+    """
+    state = app.state
+    state.draining = True
+    loop = asyncio.get_running_loop()
+    admission: Admission = state.admission
+    logger.info("shutting down: /readyz is 503; waiting up to %g s for %d request(s)", grace_s, admission.active)
+    deadline = loop.time() + grace_s
+    while admission.active > 0 and loop.time() < deadline:
+        await asyncio.sleep(poll_s)
+    if admission.active > 0:
+        ended = state.in_flight.cancel_all()
+        for batcher in getattr(state, "batchers", {}).values():
+            batcher.fail_queued("server is shutting down")
+        logger.warning("grace period over: ended %d request(s) with 503", ended)
+        until = loop.time() + 5.0
+        while admission.active > 0 and loop.time() < until:
+            await asyncio.sleep(poll_s)
 
 
 async def _warm_up(app: FastAPI, registry: ModelRegistry, executor: ThreadPoolExecutor, delay_s: float) -> None:

@@ -6,8 +6,15 @@ list) on the model thread, off the event loop, and each result goes back to its 
 guarantees items never influence each other, so a batched result equals the result of running the item alone.
 
 The queue bound turns overload into an immediate :class:`~service.errors.Unavailable` (503 + Retry-After) rather
-than unbounded memory; each item carries a deadline, and an item whose deadline passes while it waits is
-dropped with a 503 instead of being computed for nobody.
+than unbounded memory; each item carries a deadline, and an item whose deadline passes while it waits, or whose
+request is cancelled (its budget ran out, the client left), is dropped instead of being computed for nobody.
+
+Each item is checked by ``validate`` when it is submitted, so an item the model cannot take is refused alone
+(400) and never joins, fails and reruns a batch of other requests' items. A batch also stops at
+``max_batch_points`` rows, so the cost of one forward is bounded whatever mix of items is queued.
+
+The worker is supervised: if it dies (a bug), the batch it held fails, it is restarted, and ``alive`` is False
+until it is (``/readyz`` reports 503 meanwhile).
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from service.errors import Unavailable
+from service.errors import DeadlineExceeded, Unavailable
 from service.observability import Metrics
 
 __all__ = ["Admission", "BatchResult", "DynamicBatcher"]
@@ -67,6 +74,11 @@ class DynamicBatcher:
         delay_s: how long the oldest queued item waits for more (HDCONV_BATCH_DELAY_MS / 1000), >= 0.
         max_queue: most items waiting (HDCONV_MAX_QUEUE), >= 1; a submit beyond it raises ``Unavailable``.
         metrics: optional; batch sizes, forward durations and queue depth are recorded there.
+        validate: ``validate(item)`` raises ``ValueError`` for an item ``predict`` cannot take; run at submit.
+        size: rows of an item (``size(item)``), for ``max_batch_points``; None counts every item as 1.
+        max_batch_points: most rows of one forward (HDCONV_MAX_BATCH_POINTS); an item larger on its own still
+            runs, alone.
+        restart_delay_s: pause before a dead worker is restarted, seconds.
     """
 
     def __init__(
@@ -79,6 +91,10 @@ class DynamicBatcher:
         delay_s: float,
         max_queue: int,
         metrics: Metrics | None = None,
+        validate: Callable[[Any], None] | None = None,
+        size: Callable[[Any], int] | None = None,
+        max_batch_points: int | None = None,
+        restart_delay_s: float = 0.1,
     ) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
@@ -93,10 +109,18 @@ class DynamicBatcher:
         self.delay_s = delay_s
         self.max_queue = max_queue
         self._metrics = metrics
+        self._validate = validate
+        self._size = size
+        self.max_batch_points = max_batch_points
+        self.restart_delay_s = restart_delay_s
         self._queue: deque[_Pending] = deque()
         self._wakeup = asyncio.Event()
         self._worker: asyncio.Task | None = None
         self._forward_s = 0.05  # running estimate of one forward, seconds, for Retry-After
+        self._batch: list[_Pending] = []  # the items of the forward in progress
+        self._carry = False  # the last batch was cut at max_batch_points: the queue's head is ready
+        self.alive = False  # the worker loop is running (False before start, while restarting, after stop)
+        self.restarts = 0
 
     @property
     def depth(self) -> int:
@@ -104,9 +128,27 @@ class DynamicBatcher:
         return len(self._queue)
 
     def start(self) -> None:
-        """Start the worker task on the running loop."""
+        """Start the (supervised) worker task on the running loop."""
         if self._worker is None:
-            self._worker = asyncio.get_running_loop().create_task(self._run(), name=f"batcher-{self.name}")
+            self._worker = asyncio.get_running_loop().create_task(self._supervise(), name=f"batcher-{self.name}")
+
+    async def _supervise(self) -> None:
+        while True:
+            self.alive = True
+            try:
+                await self._run()
+            except asyncio.CancelledError:
+                self.alive = False
+                raise
+            except Exception:  # noqa: BLE001 - a bug in the loop: fail its batch, restart, keep serving
+                self.alive = False
+                self.restarts += 1
+                logger.exception("batcher %s worker died; restarting (restart %d)", self.name, self.restarts)
+                for pending in self._batch:
+                    if not pending.future.done():
+                        pending.future.set_exception(Unavailable("the model worker failed; retry", retry_after_s=1.0))
+                self._batch = []
+                await asyncio.sleep(self.restart_delay_s)
 
     async def stop(self) -> None:
         """Stop the worker; items still waiting fail with ``Unavailable`` (the server is going away)."""
@@ -117,11 +159,19 @@ class DynamicBatcher:
             except asyncio.CancelledError:
                 pass
             self._worker = None
+        self.alive = False
+        self.fail_queued("server is shutting down")
+
+    def fail_queued(self, reason: str) -> int:
+        """Fail every item still waiting with ``Unavailable(reason)``; returns how many."""
+        failed = 0
         while self._queue:
             pending = self._queue.popleft()
             if not pending.future.done():
-                pending.future.set_exception(Unavailable("server is shutting down"))
+                pending.future.set_exception(Unavailable(reason))
+                failed += 1
         self._set_depth()
+        return failed
 
     def retry_after_s(self) -> float:
         """Seconds after which the queue has likely drained: (depth / max_batch + 1) forwards."""
@@ -138,8 +188,12 @@ class DynamicBatcher:
             The item's :class:`BatchResult`.
 
         Raises:
-            Unavailable: the queue is full (immediately), the deadline passed, or the batcher stopped.
+            ValueError: ``validate`` refused the item (before it joined the queue).
+            Unavailable: the queue is full (immediately), or the batcher stopped.
+            DeadlineExceeded: the deadline passed before the item's forward finished.
         """
+        if self._validate is not None:
+            self._validate(item)
         if self._worker is None:
             raise Unavailable(f"model {self.name!r} is not serving yet", retry_after_s=1.0)
         if len(self._queue) >= self.max_queue:
@@ -158,10 +212,12 @@ class DynamicBatcher:
             return await asyncio.wait_for(asyncio.shield(pending.future), timeout_s)
         except TimeoutError:
             pending.future.cancel()  # the worker skips cancelled items still in the queue
-            raise Unavailable(
-                f"deadline of {timeout_s:g} s passed before model {self.name!r} could serve the request",
-                retry_after_s=self.retry_after_s(),
+            raise DeadlineExceeded(
+                f"the request's time budget ({timeout_s:g} s left) ran out before model {self.name!r} served it"
             ) from None
+        except asyncio.CancelledError:
+            pending.future.cancel()  # the request was abandoned: nobody waits for this item any more
+            raise
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -170,9 +226,10 @@ class DynamicBatcher:
                 self._wakeup.clear()
                 await self._wakeup.wait()
                 continue
-            # Wait for company: until the batch is full or the oldest item has waited delay_s.
+            # Wait for company: until the batch is full or the oldest item has waited delay_s. Items left over
+            # when the last forward reached max_batch_points were ready then: they go without waiting again.
             flush_at = self._queue[0].enqueued + self.delay_s
-            while len(self._queue) < self.max_batch and loop.time() < flush_at:
+            while not self._carry and len(self._queue) < self.max_batch and loop.time() < flush_at:
                 self._wakeup.clear()
                 try:
                     await asyncio.wait_for(self._wakeup.wait(), flush_at - loop.time())
@@ -180,17 +237,29 @@ class DynamicBatcher:
                     break
             batch = self._take(loop.time())
             if batch:
+                self._batch = batch
                 await self._forward(loop, batch)
+                self._batch = []
 
     def _take(self, now: float) -> list[_Pending]:
         batch: list[_Pending] = []
+        rows = 0
+        self._carry = False
         while self._queue and len(batch) < self.max_batch:
-            pending = self._queue.popleft()
+            pending = self._queue[0]
             if pending.future.done():  # timed out or cancelled while waiting
+                self._queue.popleft()
                 continue
             if now >= pending.deadline:
-                pending.future.set_exception(Unavailable("deadline passed while queued", retry_after_s=1.0))
+                self._queue.popleft()
+                pending.future.set_exception(DeadlineExceeded("the request's time budget ran out while queued"))
                 continue
+            size = self._size(pending.item) if self._size is not None else 1
+            if batch and self.max_batch_points is not None and rows + size > self.max_batch_points:
+                self._carry = True  # the next forward takes it, at once
+                break
+            self._queue.popleft()
+            rows += size
             batch.append(pending)
         self._set_depth()
         return batch

@@ -6,7 +6,6 @@ one process and override any of these with ``app.dependency_overrides``.
 
 from __future__ import annotations
 
-import hmac
 from collections.abc import AsyncIterator
 from email.message import Message
 from typing import Annotated
@@ -14,7 +13,8 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 
-from service.errors import Unauthorized, Unavailable, UnsupportedMediaType
+from service.errors import Unavailable, UnsupportedMediaType
+from service.guard import check_api_key
 from service.registry import ModelRegistry
 from service.settings import Settings
 
@@ -56,25 +56,24 @@ RegistryDep = Annotated[ModelRegistry, Depends(get_registry)]
 
 
 async def require_api_key(
+    request: Request,
     settings: SettingsDep,
+    # Read through request.headers below; declared so that the OpenAPI document names both schemes.
     bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
     api_key: Annotated[str | None, Depends(_api_key_header)],
 ) -> None:
     """Accept the request when no key is configured, or when it presents ``Authorization: Bearer <key>`` or
     ``X-API-Key: <key>``; compared in constant time.
 
+    ``service.guard.RequestGuard`` has already decided this before the body was read (the same check); the
+    dependency declares the security schemes in the OpenAPI document and guards an app mounted without it.
+
     Raises:
         Unauthorized: a key is configured and neither header carries it (401).
     """
     if settings.api_key is None:
         return
-    expected = settings.api_key.get_secret_value().encode()
-    offered = [value for value in (bearer.credentials if bearer else None, api_key) if value]
-    # compare_digest on every offered value (no early exit) so timing says nothing about which one was tried.
-    matches = [hmac.compare_digest(value.encode(), expected) for value in offered]
-    if not any(matches):
-        reason = "missing API key" if not offered else "wrong API key"
-        raise Unauthorized(f"{reason}: send Authorization: Bearer <key> or X-API-Key: <key>", field="authorization")
+    check_api_key(settings.api_key.get_secret_value(), request.headers)
 
 
 def _media_type(request: Request) -> tuple[str, str]:
@@ -106,9 +105,15 @@ MultipartBodyDep = Depends(require_multipart)
 async def admit_request(request: Request) -> AsyncIterator[None]:
     """Hold one of the service's HDCONV_MAX_QUEUE + HDCONV_MAX_BATCH request slots while the route runs.
 
+    ``service.guard.RequestGuard`` takes the slot before the body is read and marks the scope; only a request
+    that did not pass the guard takes it here.
+
     Raises:
         Unavailable: every slot is taken (503 + Retry-After), before any model or estimator work.
     """
+    if request.scope.get("hdconv.admitted"):
+        yield
+        return
     # async: runs on the event loop, so the counter needs no lock.
     with request.app.state.admission.admit():
         yield

@@ -7,11 +7,15 @@ Hierarchy (each carries the HTTP status it becomes; the body is ``{"detail", "fi
     ├── Unauthorized          401  an API key is configured and the request's is missing or wrong
     ├── TooLarge              413  a body, a point count or an image over the configured limits
     ├── UnsupportedMediaType  415  a body that is not the content type the route reads
-    └── Unavailable           503  + Retry-After: queue full, deadline passed, model warming or absent
+    ├── Unavailable           503  + Retry-After: queue full, model warming or absent, server shutting down
+    └── DeadlineExceeded      504  the request's time budget (HDCONV_REQUEST_TIMEOUT_S) ran out
+
+408 (body too slow) and 413 of a streamed body come from ``service.guard`` as Starlette HTTP exceptions.
 
 Malformed bodies stay FastAPI's 422 (``{"detail": [{"loc", "msg", "type"}]}``), minus the echoed input, which
 for a 64 MB body would be 64 MB of error message. Anything else is a bug: it is logged with its traceback and
-answered 500 with the request id, and the server keeps serving.
+answered 500 with the request id (by ``service.guard.RequestGuard``, which keeps the connection open), and the
+server keeps serving. Every JSON body is rendered by :class:`JsonResponse`: never a ``NaN`` / ``Infinity`` token.
 """
 
 from __future__ import annotations
@@ -20,19 +24,20 @@ import logging
 import math
 from typing import Any
 
+import pydantic_core
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 __all__ = [
     "ERROR_RESPONSES",
-    "BodyLimitMiddleware",
+    "DeadlineExceeded",
     "ErrorResponse",
     "InputError",
+    "JsonResponse",
     "ServiceError",
     "TooLarge",
     "Unauthorized",
@@ -111,8 +116,24 @@ class Unavailable(ServiceError):
         return {"Retry-After": str(max(1, math.ceil(self.retry_after_s)))}
 
 
+class DeadlineExceeded(ServiceError):
+    """504: the request's time budget (HDCONV_REQUEST_TIMEOUT_S, from its arrival) ran out; its work was
+    abandoned (queued jobs cancelled)."""
+
+    status_code = 504
+
+
+class JsonResponse(JSONResponse):
+    """JSONResponse rendered by pydantic-core (Rust): several times faster than ``json.dumps`` on the long
+    float lists of list-encoded responses, and a non-finite float is written as ``null``, never as the tokens
+    ``NaN`` / ``Infinity`` (which are not JSON; ``json.dumps`` would write them, Starlette's default refuses)."""
+
+    def render(self, content: Any) -> bytes:
+        return pydantic_core.to_json(content, inf_nan_mode="null")
+
+
 class ErrorResponse(BaseModel):
-    """Body of every 400, 401, 413, 415, 500 and 503 answer."""
+    """Body of every 400, 401, 408, 413, 415, 500, 503 and 504 answer."""
 
     detail: str
     field: str | None = None
@@ -123,9 +144,11 @@ class ErrorResponse(BaseModel):
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     400: {"model": ErrorResponse, "description": "Well-formed but unusable input"},
     401: {"model": ErrorResponse, "description": "API key missing or wrong"},
+    408: {"model": ErrorResponse, "description": "Body not received within HDCONV_BODY_TIMEOUT_S"},
     413: {"model": ErrorResponse, "description": "Body, point count or image over the limits"},
     415: {"model": ErrorResponse, "description": "Wrong Content-Type"},
-    503: {"model": ErrorResponse, "description": "Queue full, deadline passed or model unavailable"},
+    503: {"model": ErrorResponse, "description": "Queue full, model unavailable or server shutting down"},
+    504: {"model": ErrorResponse, "description": "The request's time budget ran out"},
 }
 
 
@@ -136,7 +159,7 @@ def _request_id(request: Request) -> str | None:
 def error_json(request: Request, status: int, detail: str, field: str | None, headers=None) -> JSONResponse:
     """Build the JSON error response every handler uses."""
     body = {"detail": detail, "field": field, "request_id": _request_id(request)}
-    return JSONResponse(body, status_code=status, headers=headers)
+    return JsonResponse(body, status_code=status, headers=headers)
 
 
 async def _service_error_handler(request: Request, exc: ServiceError) -> JSONResponse:
@@ -145,7 +168,7 @@ async def _service_error_handler(request: Request, exc: ServiceError) -> JSONRes
     return error_json(request, exc.status_code, exc.message, exc.field, exc.headers())
 
 
-_STATUS_FIELDS = {413: "body", 415: "content-type"}
+_STATUS_FIELDS = {408: "body", 413: "body", 415: "content-type"}
 
 
 async def _http_error_handler(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -168,7 +191,7 @@ def _clean_error(error: dict[str, Any]) -> dict[str, Any]:
 async def _validation_error_handler(request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = [_clean_error(error) for error in exc.errors()]
     logger.info("422 %s", "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors[:5]))
-    return JSONResponse(jsonable_encoder({"detail": errors}), status_code=422)
+    return JsonResponse(jsonable_encoder({"detail": errors}), status_code=422)
 
 
 async def _unexpected_error_handler(request: Request, exc: Exception) -> JSONResponse:
@@ -182,59 +205,3 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(StarletteHTTPException, _http_error_handler)
     app.add_exception_handler(RequestValidationError, _validation_error_handler)
     app.add_exception_handler(Exception, _unexpected_error_handler)
-
-
-class _BodyTooLarge(StarletteHTTPException):
-    def __init__(self) -> None:
-        super().__init__(status_code=413, detail="request body is larger than HDCONV_MAX_BODY_MB allows")
-
-
-class BodyLimitMiddleware:
-    """ASGI middleware: 413 (our JSON body, ``field: "body"``) for a body over ``max_bytes``.
-
-    A declared Content-Length over the limit is refused before a byte is read; a chunked body is counted as
-    it arrives and refused as soon as it passes the limit (raised from ``receive``, so the route never sees a
-    partial body). Starlette's own limiter would answer in plain text, without the field.
-
-    Args:
-        app: the wrapped ASGI app.
-        max_bytes: the limit (HDCONV_MAX_BODY_MB in bytes).
-    """
-
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
-        self.app = app
-        self.max_bytes = max_bytes
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        declared = _content_length(scope)
-        if declared is not None and declared > self.max_bytes:
-            from starlette.requests import Request
-
-            response = error_json(Request(scope), 413, _BodyTooLarge().detail, "body")
-            await response(scope, receive, send)
-            return
-        received = 0
-
-        async def counting_receive() -> Message:
-            nonlocal received
-            message = await receive()
-            if message["type"] == "http.request":
-                received += len(message.get("body", b""))
-                if received > self.max_bytes:
-                    raise _BodyTooLarge()
-            return message
-
-        await self.app(scope, counting_receive, send)
-
-
-def _content_length(scope: Scope) -> int | None:
-    for name, value in scope.get("headers", ()):
-        if name == b"content-length":
-            try:
-                return int(value)
-            except ValueError:
-                return None
-    return None

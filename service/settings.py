@@ -45,7 +45,18 @@ class Settings(BaseSettings):
     max_batch: int = Field(default=16, ge=1)  # items in one batched sparse forward
     batch_delay_ms: float = Field(default=5.0, ge=0)  # how long the first queued item waits for company, ms
     max_queue: int = Field(default=64, ge=1)  # items waiting per model; beyond it: 503 + Retry-After
-    request_timeout_s: float = Field(default=60.0, gt=0)  # per-request deadline for queue + forward, seconds
+    max_batch_points: int = Field(default=1_000_000, ge=1)  # rows of all items of one batched forward together
+    max_cloud_points: int = Field(default=100_000, ge=1)  # rows of a raw cloud after voxel downsampling
+    max_sift_pixels: int = Field(default=4_000_000, ge=1)  # images beyond are downscaled before SIFT
+    # Time budget of one request from its arrival, seconds: body, queue, features, network, estimator,
+    # refinement. At expiry the answer is 504 and the request's queued work is cancelled.
+    request_timeout_s: float = Field(default=60.0, gt=0)
+    body_timeout_s: float = Field(default=30.0, gt=0)  # a body not received in full after this: 408, seconds
+
+    # uvicorn: most connections + requests at once (beyond: its 503), and how long an idle keep-alive
+    # connection stays open, seconds.
+    limit_concurrency: int = Field(default=512, ge=1)
+    keepalive_timeout_s: float = Field(default=5.0, gt=0)
 
     api_key: SecretStr | None = None  # unset: no auth; set: bearer token or X-API-Key on every non-health route
     threads: int | None = Field(default=None, ge=1)  # torch intra-op threads; None keeps torch's default
@@ -53,7 +64,9 @@ class Settings(BaseSettings):
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)  # empty: no CORS headers at all
 
     warmup_delay_ms: float = Field(default=0.0, ge=0)  # extra wait after warm-up before /readyz turns 200, ms
-    shutdown_timeout_s: float = Field(default=30.0, gt=0)  # graceful shutdown: wait this long for in-flight work
+    # Graceful shutdown: on SIGTERM /readyz turns 503 at once, new inference requests get 503, and in-flight ones
+    # may finish for this long, seconds; then queued work is cancelled (503) and the server exits.
+    shutdown_grace_s: float = Field(default=30.0, gt=0)
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 
     @field_validator("api_key")

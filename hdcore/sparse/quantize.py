@@ -10,7 +10,11 @@ from torch import Tensor
 
 from .keys import unique_coordinates
 
-__all__ = ["Voxelized", "voxelize"]
+__all__ = ["MAX_GRID_COORDINATE", "Voxelized", "voxelize"]
+
+# Largest |floor(points / voxel_size)| accepted: beyond 2^52 float64 no longer holds every integer, so distinct
+# cells would merge silently.
+MAX_GRID_COORDINATE = 2.0**52
 
 
 @dataclass(frozen=True)
@@ -59,7 +63,7 @@ def voxelize(points: Tensor, voxel_size: float, batch_index: Tensor | None = Non
     elif batch_index.shape != (n,):
         raise ValueError(f"batch_index must be [N] = [{n}], got shape {tuple(batch_index.shape)}")
     grid = torch.floor(points.double() / voxel_size)
-    if grid.numel() and float(grid.abs().max()) > 2.0**52:
+    if grid.numel() and float(grid.abs().max()) > MAX_GRID_COORDINATE:
         raise ValueError("points / voxel_size exceeds the exactly representable integer range")
     coordinates = torch.cat([batch_index.to(torch.int64)[:, None], grid.to(torch.int64)], 1)
     unique, inverse, first_index = unique_coordinates(coordinates)

@@ -3,6 +3,12 @@
 A route is: validate (event loop, cheap) -> pipeline input -> :func:`run_network` (dynamic batcher, model
 thread) -> pipeline estimate via :func:`run_in_worker` (estimator threads) -> JSON response. Nothing heavy runs
 on the event loop, so one slow RANSAC never stalls ``/healthz`` or the batcher.
+
+Time budget: ``service.guard.RequestGuard`` runs the route under HDCONV_REQUEST_TIMEOUT_S and cancels it at
+expiry (504). Cancelling the route cancels the awaited futures: a job still queued for an estimator thread is
+dropped (``run_in_executor`` chains the cancellation), an item still queued for the model is skipped by the
+batcher. The pipelines know nothing of HTTP or deadlines; the caps on their inputs (points after
+downsampling, SIFT pixels, points per forward) bound what a job already running can still cost.
 """
 
 from __future__ import annotations
@@ -12,6 +18,8 @@ import contextlib
 import contextvars
 import functools
 import json
+import logging
+import sys
 import time
 from collections.abc import Callable, Coroutine, Iterator
 from typing import Any, TypeVar
@@ -22,13 +30,14 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 
 from service.batcher import BatchResult
-from service.errors import InputError, ServiceError, TooLarge, Unavailable
+from service.errors import DeadlineExceeded, InputError, JsonResponse, ServiceError, TooLarge
 from service.registry import ServedModel
 
 __all__ = ["FastJsonResponse", "JsonRoute", "StageTimer", "json_response", "pipeline_errors", "run_in_worker",
            "run_network"]
 
 T = TypeVar("T")
+logger = logging.getLogger("hdconv.service")
 
 
 class StageTimer:
@@ -74,23 +83,31 @@ class StageTimer:
         return stages
 
 
-async def run_network(request: Request, model: ServedModel, item: Any, timer: StageTimer) -> BatchResult:
+async def run_network(request: Request, model: ServedModel, item: Any, timer: StageTimer,
+                      field: str | None = None) -> BatchResult:
     """Inlier probabilities of one ``NetworkInput`` through the model's dynamic batcher.
 
-    The deadline is what is left of HDCONV_REQUEST_TIMEOUT_S since the request arrived.
+    The deadline is what is left of the request's budget (HDCONV_REQUEST_TIMEOUT_S or the client's shorter
+    ``X-Request-Timeout``) since it arrived.
+
+    Args:
+        field: the request field to name when the model refuses the item (e.g. ``"voxel_size"``).
 
     Raises:
-        Unavailable: queue full or deadline passed (503 + Retry-After).
-        InputError: the model rejected the input (its ValueError), 400.
+        Unavailable: queue full (503 + Retry-After).
+        DeadlineExceeded: the budget ran out before or while the item waited (504).
+        InputError: the model cannot take the item (checked before it joins a batch), 400 naming ``field``.
     """
     batcher = request.app.state.batchers[model.name]
-    remaining = request.app.state.settings.request_timeout_s - timer.elapsed_s()
+    budget_s = request.scope.get("hdconv.budget_s", request.app.state.settings.request_timeout_s)
+    remaining = budget_s - timer.elapsed_s()
     if remaining <= 0:
-        raise Unavailable("request deadline passed before the model could run it", retry_after_s=1.0)
+        raise DeadlineExceeded("the request's time budget ran out before the model could run it")
     try:
         result = await batcher.submit(item, timeout_s=remaining)
     except ValueError as exc:
-        raise InputError(f"the model cannot take this input: {exc}") from None
+        prefix = f"{field}: " if field else ""
+        raise InputError(f"{prefix}the model cannot take this input: {exc}", field=field) from None
     timer.add_batch(result)
     return result
 
@@ -103,24 +120,37 @@ async def run_in_worker(request: Request, function: Callable[..., T], /, *args: 
     return await loop.run_in_executor(request.app.state.estimator_executor, call)
 
 
+def _client_data_errors() -> tuple[type[BaseException], ...]:
+    # What libraries raise on data they cannot use: ValueError (numpy's LinAlgError too), RuntimeError (Open3D's
+    # "voxel_size is too small", PoseLib), ArithmeticError, and OpenCV's cv2.error where OpenCV is loaded.
+    errors: tuple[type[BaseException], ...] = (ValueError, RuntimeError, ArithmeticError)
+    cv2 = sys.modules.get("cv2")
+    return errors + ((cv2.error,) if cv2 is not None else ())
+
+
 @contextlib.contextmanager
 def pipeline_errors(field: str | None = None, prefix: str = "") -> Iterator[None]:
-    """Turn a pipeline's ``ValueError`` (its message names the argument) into a 400 naming ``field``."""
+    """Turn what a pipeline raises on the client's data into a 400 naming ``field``.
+
+    The pipelines validate their arguments with ``ValueError`` (the message names the argument); the libraries
+    under them raise ``RuntimeError`` (Open3D), ``cv2.error`` and the like on inputs that passed those checks but
+    that they still cannot use. Both are the client's input, so 400; the traceback is logged at warning, since a
+    library error the route's validation did not foresee is worth a look.
+    """
     try:
         yield
     except ServiceError:
         raise
     except ValueError as exc:
         raise InputError(f"{prefix}{exc}", field=field) from None
+    except _client_data_errors() as exc:
+        logger.warning("pipeline failed on the request's data (field %s): %r", field, exc, exc_info=True)
+        name = f"{prefix}{field}" if field else "input"
+        raise InputError(f"{name}: the pipeline cannot use this input ({type(exc).__name__}: {exc})",
+                         field=field) from None
 
 
-class FastJsonResponse(JSONResponse):
-    """JSONResponse rendered by pydantic-core (Rust): several times faster than ``json.dumps`` on the long
-    float lists of list-encoded responses. A non-finite float would be written as ``null``, never as the
-    invalid JSON token ``NaN``."""
-
-    def render(self, content: Any) -> bytes:
-        return pydantic_core.to_json(content)
+FastJsonResponse = JsonResponse  # the name the routes use
 
 
 async def run_batch_route(request: Request, items: list[Any], settings: Any, timer: StageTimer,
@@ -148,8 +178,8 @@ async def run_batch_route(request: Request, items: list[Any], settings: Any, tim
 
 
 def json_response(content: dict[str, Any]) -> JSONResponse:
-    """The route's JSON response (see :class:`FastJsonResponse`)."""
-    return FastJsonResponse(content)
+    """The route's JSON response (see :class:`service.errors.JsonResponse`: no NaN / Infinity tokens)."""
+    return JsonResponse(content)
 
 
 class _JiterRequest(Request):
@@ -163,8 +193,14 @@ class _JiterRequest(Request):
                 self._json = pydantic_core.from_json(body, allow_inf_nan=True)
             except ValueError:
                 # Invalid JSON: let the standard parser raise the JSONDecodeError FastAPI turns into its 422
-                # (with the error position), or accept what it alone can read.
-                self._json = json.loads(body)
+                # (with the error position), or accept what it alone can read. JSON is UTF-8 (RFC 8259 8.1):
+                # other bytes are a malformed body too, 422 rather than json.loads' UnicodeDecodeError (a 400).
+                try:
+                    text = body.decode("utf-8")
+                except UnicodeDecodeError as exc:
+                    raise json.JSONDecodeError(f"body is not UTF-8 ({exc.reason})", body.decode("latin-1"),
+                                               exc.start) from None
+                self._json = json.loads(text)
         return self._json
 
 

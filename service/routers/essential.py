@@ -56,7 +56,7 @@ router = APIRouter(
 TASK = "essential"
 MIN_MATCHES = MIN_SAMPLE  # fewest matches each estimator can use (its minimal sample)
 _DIST_LENGTHS = (4, 5, 8, 12, 14)  # the OpenCV distortion models
-_IMAGE_FORMATS = ("PNG", "JPEG")
+_IMAGE_FORMATS = ("PNG", "JPEG", "MPO")  # MPO: a multi-picture JPEG (phones, stereo cameras); its first picture
 
 
 @dataclass
@@ -211,6 +211,27 @@ def decode_image(data: bytes, field: str, max_pixels: int) -> np.ndarray:
     return gray
 
 
+def downscale_for_sift(gray: np.ndarray, max_pixels: int) -> tuple[np.ndarray, float]:
+    """Shrink an image to at most ``max_pixels`` (HDCONV_MAX_SIFT_PIXELS) so SIFT's cost is bounded.
+
+    Returns:
+        ``(image, scale)``: the image (itself when small enough) and the factor its sides were multiplied by
+        (1.0 when unchanged). A keypoint ``x_small`` maps back as ``(x_small + 0.5) / scale - 0.5``
+        (pixel-centre convention, as ``cv2.resize`` samples).
+    """
+    height, width = gray.shape[:2]
+    if width * height <= max_pixels:
+        return gray, 1.0
+    scale = float(np.sqrt(max_pixels / (width * height)))
+    size = (max(1, int(width * scale)), max(1, int(height * scale)))
+    small = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    return small, size[0] / width
+
+
+def _to_full_size(points: np.ndarray, scale: float) -> np.ndarray:
+    return points if scale == 1.0 else (points + 0.5) / scale - 0.5
+
+
 def _parse_params(text: str) -> EssentialImagesParams:
     # A malformed params string is a malformed body: FastAPI's 422, located under body.params.
     try:
@@ -237,12 +258,14 @@ async def images(
     data1, data2 = await image1.read(), await image2.read()
     gray1 = await run_in_worker(request, decode_image, data1, "image1", settings.max_image_pixels)
     gray2 = await run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)
+    gray1, scale1 = await run_in_worker(request, downscale_for_sift, gray1, settings.max_sift_pixels)
+    gray2, scale2 = await run_in_worker(request, downscale_for_sift, gray2, settings.max_sift_pixels)
     timer.mark("decode")
     with pipeline_errors("image1"):
         points1, points2 = await run_in_worker(request, match_images, gray1, gray2, options.max_features)
     timer.mark("matching")
-    points1 = np.asarray(points1, dtype=np.float64).reshape(-1, 2)
-    points2 = np.asarray(points2, dtype=np.float64).reshape(-1, 2)
+    points1 = _to_full_size(np.asarray(points1, dtype=np.float64).reshape(-1, 2), scale1)
+    points2 = _to_full_size(np.asarray(points2, dtype=np.float64).reshape(-1, 2), scale2)
     encoding = options.array_encoding
     least = MIN_MATCHES[options.estimator]
     if len(points1) < least:
@@ -266,5 +289,6 @@ async def images(
         "num_correspondences": len(points1),
         "points1": encode_array(points1, encoding),
         "points2": encode_array(points2, encoding),
+        "image_scale": [scale1, scale2],
     })
     return json_response(response)

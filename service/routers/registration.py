@@ -17,7 +17,7 @@ from hdcore.pipelines.registration import (
 )
 from service.arrays import check_array, encode_array
 from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, RegistryDep, SettingsDep
-from service.errors import ERROR_RESPONSES, InputError
+from service.errors import ERROR_RESPONSES, InputError, TooLarge
 from service.registry import ModelRegistry, ServedModel
 from service.routers.common import (
     JsonRoute,
@@ -47,6 +47,46 @@ router = APIRouter(
 
 MIN_CORRESPONDENCES = 3  # a rigid transform needs three non-collinear pairs
 TASK = "registration"
+# Open3D's voxel grids index cells with 32-bit ints: it refuses ("voxel_size is too small") a cloud spanning
+# 2^31 - 1 voxels or more. ICP downsamples at half the voxel size, so the route allows half of that.
+_OPEN3D_MAX_CELLS = 2**31 - 1
+_ICP_VOXEL_FRACTION = 0.5
+
+
+def _check_voxel_size(voxel_size: float, clouds: dict[str, np.ndarray]) -> None:
+    """400 naming ``voxel_size`` when a cloud spans more voxels per axis than Open3D can index (incl. ICP's)."""
+    for name, cloud in clouds.items():
+        extent = float((cloud.max(0) - cloud.min(0)).max())
+        if extent / (voxel_size * _ICP_VOXEL_FRACTION) >= _OPEN3D_MAX_CELLS:
+            smallest = extent / (_OPEN3D_MAX_CELLS * _ICP_VOXEL_FRACTION)
+            raise InputError(
+                f"voxel_size: {voxel_size:g} m is too small for {name}, which spans {extent:g} m (Open3D indexes "
+                f"at most 2^31 - 1 voxels per axis, at half the voxel size for ICP): use >= {smallest:.3g} m",
+                field="voxel_size",
+            )
+
+
+def _check_downsampled(cloud: np.ndarray, name: str, voxel_size: float, limit: int) -> None:
+    """413 naming ``name`` when the cloud keeps more than ``limit`` voxels at ``voxel_size``.
+
+    FPFH, matching and the estimators run on the downsampled clouds; this bounds their cost whatever the
+    voxel size. Counted before any of them runs (cells of ``floor(x / voxel_size)``, as the engine quantizes),
+    and only for clouds that could exceed the limit at all.
+    """
+    if len(cloud) <= limit:
+        return
+    cells = np.floor(cloud / voxel_size)
+    cells -= cells.min(0)
+    extent = cells.max(0) + 1
+    if float(np.prod(extent)) <= limit:
+        return
+    key = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]  # exact below 2^53 cells
+    count = len(np.unique(key)) if float(np.prod(extent)) < 2.0**53 else len(np.unique(cells, axis=0))
+    if count > limit:
+        raise TooLarge(
+            f"{name}: {count} points after downsampling at voxel_size {voxel_size:g} m exceed the limit "
+            f"HDCONV_MAX_CLOUD_POINTS={limit}: use a larger voxel_size or crop the cloud", field=name,
+        )
 
 
 @dataclass
@@ -74,12 +114,15 @@ def _prepare(body: RegistrationCorrespondencesRequest, registry: ModelRegistry, 
     model = registry.select(TASK, name=body.model, field=f"{prefix}model")
     with pipeline_errors(f"{prefix}source"):
         item = correspondence_input(source, target, body.voxel_size)
+    # Checked here, per item, so that an item the network cannot take never joins (and spoils) a batch.
+    with pipeline_errors(f"{prefix}voxel_size", prefix=f"{prefix}voxel_size: "):
+        model.predictor.validate(item)
     return _Prepared(body, source, target, model, item, prefix)
 
 
 async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> dict[str, Any]:
     body = prepared.body
-    result = await run_network(request, prepared.model, prepared.item, timer)
+    result = await run_network(request, prepared.model, prepared.item, timer, field=f"{prepared.prefix}voxel_size")
     with pipeline_errors(f"{prepared.prefix}source"):
         estimate = await run_in_worker(
             request, estimate_transform, prepared.source, prepared.target, result.probability,
@@ -139,6 +182,9 @@ async def pointclouds(
     source = check_array(body.source, "source", columns=3, min_rows=MIN_CORRESPONDENCES, max_rows=settings.max_points)
     target = check_array(body.target, "target", columns=3, min_rows=MIN_CORRESPONDENCES, max_rows=settings.max_points)
     model = registry.select(TASK, name=body.model)
+    _check_voxel_size(body.voxel_size, {"source": source, "target": target})
+    for name, cloud in (("source", source), ("target", target)):
+        await run_in_worker(request, _check_downsampled, cloud, name, body.voxel_size, settings.max_cloud_points)
     timer.mark("prepare")
     with pipeline_errors("source"):
         matches = await run_in_worker(request, match_pointclouds, source, target, body.voxel_size, body.mutual)
@@ -164,7 +210,9 @@ async def pointclouds(
         return json_response({**response, "timing_ms": timer.done()})
     with pipeline_errors("source"):
         item = correspondence_input(matches.source_points, matches.target_points, body.voxel_size)
-    result = await run_network(request, model, item, timer)
+    with pipeline_errors("voxel_size", prefix="voxel_size: "):
+        model.predictor.validate(item)
+    result = await run_network(request, model, item, timer, field="voxel_size")
     with pipeline_errors("source"):
         estimate = await run_in_worker(
             request, estimate_transform, matches.source_points, matches.target_points, result.probability,

@@ -114,3 +114,8 @@ class EssentialImagesResponse(EssentialCorrespondencesResponse):
     num_correspondences: int
     points1: ArrayOut = Field(description="float [N, 2], matched keypoints in image 1, pixels")
     points2: ArrayOut = Field(description="float [N, 2], matched keypoints in image 2, pixels")
+    image_scale: list[float] = Field(
+        default=[1.0, 1.0],
+        description="factor each image's sides were scaled by before SIFT (images over HDCONV_MAX_SIFT_PIXELS are "
+                    "downscaled); 1 = full size. points1 / points2 are always in full-size pixels",
+    )

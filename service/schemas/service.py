@@ -20,7 +20,7 @@ class HealthResponse(ResponseModel):
 class ReadyResponse(ResponseModel):
     """Readiness: every checkpoint loaded and warmed up (200), or not yet (503)."""
 
-    status: Literal["ready", "loading", "warming", "failed"]
+    status: Literal["ready", "loading", "warming", "degraded", "shutting_down", "failed"]
     models: list[str] = Field(description="names of the loaded checkpoints")
     missing_tasks: list[str] = Field(description="tasks without a checkpoint: their routes answer 503")
     detail: str | None = None

@@ -1,5 +1,6 @@
-"""service.batcher: dynamic batching routes each result to its request, equals unbatched results, and sheds
-load with 503s (full queue, passed deadline) instead of growing without bound."""
+"""service.batcher: dynamic batching routes each result to its request, equals unbatched results, sheds load
+(503 full queue, 504 passed deadline) instead of growing without bound, refuses a bad item before it joins a
+batch, bounds the rows of a forward, drops items of abandoned requests, and survives the death of its worker."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 import torch
 
 from service.batcher import Admission, DynamicBatcher
-from service.errors import Unavailable
+from service.errors import DeadlineExceeded, Unavailable
 
 
 @dataclass(frozen=True)
@@ -121,9 +122,9 @@ class TestDynamicBatcherSubmit:
         assert all(isinstance(outcome, Unavailable) for outcome in outcomes)  # stopping fails the waiting items
         assert predict.batches == []
 
-    def test_passed_deadline_raises_unavailable(self):
+    def test_passed_deadline_raises_deadline_exceeded(self):
         async def body(batcher):
-            with pytest.raises(Unavailable, match="deadline"):
+            with pytest.raises(DeadlineExceeded, match="budget"):
                 await batcher.submit(Item(1.0), timeout_s=0.05)
             return batcher.depth
 
@@ -143,6 +144,100 @@ class TestDynamicBatcherSubmit:
         assert isinstance(bad, ValueError)
         np.testing.assert_array_equal(good.probability, np.full(3, 1.0, np.float32))
         np.testing.assert_array_equal(other.probability, np.full(3, 3.0, np.float32))
+
+    def test_an_item_refused_by_validate_never_joins_a_batch(self):
+        # validate runs at submit: the bad item fails alone and the others run as one forward, never again.
+        predict = RecordingPredict()
+
+        def validate(item):
+            if item.bad:
+                raise ValueError("grid coordinates out of range")
+
+        items = [Item(1.0), Item(2.0, bad=True), Item(3.0)]
+
+        async def body(batcher):
+            return await asyncio.gather(*(batcher.submit(i, timeout_s=30) for i in items), return_exceptions=True)
+
+        good, bad, other = run(_with_batcher(predict, body, validate=validate, max_batch=2, delay_s=30.0))
+        assert isinstance(bad, ValueError) and "out of range" in str(bad)
+        assert predict.batches == [2]  # the two good items filled one batch; nothing was rerun
+        np.testing.assert_array_equal(good.probability, np.full(3, 1.0, np.float32))
+        np.testing.assert_array_equal(other.probability, np.full(3, 3.0, np.float32))
+
+    def test_a_forward_holds_at_most_max_batch_points_rows(self):
+        predict = RecordingPredict()
+        items = [Item(float(i), size=40) for i in range(5)]
+
+        async def body(batcher):
+            return await asyncio.gather(*(batcher.submit(i, timeout_s=30) for i in items))
+
+        # max_batch 5 fills at once (no window); 100 rows admit two items of 40 per forward.
+        results = run(_with_batcher(predict, body, max_batch=5, delay_s=30.0, size=lambda item: item.size,
+                                    max_batch_points=100))
+        assert predict.batches == [2, 2, 1]
+        assert [r.probability[0] for r in results] == [0.0, 1.0, 2.0, 3.0, 4.0]
+
+    def test_an_item_larger_than_max_batch_points_runs_alone(self):
+        predict = RecordingPredict()
+
+        async def body(batcher):
+            return await batcher.submit(Item(7.0, size=500), timeout_s=30)
+
+        result = run(_with_batcher(predict, body, max_batch=1, size=lambda item: item.size, max_batch_points=100))
+        assert predict.batches == [1] and len(result.probability) == 500
+
+    def test_a_cancelled_request_leaves_the_queue_and_is_not_computed(self):
+        predict = RecordingPredict()
+
+        async def body(batcher):
+            task = asyncio.create_task(batcher.submit(Item(1.0), timeout_s=30))
+            await asyncio.sleep(0)
+            assert batcher.depth == 1
+            task.cancel()  # the request's budget ran out or the client left
+            with pytest.raises(asyncio.CancelledError):
+                await task
+            # The next item fills the batch of 2 on its own only if the cancelled one was skipped.
+            second = asyncio.create_task(batcher.submit(Item(2.0), timeout_s=30))
+            third = asyncio.create_task(batcher.submit(Item(3.0), timeout_s=30))
+            return await asyncio.gather(second, third)
+
+        second, third = run(_with_batcher(predict, body, max_batch=2, delay_s=30.0))
+        assert predict.batches == [2]
+        assert (second.probability[0], third.probability[0]) == (2.0, 3.0)
+
+    def test_a_dead_worker_is_restarted_and_reports_not_alive_meanwhile(self):
+        predict = RecordingPredict()
+
+        async def body(batcher):
+            restarted = asyncio.Event()
+            seen_dead = []
+            original = batcher._take
+
+            def take_once_broken(now):
+                batcher._take = original
+                raise RuntimeError("bug in the batching loop")
+
+            batcher._take = take_once_broken
+            first = asyncio.create_task(batcher.submit(Item(1.0), timeout_s=30))
+
+            async def watch():
+                while batcher.restarts == 0:
+                    await asyncio.sleep(0)
+                seen_dead.append(batcher.alive)  # between the crash and the restart
+                while not batcher.alive:
+                    await asyncio.sleep(0.01)
+                restarted.set()
+
+            await asyncio.gather(watch(), restarted.wait())
+            after = await batcher.submit(Item(2.0), timeout_s=30)
+            return seen_dead, after, await asyncio.gather(first, return_exceptions=True)
+
+        seen_dead, after, (first,) = run(_with_batcher(predict, body, max_batch=1, delay_s=0.0,
+                                                       restart_delay_s=0.05))
+        assert seen_dead == [False]
+        assert after.probability[0] == 2.0
+        # The item queued when the loop broke was not lost: the restarted worker served it.
+        assert first.probability[0] == 1.0
 
     def test_submit_before_start_is_unavailable(self):
         async def body():
