@@ -55,7 +55,7 @@ class BatchResult:
     batch_size: int
 
 
-@dataclass
+@dataclass(eq=False)  # identity: queue.remove must never compare items (arrays)
 class _Pending:
     item: Any
     future: asyncio.Future
@@ -211,13 +211,20 @@ class DynamicBatcher:
             # shield: a timeout must not cancel the future while the worker may be writing to it.
             return await asyncio.wait_for(asyncio.shield(pending.future), timeout_s)
         except TimeoutError:
-            pending.future.cancel()  # the worker skips cancelled items still in the queue
+            self._abandon(pending)
             raise DeadlineExceeded(
                 f"the request's time budget ({timeout_s:g} s left) ran out before model {self.name!r} served it"
             ) from None
         except asyncio.CancelledError:
-            pending.future.cancel()  # the request was abandoned: nobody waits for this item any more
+            self._abandon(pending)  # the request was abandoned: nobody waits for this item any more
             raise
+
+    def _abandon(self, pending: _Pending) -> None:
+        # Out of the queue at once, so it neither counts towards a full batch nor takes a place in one.
+        pending.future.cancel()
+        with contextlib.suppress(ValueError):  # already taken by the worker
+            self._queue.remove(pending)
+        self._set_depth()
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()

@@ -78,7 +78,7 @@ def request_budget_s(headers: Headers, server_budget_s: float) -> float:
     except ValueError:
         asked = float("nan")
     if not (asked > 0 and math.isfinite(asked)):
-        raise InputError(f"{TIMEOUT_HEADER}: expected a positive number of seconds, got {value[:40]!r}",
+        raise InputError(f"{TIMEOUT_HEADER.lower()}: expected a positive number of seconds, got {value[:40]!r}",
                          field=TIMEOUT_HEADER.lower())
     return min(asked, server_budget_s)
 

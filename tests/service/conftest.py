@@ -8,6 +8,8 @@ estimators that recover the answer regardless of the network, or the bundled ``c
 
 from __future__ import annotations
 
+import asyncio
+import http.client
 import os
 import signal
 import socket
@@ -152,14 +154,71 @@ def server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
 @pytest.fixture(scope="session")
 def strict_server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
     """API key, CORS for one origin, small limits, and a batcher that holds items for 1 s in a queue of 2
-    (so a third concurrent request is deterministically turned away with 503)."""
+    (so a third concurrent request is deterministically turned away with 503). Bodies must arrive within 2 s;
+    images over 20,000 pixels are downscaled before SIFT."""
     running = start(
         tmp_path_factory.mktemp("logs"), checkpoint_dir,
         api_key=API_KEY, cors_origins="https://app.example", max_body_mb=1, max_points=5000,
         max_image_pixels=250_000, max_batch_items=4, max_queue=2, max_batch=16, batch_delay_ms=1000,
+        body_timeout_s=2, max_sift_pixels=20_000, max_cloud_points=2000,
     )
     yield running
     running.stop()
+
+
+BATCH = 6  # the batching server's forward size
+
+
+@pytest.fixture(scope="session")
+def batching_server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
+    """A batcher that waits (10 minutes) until BATCH items are queued: a forward runs exactly when a batch is
+    full, so which requests share a forward is decided by the test, never by a timing window. A request that
+    cannot fill a batch ends at its budget (the test's ``X-Request-Timeout``)."""
+    running = start(tmp_path_factory.mktemp("logs"), checkpoint_dir, max_batch=BATCH, batch_delay_ms=600_000)
+    yield running
+    running.stop()
+
+
+@pytest.fixture(scope="session")
+def quiet_server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
+    """A default server only test_metrics and test_models use, so request counts are exact; its ``line-d3-test``
+    metadata records non-finite metrics (``NaN``, ``Infinity``: Python's json module writes and reads them)."""
+    import json
+    import shutil
+
+    directory = tmp_path_factory.mktemp("checkpoints")
+    shutil.copytree(checkpoint_dir, directory, dirs_exist_ok=True)
+    meta_path = directory / "line-d3-test.json"
+    meta = json.loads(meta_path.read_text())
+    meta["metrics"] = {"mse": float("nan"), "f1": float("inf"), "ap": 0.5}
+    meta_path.write_text(json.dumps(meta))
+    running = start(tmp_path_factory.mktemp("logs"), directory)
+    yield running
+    running.stop()
+
+
+class RawConnection:
+    """One HTTP/1.1 connection (``http.client``), to see whether the server kept it open after a response."""
+
+    def __init__(self, server: Server, timeout_s: float = 30.0) -> None:
+        host, port = server.base_url.removeprefix("http://").split(":")
+        self.http = http.client.HTTPConnection(host, int(port), timeout=timeout_s)
+        self.http.connect()
+        self.socket = self.http.sock
+
+    def request(self, method: str, path: str, body: bytes | None = None, headers: dict | None = None):
+        """Send one request and read the whole response; returns ``(status, headers, body bytes)``."""
+        self.http.request(method, path, body=body, headers=headers or {})
+        response = self.http.getresponse()
+        return response.status, {k.lower(): v for k, v in response.getheaders()}, response.read()
+
+    def still_open(self) -> bool:
+        """True when the connection survived the last response (http.client drops a socket the server closed
+        or said ``Connection: close`` about)."""
+        return self.http.sock is not None and self.http.sock is self.socket
+
+    def close(self) -> None:
+        self.http.close()
 
 
 @pytest.fixture(scope="session")
@@ -191,3 +250,25 @@ def strict_client(strict_server) -> Iterator[httpx.Client]:
     """httpx client on the strict server, sending the API key."""
     with strict_server.client(headers={"X-API-Key": API_KEY}) as http:
         yield http
+
+
+def forwards(client: httpx.Client, model: str = "registration-test") -> tuple[float, float]:
+    """(forwards, items) of ``model`` so far, from /metrics."""
+    lines = client.get("/metrics").text.splitlines()
+
+    def value(name: str) -> float:
+        return next((float(line.split()[-1]) for line in lines if line.startswith(name) and model in line), 0.0)
+
+    return value("hdconv_batch_size_count"), value("hdconv_batch_size_sum")
+
+
+def concurrently(server: Server, bodies: list[dict], timeout_s: float = 60,
+                 path: str = "/v1/registration/correspondences") -> list[httpx.Response]:
+    """POST every body at once (one connection each), each with a ``timeout_s`` budget; responses in order."""
+
+    async def send():
+        async with httpx.AsyncClient(base_url=server.base_url, timeout=timeout_s) as http:
+            return await asyncio.gather(*(http.post(path, json=b, headers={"X-Request-Timeout": str(timeout_s)})
+                                          for b in bodies))
+
+    return asyncio.run(send())

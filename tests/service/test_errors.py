@@ -102,6 +102,8 @@ CASES = [
      422, "body"),
     ("reg-not-an-object", REG, {"json": [1, 2, 3]}, 422, "body"),
     ("reg-empty-body", REG, {"content": b"", "headers": {"content-type": "application/json"}}, 422, "body"),
+    ("reg-not-utf8", REG, {"content": b'{"source": "\xff"}', "headers": {"content-type": "application/json"}},
+     422, "body"),
     # registration: unusable values (400)
     ("reg-wrong-dimension", REG, {"json": with_(REG_BODY, source=np.zeros((20, 2)).tolist())}, 400, "source"),
     ("reg-flat-array", REG, {"json": with_(REG_BODY, source=[0.0] * 60)}, 400, "source"),
@@ -113,6 +115,9 @@ CASES = [
     ("reg-inf-base64", REG, {"json": with_(REG_BODY, target=encode(np.array(nan_at(REG_BODY["target"], 0, 2,
                                                                                   float("inf")))))}, 400, "target"),
     ("reg-unknown-model", REG, {"json": with_(REG_BODY, model="nope")}, 400, "model"),
+    ("reg-grid-out-of-range", REG, {"json": with_(REG_BODY, voxel_size=1e-16)}, 400, "voxel_size"),
+    ("reg-bad-timeout-header", REG, {"json": REG_BODY, "headers": {"X-Request-Timeout": "-1"}}, 400,
+     "x-request-timeout"),
     ("reg-model-of-other-task", REG, {"json": with_(REG_BODY, model="line-d4-test")}, 400, "model"),
     # registration: limits (413), content type (415)
     ("reg-too-many-points", REG, {"json": with_(REG_BODY, source=encode(np.zeros((5001, 3))),
@@ -136,6 +141,9 @@ CASES = [
     ("clouds-nan", CLOUDS, raw(with_(REG_BODY, source=nan_at(REG_BODY["source"], 1, 1))), 400, "source"),
     ("clouds-too-many-points", CLOUDS, {"json": with_(REG_BODY, target=encode(np.zeros((5001, 3))))}, 413, "target"),
     ("clouds-bad-refine", CLOUDS, {"json": with_(REG_BODY, refine="gicp")}, 422, "refine"),
+    ("clouds-tiny-voxel", CLOUDS, {"json": with_(REG_BODY, voxel_size=1e-12)}, 400, "voxel_size"),
+    ("clouds-too-many-after-downsampling", CLOUDS, {"json": with_(REG_BODY, source=encode(
+        np.random.default_rng(0).uniform(0, 1, (3000, 3))), voxel_size=0.001)}, 413, "source"),
     # essential
     ("ess-missing-K1", ESS, {"json": without(ESS_BODY, "K1")}, 422, "K1"),
     ("ess-unknown-estimator", ESS, {"json": with_(ESS_BODY, estimator="lmeds")}, 422, "estimator"),

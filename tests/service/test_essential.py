@@ -145,6 +145,44 @@ class TestImages:
             "params": (None, json.dumps({"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]}))})
         assert response.status_code == 200, response.text
 
+    def test_multi_picture_jpeg_is_accepted(self, client):
+        import io
+
+        from PIL import Image
+
+        first, second = (Image.fromarray(_textured(seed)) for seed in (1, 3))
+        buffer = io.BytesIO()
+        first.save(buffer, "MPO", save_all=True, append_images=[second])  # what phones and stereo cameras write
+        mpo = buffer.getvalue()
+        assert Image.open(io.BytesIO(mpo)).format == "MPO"
+        response = client.post("/v1/essential/images", files={
+            "image1": ("a.jpg", mpo, "image/jpeg"), "image2": ("b.jpg", mpo, "image/jpeg"),
+            "params": (None, json.dumps({"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]}))})
+        assert response.status_code == 200, response.text
+        assert response.json()["num_correspondences"] >= 20  # the first picture was decoded
+
+    def test_images_over_the_sift_limit_are_downscaled_and_matches_are_in_full_size_pixels(self, strict_client):
+        # Strict server: HDCONV_MAX_SIFT_PIXELS = 20,000, so 240 x 320 images are shrunk by sqrt(20000/76800).
+        # Image 2 is image 1 moved 16 px right and 8 px down; matches must show that shift in full-size pixels.
+        image = _textured(4)
+        shifted = np.zeros_like(image)
+        shifted[8:, 16:] = image[:-8, :-16]
+        png1, png2 = (cv2.imencode(".png", im)[1].tobytes() for im in (image, shifted))
+        params = {"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]], "max_features": 500}
+        response = strict_client.post("/v1/essential/images", files={
+            "image1": ("a.png", png1, "image/png"), "image2": ("b.png", png2, "image/png"),
+            "params": (None, json.dumps(params))})
+        assert response.status_code == 200, response.text
+        result = response.json()
+        expected = int(320 * np.sqrt(20_000 / (320 * 240))) / 320  # the width actually used, over the full width
+        np.testing.assert_allclose(result["image_scale"], [expected, expected], rtol=1e-9)
+        points1, points2 = np.asarray(result["points1"]), np.asarray(result["points2"])
+        assert len(points1) >= 10
+        # One small-image pixel is 1 / scale (about 2) full-size pixels: the shift holds to about that.
+        shift_ok = np.linalg.norm(points2 - points1 - [16, 8], axis=1) < 1.0 / expected
+        assert shift_ok.mean() > 0.8
+        assert points1[:, 0].max() > 200  # full-size coordinates, not the small image's (width ~163)
+
 
 class TestCorrespondencesWithBundledModel:
     def test_trained_model_recovers_a_known_pose_at_40_percent_outliers(self, bundled_server):

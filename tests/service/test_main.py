@@ -1,9 +1,13 @@
-"""service.main: graceful shutdown finishes in-flight requests; a bad checkpoint or setting stops startup."""
+"""service.main: graceful shutdown (readiness 503 first, in-flight requests finish, queued work cancelled after the
+grace period); a bad checkpoint or setting stops startup."""
 
 from __future__ import annotations
 
+import http.client
+import json
 import shutil
 import signal
+import socket
 import threading
 import time
 
@@ -21,35 +25,81 @@ def queue_depth(client: httpx.Client, model: str) -> float:
     return 0.0
 
 
+def in_flight(client: httpx.Client) -> float:
+    """Requests being served, not counting the /metrics request asking."""
+    for line in client.get("/metrics").text.splitlines():
+        if line.startswith("hdconv_in_flight_requests "):
+            return float(line.split()[-1]) - 1
+    return 0.0
+
+
+def wait_until(predicate, server, timeout_s: float = 60.0) -> None:
+    """Poll until ``predicate()`` holds (a state, not a time window); fail with the server log otherwise."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, server.log()[-3000:]
+        time.sleep(0.02)
+
+
+def registration_body(n: int = 50) -> dict:
+    scene = registration_scene(seed=0, n=n)
+    return {"source": scene.source.tolist(), "target": scene.target.tolist(), "voxel_size": 0.05}
+
+
 class TestGracefulShutdown:
-    def test_sigterm_finishes_the_in_flight_request_then_exits_cleanly(self, tmp_path, checkpoint_dir):
-        server = launch(tmp_path, checkpoint_dir, batch_delay_ms=2500)  # the request waits 2.5 s in the queue
+    def test_sigterm_turns_readyz_503_refuses_new_work_and_finishes_the_in_flight_request(
+            self, tmp_path, checkpoint_dir):
+        server = launch(tmp_path, checkpoint_dir)
         wait_for(server)
-        scene = registration_scene(seed=0, n=50)
-        body = {"source": scene.source.tolist(), "target": scene.target.tolist(), "voxel_size": 0.05}
+        # The in-flight request: headers and half its body sent; the test decides when the rest goes.
+        payload = json.dumps(registration_body()).encode()
+        host, port = server.base_url.removeprefix("http://").split(":")
+        sock = socket.create_connection((host, int(port)), timeout=60)
+        head = (f"POST /v1/registration/correspondences HTTP/1.1\r\nHost: {host}\r\n"
+                f"Content-Type: application/json\r\nContent-Length: {len(payload)}\r\n\r\n")
+        sock.sendall(head.encode() + payload[: len(payload) // 2])
+        with server.client() as client:
+            wait_until(lambda: in_flight(client) >= 1, server)
+            server.process.send_signal(signal.SIGTERM)
+            # Still listening, but no longer ready: a load balancer takes it out of rotation.
+            wait_until(lambda: client.get("/readyz").status_code == 503, server)
+            assert client.get("/readyz").json()["status"] == "shutting_down"
+            assert client.get("/healthz").status_code == 200
+            refused = client.post("/v1/registration/correspondences", json=registration_body())
+            assert refused.status_code == 503 and "shutting down" in refused.json()["detail"]
+            assert int(refused.headers["retry-after"]) >= 1
+        sock.sendall(payload[len(payload) // 2:])
+        response = http.client.HTTPResponse(sock)
+        response.begin()
+        result = json.loads(response.read())
+        sock.close()
+        assert response.status == 200, result
+        assert len(result["inlier_probability"]) == 50
+        assert server.process.wait(60) == 0
+        log = server.log()
+        assert "stopped" in log and "Finished server process" in log
+
+    def test_after_the_grace_period_queued_work_is_cancelled_with_503(self, tmp_path, checkpoint_dir):
+        # A 10-minute batching window: the request can only leave the queue by being cancelled.
+        server = launch(tmp_path, checkpoint_dir, batch_delay_ms=600_000, shutdown_grace_s=1)
+        wait_for(server)
         result = {}
 
         def request():
-            with server.client(timeout=60) as client:
-                result["response"] = client.post("/v1/registration/correspondences", json=body)
+            with server.client(timeout=120) as client:
+                result["response"] = client.post("/v1/registration/correspondences", json=registration_body())
 
         thread = threading.Thread(target=request)
         thread.start()
         with server.client() as client:
-            deadline = time.monotonic() + 30
-            while queue_depth(client, "registration-test") < 1:  # the request is inside the server
-                assert time.monotonic() < deadline and thread.is_alive()
-                time.sleep(0.02)
+            wait_until(lambda: queue_depth(client, "registration-test") >= 1, server)
         server.process.send_signal(signal.SIGTERM)
-        time.sleep(0.5)
-        with pytest.raises(httpx.TransportError):  # no longer accepting
-            httpx.get(f"{server.base_url}/healthz", timeout=2)
-        thread.join(60)
-        assert result["response"].status_code == 200, result["response"].text
-        assert len(result["response"].json()["inlier_probability"]) == 50
+        thread.join(120)
+        response = result["response"]
+        assert response.status_code == 503 and "shutting down" in response.json()["detail"], response.text
         assert server.process.wait(60) == 0
         log = server.log()
-        assert "stopped" in log and "Finished server process" in log
+        assert "ended 1 request(s) with 503" in log and "stopped" in log
 
 
 class TestStartupFailure:

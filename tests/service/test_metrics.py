@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 
@@ -10,6 +11,13 @@ def samples(client) -> dict[tuple[str, frozenset], float]:
     text = client.get("/metrics").text
     return {(s.name, frozenset(s.labels.items())): s.value
             for family in text_string_to_metric_families(text) for s in family.samples}
+
+
+@pytest.fixture
+def client(quiet_server):
+    """A client of a server no other test module sends requests to, so the counts below are exact."""
+    with quiet_server.client() as http:
+        yield http
 
 
 class TestMetrics:

@@ -23,3 +23,22 @@ class TestListModels:
         assert tasks["line"] == {"task": "line", "available": True, "models": ["line-d3-test", "line-d4-test"],
                                  "reason": None}
         assert tasks["registration"]["available"] and tasks["essential"]["available"]
+
+
+def _refuse_constant(token: str):
+    raise ValueError(f"{token} is not JSON")
+
+
+class TestStrictJson:
+    def test_non_finite_metadata_is_null_never_a_nan_token(self, quiet_server):
+        # json.loads would accept NaN / Infinity; JSON (RFC 8259) has no such tokens, so parse strictly.
+        with quiet_server.client() as client:
+            text = client.get("/v1/models").text
+        models = {m["name"]: m for m in json.loads(text, parse_constant=_refuse_constant)["models"]}
+        assert models["line-d3-test"]["metrics"] == {"mse": None, "f1": None, "ap": 0.5}
+
+    def test_the_response_class_writes_null_for_non_finite_floats(self):
+        from service.errors import JsonResponse
+
+        body = JsonResponse({"a": float("nan"), "b": [float("inf"), -float("inf"), 1.5]}).body
+        assert json.loads(body, parse_constant=_refuse_constant) == {"a": None, "b": [None, None, 1.5]}

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
-
-import httpx
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from tests.service.conftest import BATCH, concurrently, forwards
 from tests.service.scenes import decode, encode, registration_scene, rotation_error_deg, shape_cloud
 
 ROUTE = "/v1/registration/correspondences"
@@ -74,32 +72,21 @@ class TestCorrespondences:
         np.testing.assert_array_equal(decode(encoded["transform"]), listed["transform"])
         assert encoded["inliers"] == listed["inliers"]
 
-    def test_concurrent_requests_are_batched_and_equal_sequential_ones(self, server, client):
-        scenes = [registration_scene(seed=10 + i, n=100 + 37 * i) for i in range(6)]
+    def test_concurrent_requests_share_one_forward_and_equal_sequential_ones(self, batching_server, client):
+        # The batching server runs a forward exactly when BATCH items are queued (no timing window): the BATCH
+        # requests below share one forward. References: the same checkpoint on the default server, one at a time.
+        scenes = [registration_scene(seed=10 + i, n=100 + 37 * i) for i in range(BATCH)]
         bodies = [body(scene, threshold=0.0) for scene in scenes]
         sequential = [client.post(ROUTE, json=b).json() for b in bodies]
-        before = _batch_histogram(client)
-
-        async def concurrently():
-            async with httpx.AsyncClient(base_url=server.base_url, timeout=60) as http:
-                return await asyncio.gather(*(http.post(ROUTE, json=b) for b in bodies))
-
-        batched = [response.json() for response in asyncio.run(concurrently())]
-        after = _batch_histogram(client)
-        # Six forwards' worth of items ran in fewer forwards: some batch held more than one request.
-        assert after[1] - before[1] == 6 and after[0] - before[0] < 6
+        with batching_server.client() as metrics:
+            before = forwards(metrics)
+            batched = [response.json() for response in concurrently(batching_server, bodies, timeout_s=120)]
+            after = forwards(metrics)
+        assert (after[0] - before[0], after[1] - before[1]) == (1, BATCH)
         for alone, together in zip(sequential, batched, strict=True):
             np.testing.assert_allclose(together["inlier_probability"], alone["inlier_probability"], rtol=1e-5, atol=1e-6)
             np.testing.assert_allclose(together["transform"], alone["transform"], atol=1e-6)
             assert together["inliers"] == alone["inliers"]
-
-
-def _batch_histogram(client) -> tuple[float, float]:
-    """(forwards, items) of the registration model so far, from /metrics."""
-    lines = client.get("/metrics").text.splitlines()
-    def value(name):
-        return float(next(line.split()[-1] for line in lines if line.startswith(name) and "registration-test" in line))
-    return value("hdconv_batch_size_count"), value("hdconv_batch_size_sum")
 
 
 class TestCorrespondencesBatch:

@@ -37,6 +37,18 @@ class TestLoad:
             assert described["num_parameters"] > 0 and described["training"]["steps"] == 0
         assert not registry.ready  # loading alone is not readiness
 
+    @pytest.mark.parametrize("form", ["relative", "absolute"])
+    def test_weights_outside_the_checkpoint_folder_are_refused(self, copy_dir, form):
+        # A metadata file may only name a file of its own folder; here a valid weights file just outside it.
+        outside = copy_dir.parent / "outside.safetensors"
+        shutil.copyfile(copy_dir / "registration-test.safetensors", outside)
+        meta_path = copy_dir / "registration-test.json"
+        meta = json.loads(meta_path.read_text())
+        meta["weights"] = "../outside.safetensors" if form == "relative" else str(outside)
+        meta_path.write_text(json.dumps(meta))
+        with pytest.raises(StartupError, match="not a file name in"):
+            ModelRegistry(copy_dir).load()
+
     def test_tampered_weights_fail_naming_the_file_and_the_sha256(self, copy_dir):
         weights = copy_dir / "line-d4-test.safetensors"
         data = bytearray(weights.read_bytes())

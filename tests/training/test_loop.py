@@ -63,7 +63,7 @@ class TestBalancedBCE:
 
 def test_torchrun_two_processes_gloo(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone",
                "-m", "hdcore.cli", "--threads", "1", "train", "line", "--dim", "8", "--steps", "2",
                "--batch-size", "1", "--steps-per-epoch", "1", "--val-samples", "1", "--train-points", "1500",
                "--out", str(tmp_path / "run"), "--checkpoints", str(tmp_path / "ck")]
