@@ -1,4 +1,7 @@
-"""A bounded schemathesis run against /openapi.json: no 500s, and every response matches its schema.
+"""Schemathesis against /openapi.json of the real server: no 500s, and every response matches its schema.
+
+At 200 examples per operation (the hardening issue's bar) the run takes minutes, so it is marked ``slow``; CI
+runs it all the same (``.ci/run`` runs the whole suite).
 
 The operations are listed here (and checked against the document) rather than collected by
 ``schemathesis.pytest``, whose lazy loader does not run under this pytest version.
@@ -18,7 +21,7 @@ OPERATIONS = [
     ("POST", "/v1/essential/correspondences/batch"), ("POST", "/v1/essential/images"),
     ("POST", "/v1/subspace/detect"),
 ]
-MAX_EXAMPLES = 12  # per operation: bounded, so the run stays within CI's budget on two cores
+MAX_EXAMPLES = 200  # per operation
 
 
 @pytest.fixture(scope="session")
@@ -32,6 +35,7 @@ def test_the_list_covers_every_documented_operation(api_schema):
     assert documented == set(OPERATIONS)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method, path", OPERATIONS, ids=[f"{m} {p}" for m, p in OPERATIONS])
 def test_no_server_errors_and_responses_match_the_schema(api_schema, method, path):
     operation = api_schema[path][method]
