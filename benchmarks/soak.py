@@ -190,8 +190,10 @@ def hostile_request(work: Workload, rng: random.Random) -> tuple[str, dict]:
     kind = rng.choice(HOSTILE)
     reg = rng.choice(work.reg)
     label = f"hostile:{kind}"
-    if kind == "nan":
-        return label, _json_request(REG, json.dumps(reg | {"voxel_size": 0.05}).replace("0.0", "NaN", 1).encode())
+    if kind == "nan":  # a NaN token (Python's json writes it): parses, then 400 "contains NaN or inf"
+        source = [list(row) for row in reg["source"]]
+        source[0][0] = float("nan")
+        return label, _json_request(REG, json.dumps(reg | {"source": source}).encode())
     if kind == "invalid-json":
         return label, _json_request(ESS, b'{"points1": [[1, 2], ')
     if kind == "not-utf8":
@@ -260,7 +262,7 @@ async def client_loop(base_url: str, work: Workload, recorder: Recorder, end: fl
 async def slow_client(host: str, port: int, work: Workload, recorder: Recorder, end: float) -> None:
     """Send a registration body at one byte a second: the server must end it with 408 (HDCONV_BODY_TIMEOUT_S)."""
     body = json.dumps(work.reg[0]).encode()
-    while time.monotonic() < end - 5:
+    while time.monotonic() < end - 45:  # an attempt lasts HDCONV_BODY_TIMEOUT_S (30 s): none cut by the end
         started = time.monotonic()
         try:
             reader, writer = await asyncio.open_connection(host, port)
@@ -271,7 +273,7 @@ async def slow_client(host: str, port: int, work: Workload, recorder: Recorder, 
             status_line = None
             dripping = asyncio.create_task(_drip(writer, body))
             try:
-                status_line = await asyncio.wait_for(reader.readline(), timeout=max(1.0, end - time.monotonic()))
+                status_line = await asyncio.wait_for(reader.readline(), timeout=120)
             finally:
                 dripping.cancel()
                 writer.close()
@@ -376,7 +378,9 @@ def summarize(recorder: Recorder, rss: list[tuple[float, float]], minutes: float
         near = np.abs(times - minute * 60) <= 15
         return float(values[near].mean()) if near.any() else float("nan")
 
-    at2, at_end = rss_at(2.0), float(values[times >= times.max() - 15].mean())
+    # Minute 2 (after warm-up and the first allocations) to the end; a trial shorter than 3 minutes uses a third.
+    first = min(2.0, minutes / 3)
+    at2, at_end = rss_at(first), float(values[times >= times.max() - 15].mean())
     hostile = sum(n for route, r in routes.items() if route.startswith("hostile:") for n in [r["requests"]])
     return {
         "minutes": minutes, "clients": args.clients, "hostile_share": args.hostile,
@@ -386,8 +390,8 @@ def summarize(recorder: Recorder, rss: list[tuple[float, float]], minutes: float
         "num_500": total.get(500, 0),
         "transport_errors": dict(recorder.transport_errors),
         "routes": routes,
-        "rss_mb": {"minute_2": round(at2, 1), "end": round(at_end, 1),
-                   "growth_from_minute_2_percent": round(100 * (at_end - at2) / at2, 2) if at2 == at2 else None,
+        "rss_mb": {"from_minute": round(first, 2), "at_from_minute": round(at2, 1), "end": round(at_end, 1),
+                   "growth_percent": round(100 * (at_end - at2) / at2, 2),
                    "max": round(float(values.max()), 1)},
         "rss_samples": [[round(t, 1), round(v, 1)] for t, v in rss],
         "server_exit_status": exit_status,
@@ -405,7 +409,7 @@ def plot(result: dict, path: Path) -> None:
     samples = np.asarray(result["rss_samples"])
     figure, axis = plt.subplots(figsize=(7, 3.2))
     axis.plot(samples[:, 0] / 60, samples[:, 1], lw=1.5)
-    axis.axvline(2, color="grey", ls=":", lw=1)
+    axis.axvline(result["rss_mb"]["from_minute"], color="grey", ls=":", lw=1)
     axis.set_xlabel("minutes")
     axis.set_ylabel("server RSS (MB)")
     axis.set_title(f"soak: {result['clients']} clients, {result['hostile_share']:.0%} hostile, "
@@ -435,8 +439,8 @@ def markdown(result: dict, command: str, plot_path: str) -> str:
         f"**{len(result['server_errors_other_than_503_504'])}**",
         f"- broken connections (transport errors): **{sum(result['transport_errors'].values())}** "
         f"{result['transport_errors'] or ''}",
-        f"- server RSS: {rss['minute_2']} MB at minute 2, {rss['end']} MB at the end "
-        f"(growth **{rss['growth_from_minute_2_percent']} %**), max {rss['max']} MB",
+        f"- server RSS: {rss['at_from_minute']} MB at minute {rss['from_minute']:g}, {rss['end']} MB at the end "
+        f"(growth **{rss['growth_percent']} %**), max {rss['max']} MB",
         f"- server exit status after SIGTERM: {result['server_exit_status']}",
         "",
         f"![RSS over time]({plot_path})",
