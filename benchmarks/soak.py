@@ -41,8 +41,11 @@ import httpx
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from tests.service import scenes  # noqa: E402 - the service tests' scenes with known answers
+
 API_KEY = "soak-key-7c1e"
-K = [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
 REG = "/v1/registration/correspondences"
 CLOUDS = "/v1/registration/pointclouds"
 ESS = "/v1/essential/correspondences"
@@ -53,57 +56,26 @@ SUB = "/v1/subspace/detect"
 # -------------------------------------------------------------------------------------------- bodies
 
 
-def _rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.standard_normal(4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def registration_body(rng: np.random.Generator, n: int) -> dict:
+def registration_body(seed: int, n: int) -> dict:
     """N 3D-3D correspondences of a random rigid motion, 30 % outliers, 2 m extent."""
-    source = rng.uniform(-1, 1, (n, 3))
-    R, t = _rotation(rng), rng.uniform(-0.5, 0.5, 3)
-    target = source @ R.T + t + rng.normal(0, 0.01, (n, 3))
-    outliers = rng.random(n) < 0.3
-    target[outliers] = rng.uniform(-1.5, 1.5, (int(outliers.sum()), 3))
-    return {"source": source.tolist(), "target": target.tolist(), "voxel_size": 0.05}
+    scene = scenes.registration_scene(seed, n=n, outlier_ratio=0.3, noise=0.01)
+    return {"source": scene.source.tolist(), "target": scene.target.tolist(), "voxel_size": 0.05}
 
 
-def cloud_body(rng: np.random.Generator, n: int = 4000) -> dict:
-    """Two raw clouds of a few random boxes' surfaces, the second moved by a random rigid motion."""
-    faces = []
-    for _ in range(4):
-        centre, size = rng.uniform(-1, 1, 3), rng.uniform(0.3, 0.8, 3)
-        points = rng.uniform(-0.5, 0.5, (n // 4, 3))
-        axis = rng.integers(0, 3, n // 4)
-        points[np.arange(n // 4), axis] = np.sign(points[np.arange(n // 4), axis]) * 0.5
-        faces.append(centre + points * size)
-    source = np.concatenate(faces)
-    R, t = _rotation(rng), rng.uniform(-0.2, 0.2, 3)
-    target = source @ R.T + t + rng.normal(0, 0.003, source.shape)
+def cloud_body(seed: int, n: int = 4000) -> dict:
+    """Two raw object-scale clouds, the second moved by a random rigid motion and reordered."""
+    source = scenes.shape_cloud(seed, n)
+    motion = scenes.registration_scene(seed, n=3)
+    rng = np.random.default_rng(seed)
+    target = source @ motion.T[:3, :3].T + motion.T[:3, 3] + rng.normal(0, 0.003, source.shape)
     return {"source": source.tolist(), "target": rng.permutation(target).tolist(), "voxel_size": 0.05,
             "estimator": "ransac"}
 
 
-def essential_body(rng: np.random.Generator, n: int) -> dict:
-    """N pixel matches of random 3D points seen by two cameras (intrinsics K), 20 % outliers."""
-    X = np.column_stack([rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)])
-    t = np.array([1.0, 0.1, 0.05])
-    angle = rng.uniform(-0.2, 0.2)
-    R = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
-    Kn = np.asarray(K)
-
-    def project(points):
-        p = points @ Kn.T
-        return p[:, :2] / p[:, 2:]
-
-    x1, x2 = project(X), project(X @ R.T + t)
-    outliers = rng.random(n) < 0.2
-    x2[outliers] = rng.uniform(0, 640, (int(outliers.sum()), 2))
-    return {"points1": x1.tolist(), "points2": x2.tolist(), "K1": K}
+def essential_body(seed: int, n: int) -> dict:
+    """N pixel matches of random 3D points seen by two cameras, 20 % outliers."""
+    scene = scenes.essential_scene(seed, n=n, outlier_ratio=0.2, noise_px=0.5)
+    return {"points1": scene.points1.tolist(), "points2": scene.points2.tolist(), "K1": scene.K.tolist()}
 
 
 def subspace_body(rng: np.random.Generator, kind: str, dimension: int, n: int = 2000) -> dict:
@@ -117,21 +89,10 @@ def subspace_body(rng: np.random.Generator, kind: str, dimension: int, n: int = 
     return {"points": np.clip(points, -1, 1).tolist(), "kind": kind}
 
 
-def _textured(rng: np.random.Generator, size=(240, 320)) -> np.ndarray:
+def image_files(seed: int) -> dict:
     import cv2
 
-    noise = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8), size[::-1],
-                       interpolation=cv2.INTER_CUBIC)
-    for _ in range(40):
-        centre = (int(rng.integers(0, size[1])), int(rng.integers(0, size[0])))
-        cv2.circle(noise, centre, int(rng.integers(3, 15)), int(rng.integers(0, 256)), -1)
-    return noise
-
-
-def image_files(rng: np.random.Generator) -> dict:
-    import cv2
-
-    image = _textured(rng)
+    image = scenes.textured_image(seed)
     shifted = np.zeros_like(image)
     shifted[6:, 10:] = image[:-6, :-10]
     png1, png2 = (cv2.imencode(".png", im)[1].tobytes() for im in (image, shifted))
@@ -145,12 +106,12 @@ class Workload:
 
     def __init__(self, seed: int, subspace_dims: dict[str, list[int]]) -> None:
         rng = np.random.default_rng(seed)
-        self.reg = [registration_body(rng, int(n)) for n in rng.integers(300, 2000, 8)]
-        self.clouds = [cloud_body(rng) for _ in range(3)]
-        self.ess = [essential_body(rng, int(n)) for n in rng.integers(200, 1500, 8)]
-        self.images = [image_files(rng) for _ in range(2)]
+        self.reg = [registration_body(seed + i, int(n)) for i, n in enumerate(rng.integers(300, 2000, 8))]
+        self.clouds = [cloud_body(seed + i) for i in range(3)]
+        self.ess = [essential_body(seed + i, int(n)) for i, n in enumerate(rng.integers(200, 1500, 8))]
+        self.images = [image_files(seed + i) for i in range(2)]
         self.sub = [subspace_body(rng, kind, d) for kind, dims in subspace_dims.items() for d in dims[:2]]
-        self.budget_cloud = cloud_body(rng, 60_000) | {"voxel_size": 0.01}  # far more than a 0.2 s budget
+        self.budget_cloud = cloud_body(seed, 60_000) | {"voxel_size": 0.01}  # far more than a 0.2 s budget
 
 
 # (name, weight): the mix of normal traffic.

@@ -2,7 +2,10 @@
 
 * registration: random points, a random rigid ``T_target_source``, a fraction of targets replaced by outliers;
 * essential: random 3D points seen by two pinhole cameras ``x_cam2 = R x_cam1 + t``, some matches replaced;
-* subspace: DESIGN.md's synthetic line / plane samples (``hdcore.data.subspace``).
+* subspace: DESIGN.md's synthetic line / plane samples (``hdcore.data.subspace``);
+* images: a textured gray image SIFT finds features in (``textured_image``).
+
+``benchmarks/soak.py`` builds its traffic from these too.
 """
 
 from __future__ import annotations
@@ -108,3 +111,16 @@ def shape_cloud(seed: int, n: int = 4000) -> np.ndarray:
     cylinder = np.column_stack([0.15 * np.cos(angle), 0.15 * np.sin(angle), height]) + [0.0, -0.5, 0.0]
     floor = np.column_stack([rng.uniform(-1, 1, (q, 2)), np.full(q, -0.4)])
     return np.concatenate([sphere, box, cylinder, floor])
+
+
+def textured_image(seed: int, size: tuple[int, int] = (240, 320)) -> np.ndarray:
+    """uint8 [H, W] gray image: smooth noise plus 40 filled discs, rich in SIFT features."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    noise = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8), size[::-1],
+                       interpolation=cv2.INTER_CUBIC)
+    for _ in range(40):
+        centre = (int(rng.integers(0, size[1])), int(rng.integers(0, size[0])))
+        cv2.circle(noise, centre, int(rng.integers(3, 15)), int(rng.integers(0, 256)), -1)
+    return noise

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from tests.service.conftest import require_task
-from tests.service.scenes import decode, encode, essential_error, essential_scene, rotation_error_deg
+from tests.service.scenes import (
+    decode,
+    encode,
+    essential_error,
+    essential_scene,
+    rotation_error_deg,
+    textured_image,
+)
 
 ROUTE = "/v1/essential/correspondences"
 
@@ -98,20 +105,10 @@ class TestCorrespondencesBatch:
             assert_pose(result, scene, max_deg=1e-3)
 
 
-def _textured(seed: int, size=(240, 320)) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    noise = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8), size[::-1],
-                       interpolation=cv2.INTER_CUBIC)
-    for _ in range(40):
-        centre = (int(rng.integers(0, size[1])), int(rng.integers(0, size[0])))
-        cv2.circle(noise, centre, int(rng.integers(3, 15)), int(rng.integers(0, 256)), -1)
-    return noise
-
-
 class TestImages:
     def test_sift_matches_of_a_shifted_image_follow_the_shift(self, client):
         # Image 2 is image 1 moved 12 px right and 5 px down: every true match has points2 - points1 = (12, 5).
-        image = _textured(0)
+        image = textured_image(0)
         shifted = np.zeros_like(image)
         shifted[5:, 12:] = image[:-5, :-12]
         png1, png2 = (cv2.imencode(".png", im)[1].tobytes() for im in (image, shifted))
@@ -129,7 +126,7 @@ class TestImages:
         assert {"decode", "matching", "total"} <= set(result["timing_ms"])
 
     def test_prosac_without_a_threshold_keeps_the_doubtful_matches(self, client):
-        png = cv2.imencode(".png", _textured(2))[1].tobytes()
+        png = cv2.imencode(".png", textured_image(2))[1].tobytes()
         params = {"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]], "estimator": "poselib_prosac"}
         result = client.post("/v1/essential/images", files={
             "image1": ("a.png", png, "image/png"), "image2": ("b.png", png, "image/png"),
@@ -139,7 +136,7 @@ class TestImages:
         assert result["inliers"] == np.flatnonzero(probability >= 0.05).tolist()
 
     def test_jpeg_is_accepted(self, client):
-        jpeg = cv2.imencode(".jpg", _textured(1))[1].tobytes()
+        jpeg = cv2.imencode(".jpg", textured_image(1))[1].tobytes()
         response = client.post("/v1/essential/images", files={
             "image1": ("a.jpg", jpeg, "image/jpeg"), "image2": ("b.jpg", jpeg, "image/jpeg"),
             "params": (None, json.dumps({"K1": [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]}))})
@@ -150,7 +147,7 @@ class TestImages:
 
         from PIL import Image
 
-        first, second = (Image.fromarray(_textured(seed)) for seed in (1, 3))
+        first, second = (Image.fromarray(textured_image(seed)) for seed in (1, 3))
         buffer = io.BytesIO()
         first.save(buffer, "MPO", save_all=True, append_images=[second])  # what phones and stereo cameras write
         mpo = buffer.getvalue()
@@ -164,7 +161,7 @@ class TestImages:
     def test_images_over_the_sift_limit_are_downscaled_and_matches_are_in_full_size_pixels(self, strict_client):
         # Strict server: HDCONV_MAX_SIFT_PIXELS = 20,000, so 240 x 320 images are shrunk by sqrt(20000/76800).
         # Image 2 is image 1 moved 16 px right and 8 px down; matches must show that shift in full-size pixels.
-        image = _textured(4)
+        image = textured_image(4)
         shifted = np.zeros_like(image)
         shifted[8:, 16:] = image[:-8, :-16]
         png1, png2 = (cv2.imencode(".png", im)[1].tobytes() for im in (image, shifted))
