@@ -37,8 +37,9 @@ class TestStrictJson:
         models = {m["name"]: m for m in json.loads(text, parse_constant=_refuse_constant)["models"]}
         assert models["line-d3-test"]["metrics"] == {"mse": None, "f1": None, "ap": 0.5}
 
-    def test_the_response_class_writes_null_for_non_finite_floats(self):
-        from service.errors import JsonResponse
+    def test_route_responses_write_null_for_non_finite_floats(self):
+        # What every inference route returns (and the error handlers): no NaN / Infinity token.
+        from service.routers.common import json_response
 
-        body = JsonResponse({"a": float("nan"), "b": [float("inf"), -float("inf"), 1.5]}).body
+        body = json_response({"a": float("nan"), "b": [float("inf"), -float("inf"), 1.5]}).body
         assert json.loads(body, parse_constant=_refuse_constant) == {"a": None, "b": [None, None, 1.5]}
