@@ -154,13 +154,13 @@ def server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
 @pytest.fixture(scope="session")
 def strict_server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
     """API key, CORS for one origin, small limits, and a batcher that holds items for 1 s in a queue of 2
-    (so a third concurrent request is deterministically turned away with 503). Bodies must arrive within 2 s;
-    images over 20,000 pixels are downscaled before SIFT."""
+    (so a third concurrent request is deterministically turned away with 503). Images over 20,000 pixels are
+    downscaled before SIFT; raw clouds may keep 2,000 points after downsampling."""
     running = start(
         tmp_path_factory.mktemp("logs"), checkpoint_dir,
         api_key=API_KEY, cors_origins="https://app.example", max_body_mb=1, max_points=5000,
         max_image_pixels=250_000, max_batch_items=4, max_queue=2, max_batch=16, batch_delay_ms=1000,
-        body_timeout_s=2, max_sift_pixels=20_000, max_cloud_points=2000,
+        max_sift_pixels=20_000, max_cloud_points=2000,
     )
     yield running
     running.stop()
@@ -181,8 +181,9 @@ def batching_server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
 
 @pytest.fixture(scope="session")
 def quiet_server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
-    """A default server only test_metrics and test_models use, so request counts are exact; its ``line-d3-test``
-    metadata records non-finite metrics (``NaN``, ``Infinity``: Python's json module writes and reads them)."""
+    """A server only test_metrics, test_models and the slow-body test use, so request counts are exact (and only
+    their small bodies face its 3 s HDCONV_BODY_TIMEOUT_S); its ``line-d3-test`` metadata records non-finite
+    metrics (``NaN``, ``Infinity``: Python's json module writes and reads them)."""
     import json
     import shutil
 
@@ -192,7 +193,7 @@ def quiet_server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
     meta = json.loads(meta_path.read_text())
     meta["metrics"] = {"mse": float("nan"), "f1": float("inf"), "ap": 0.5}
     meta_path.write_text(json.dumps(meta))
-    running = start(tmp_path_factory.mktemp("logs"), directory)
+    running = start(tmp_path_factory.mktemp("logs"), directory, body_timeout_s=3)
     yield running
     running.stop()
 

@@ -74,10 +74,10 @@ class TestRefuseBeforeReading:
         assert status == 413 and body["field"] == "body"
         assert headers["connection"] == "close"  # 5 MB left unread is not worth reading to keep the connection
 
-    def test_a_body_sent_too_slowly_is_cut_off_with_408(self, strict_server):
-        # Half the body, then nothing: the strict server's HDCONV_BODY_TIMEOUT_S (2 s) ends the wait.
+    def test_a_body_sent_too_slowly_is_cut_off_with_408(self, quiet_server):
+        # Half the body, then nothing: the quiet server's HDCONV_BODY_TIMEOUT_S (3 s) ends the wait.
         payload = json.dumps(reg_body(0)).encode()
-        sock = send_head(strict_server, "POST", REG, {**KEY, **JSON, "Content-Length": str(len(payload))},
+        sock = send_head(quiet_server, "POST", REG, {**JSON, "Content-Length": str(len(payload))},
                          payload[: len(payload) // 2])
         with sock:
             status, headers, body = read_response(sock)
