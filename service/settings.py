@@ -46,7 +46,10 @@ class Settings(BaseSettings):
     batch_delay_ms: float = Field(default=5.0, ge=0)  # how long the first queued item waits for company, ms
     max_queue: int = Field(default=64, ge=1)  # items waiting per model; beyond it: 503 + Retry-After
     max_batch_points: int = Field(default=1_000_000, ge=1)  # rows of all items of one batched forward together
-    max_cloud_points: int = Field(default=100_000, ge=1)  # rows of a raw cloud after voxel downsampling
+    # Rows of a raw cloud after voxel downsampling (413 beyond), counted before FPFH. It bounds the matcher's worst
+    # case: points without neighbours get identical all-zero FPFH rows, and the k-d tree search over identical rows
+    # is quadratic (measured on the shared, loaded 2-core dev machine: 3.3 s at 10,000 such points, 22 s at 20,000).
+    max_cloud_points: int = Field(default=50_000, ge=1)
     max_sift_pixels: int = Field(default=4_000_000, ge=1)  # images beyond are downscaled before SIFT
     # Time budget of one request from its arrival, seconds: body, queue, features, network, estimator,
     # refinement. At expiry the answer is 504 and the request's queued work is cancelled.
