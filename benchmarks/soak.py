@@ -112,6 +112,10 @@ class Workload:
         self.images = [image_files(seed + i) for i in range(2)]
         self.sub = [subspace_body(rng, kind, d) for kind, dims in subspace_dims.items() for d in dims[:2]]
         self.budget_cloud = cloud_body(seed, 60_000) | {"voxel_size": 0.01}  # far more than a 0.2 s budget
+        # 10,000 points, none with a neighbour within the FPFH radius: identical all-zero descriptors, the
+        # matcher's quadratic worst case (under HDCONV_MAX_CLOUD_POINTS, so it runs).
+        sparse = rng.uniform(0, 10, (10_000, 3))
+        self.isolated = {"source": sparse.tolist(), "target": sparse[::-1].tolist(), "voxel_size": 0.001}
 
 
 # (name, weight): the mix of normal traffic.
@@ -119,7 +123,8 @@ MIX = [("GET /healthz", 2), ("GET /readyz", 2), ("GET /v1/models", 1), ("GET /me
        (REG + "/batch", 4), (CLOUDS, 3), (ESS, 14), (ESS + "/batch", 4), (IMAGES, 3), (SUB, 10)]
 
 HOSTILE = ["nan", "invalid-json", "not-utf8", "wrong-key", "text-plain", "tiny-voxel", "grid-range",
-           "truncated-png", "mismatched", "ragged", "bad-base64", "unknown-field", "empty", "huge-threshold"]
+           "truncated-png", "mismatched", "ragged", "bad-base64", "unknown-field", "empty", "huge-threshold",
+           "isolated-points"]
 
 
 def _json_request(path: str, body: dict | bytes, headers: dict | None = None) -> dict:
@@ -163,6 +168,8 @@ def hostile_request(work: Workload, rng: random.Random) -> tuple[str, dict]:
         return label, _json_request(REG, reg, {"X-API-Key": "wrong"})
     if kind == "text-plain":
         return label, _json_request(REG, reg, {"content-type": "text/plain"})
+    if kind == "isolated-points":
+        return label, _json_request(CLOUDS, work.isolated)
     if kind == "tiny-voxel":
         return label, _json_request(CLOUDS, rng.choice(work.clouds) | {"voxel_size": 1e-12})
     if kind == "grid-range":
