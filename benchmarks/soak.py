@@ -266,6 +266,8 @@ async def budget_client(base_url: str, work: Workload, recorder: Recorder, end: 
         while time.monotonic() < end - 10:
             await asyncio.sleep(max(0.0, next_at - time.monotonic()))
             next_at += 60
+            if time.monotonic() >= end - 10:
+                break
             started = time.monotonic()
             try:
                 response = await http.post(CLOUDS, json=work.budget_cloud, headers={"X-Request-Timeout": "0.2"})
