@@ -296,3 +296,44 @@ class TestSupervisedBatcher:
             wait_until(lambda: httpx.get(f"{in_process.base_url}/readyz", timeout=10).status_code == 200)
         finally:
             batcher._take = original
+
+
+class TestAbandonedWork:
+    def test_an_estimator_job_still_queued_when_the_budget_runs_out_never_runs(self, in_process, monkeypatch):
+        # The only estimator thread is held by a blocker, so the request's estimate job waits in the queue;
+        # the 504 at its 10 s budget must take the job out, so it never runs once the thread is free.
+        import service.routers.registration as route
+
+        calls = []
+        original = route.estimate_transform
+
+        def counting(*args, **kwargs):
+            calls.append(1)
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(route, "estimate_transform", counting)
+        executor = in_process.app.state.estimator_executor
+        release = threading.Event()
+        blocker = executor.submit(release.wait, 120)
+        queued = threading.Event()
+
+        def watch():  # records that the request's job did reach the estimator queue
+            while not release.is_set():
+                if executor._work_queue.qsize() >= 1:
+                    queued.set()
+                    return
+                time.sleep(0.005)
+
+        watcher = threading.Thread(target=watch)
+        watcher.start()
+        try:
+            response = httpx.post(f"{in_process.base_url}{REG}", json=reg_body(11), timeout=60,
+                                  headers={"X-Request-Timeout": "10"})
+        finally:
+            release.set()
+            watcher.join(10)
+        assert response.status_code == 504, response.text
+        assert queued.is_set()
+        blocker.result(60)
+        executor.submit(lambda: None).result(60)  # everything queued before this sentinel has run or gone
+        assert calls == []
