@@ -337,3 +337,17 @@ class TestAbandonedWork:
         blocker.result(60)
         executor.submit(lambda: None).result(60)  # everything queued before this sentinel has run or gone
         assert calls == []
+
+
+class TestAdmissionBeforeReading:
+    def test_a_full_server_answers_503_while_the_body_is_still_unsent(self, in_process):
+        admission = in_process.app.state.admission
+        admission.active += admission.limit  # every slot taken (as by that many requests in progress)
+        try:
+            sock = send_head(in_process, "POST", REG, {**JSON, "Content-Length": "900000"})
+            with sock:
+                status, headers, body = read_response(sock)
+        finally:
+            admission.active -= admission.limit
+        assert status == 503 and "capacity" in body["detail"], body
+        assert int(headers["retry-after"]) >= 1
