@@ -21,7 +21,7 @@ fi
 # wheel, set TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu to get the CPU build.
 .venv/bin/pip install -q --disable-pip-version-check ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} torch==2.13.0
 if [ "${1:-}" = "test" ]; then
-  .venv/bin/pip install -q --disable-pip-version-check -e ".[test]" -e clients/python
+  .venv/bin/pip install -q --disable-pip-version-check -e ".[test]" -e "clients/python[colmap]"
 else
   .venv/bin/pip install -q --disable-pip-version-check -e .
 fi

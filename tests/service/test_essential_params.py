@@ -10,7 +10,8 @@ import pytest
 
 from hdcore.geometry.matching import MATCHERS
 from hdcore.pipelines.essential import MAX_FEATURES_LIMIT
-from tests.service.test_essential import ROUTE, _textured, body, essential_scene
+from tests.service.scenes import textured_image
+from tests.service.test_essential import ROUTE, body, essential_scene
 
 IMAGES = "/v1/essential/images"
 K = [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]
@@ -18,7 +19,7 @@ K = [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]
 
 def shifted_pair(seed: int = 0):
     """Image 2 is image 1 moved 12 px right and 5 px down."""
-    image = _textured(seed)
+    image = textured_image(seed)
     shifted = np.zeros_like(image)
     shifted[5:, 12:] = image[:-5, :-12]
     return image, shifted
