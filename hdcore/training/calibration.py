@@ -23,6 +23,7 @@ __all__ = [
     "apply_logit_calibration",
     "expected_calibration_error",
     "f1_best_threshold",
+    "final_logit_layer",
     "fit_logit_calibration",
     "reliability_curve",
 ]
@@ -31,7 +32,12 @@ ECE_BINS = 15  # equal-width probability bins (Guo et al. 2017)
 THRESHOLD_GRID = np.round(np.arange(0.05, 0.951, 0.01), 2)
 
 
-def _head(model: torch.nn.Module) -> torch.nn.Linear:
+def final_logit_layer(model: torch.nn.Module) -> torch.nn.Linear:
+    """The model's last ``nn.Linear(_, 1)`` with a bias: the layer every logit calibration is folded into.
+
+    Raises:
+        ValueError: the model has none.
+    """
     heads = [m for m in model.modules() if isinstance(m, torch.nn.Linear) and m.out_features == 1]
     if not heads or heads[-1].bias is None:
         raise ValueError("model has no final nn.Linear(_, 1) with a bias to calibrate")
@@ -96,7 +102,7 @@ def apply_logit_calibration(model: torch.nn.Module, temperature: float, shift: f
     """Fold ``z -> z / temperature + shift`` into the model's final ``nn.Linear(_, 1)`` (in place)."""
     if not (np.isfinite(temperature) and temperature > 0 and np.isfinite(shift)):
         raise ValueError(f"temperature must be > 0 and shift finite, got {temperature}, {shift}")
-    head = _head(model)
+    head = final_logit_layer(model)
     with torch.no_grad():
         head.weight /= float(temperature)
         head.bias.copy_(head.bias / float(temperature) + float(shift))

@@ -12,6 +12,7 @@ import torch
 from ..data.subspace import SUBSPACE_COUNTS, SubspaceDataset
 from ..inference import DEFAULT_SHIFT_SPAN, Predictor, prepare_batch
 from ..pipelines.subspace import subspace_input
+from .calibration import apply_logit_calibration, final_logit_layer
 from .correspondence import voxel_labels
 from .metrics import average_precision, precision_recall_f1
 
@@ -186,9 +187,7 @@ def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samp
         ``{"method", "bias", "f1_before", "f1_after", "samples", "seed", "first_sample"}`` for the checkpoint
         metadata.
     """
-    heads = [m for m in model.modules() if isinstance(m, torch.nn.Linear) and m.out_features == 1]
-    if not heads or heads[-1].bias is None:
-        raise ValueError("model has no final nn.Linear(_, 1) with a bias to calibrate")
+    final_logit_layer(model)  # refuse a model without a head before spending time on validation
     dataset = SubspaceDataset(kind, dimension, seed, placement=placement)
     model.eval()
     rows = []
@@ -206,7 +205,7 @@ def calibrate_logit_bias(model: torch.nn.Module, kind: str, dimension: int, samp
     grid = sorted(np.arange(-10.0, 4.0 + 1e-9, 0.25), key=abs)  # ties resolve to the smallest shift
     scores = {float(b): mean_f1(b) for b in grid}
     best = max(grid, key=lambda b: scores[float(b)])
-    heads[-1].bias.data += float(best)
+    apply_logit_calibration(model, temperature=1.0, shift=float(best))
     return {"method": "constant added to the final logit, F1-optimal at p = 0.5", "bias": float(best),
             "f1_before": scores[0.0], "f1_after": scores[float(best)], "samples": samples, "seed": seed,
             "first_sample": CALIBRATION_FIRST_SAMPLE, "grid_shifts": grid_shifts, "placement": placement}
