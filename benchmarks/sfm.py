@@ -44,14 +44,11 @@ from hdconv_client import colmap as hdconv_colmap  # noqa: E402
 
 from hdcore.data.essential import REAL_ROOT  # noqa: E402
 from hdcore.data.sequence import load_sequence, render_sequence, write_sequence  # noqa: E402
+from hdcore.geometry.errors import rotation_error_deg  # noqa: E402
 
 TUM_FRAMES = ("tum_fr1_360_0_1/image1.png", "tum_fr1_360_0_1/image2.png", "tum_fr1_360_0_2/image2.png",
               "tum_fr1_360_0_3/image2.png", "tum_fr1_360_0_4/image2.png")  # frames 0..4 (README: shared links)
 TWO_VIEW_BINS = ((0.0, 15.0), (15.0, 30.0), (30.0, 180.0))  # true relative rotation, degrees
-
-
-def _angle(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
 # ---------------------------------------------------------------------------------------------------- data
@@ -197,14 +194,14 @@ def camera_metrics(model, data: dict) -> dict:
         for b in names[i + 1:]:
             R_est = poses[b][0] @ poses[a][0].T
             R_gt = data["gt"][b][0] @ data["gt"][a][0].T
-            errors.append(_angle(R_gt.T @ R_est))
+            errors.append(rotation_error_deg(R_est, R_gt))
     order = data["order"]
     for name in data["wide"]:
         previous = order[order.index(name) - 1]
         if name in poses and previous in poses:
             R_est = poses[name][0] @ poses[previous][0].T
             R_gt = data["gt"][name][0] @ data["gt"][previous][0].T
-            wide_errors.append(_angle(R_gt.T @ R_est))
+            wide_errors.append(rotation_error_deg(R_est, R_gt))
     out = {"registered": len(names), "of": len(order), "points3D": model.num_points3D(),
            "mean_reprojection_error_px": model.compute_mean_reprojection_error(),
            "mean_track_length": model.compute_mean_track_length(),
@@ -241,14 +238,14 @@ def two_view_metrics(path: Path, data: dict, true_threshold_px: float | None) ->
             (R1, c1), (R2, c2) = data["gt"][names[id1]], data["gt"][names[id2]]
             R_gt = R2 @ R1.T
             t_gt = -R2 @ c2 + R_gt @ (R1 @ c1)
-            angle = _angle(R_gt)
+            angle = rotation_error_deg(R_gt, np.eye(3))
             key = next(f"{lo:g}-{hi:g}" for lo, hi in TWO_VIEW_BINS if lo <= angle < hi)
             geometry = db.read_two_view_geometry(id1, id2) if db.exists_two_view_geometry(id1, id2) else None
             inliers = np.asarray(geometry.inlier_matches).reshape(-1, 2) if geometry is not None else np.zeros((0, 2))
             if geometry is None or len(inliers) == 0 or geometry.cam2_from_cam1 is None:
                 missing[key] += 1
                 continue
-            bins[key].append(_angle(R_gt.T @ geometry.cam2_from_cam1.rotation.matrix()))
+            bins[key].append(rotation_error_deg(geometry.cam2_from_cam1.rotation.matrix(), R_gt))
             if true_threshold_px is not None:
                 for image_id in (id1, id2):
                     if image_id not in keypoints:
