@@ -26,6 +26,7 @@ __all__ = [
     "final_logit_layer",
     "fit_logit_calibration",
     "reliability_curve",
+    "sigmoid",
 ]
 
 ECE_BINS = 15  # equal-width probability bins (Guo et al. 2017)
@@ -44,8 +45,9 @@ def final_logit_layer(model: torch.nn.Module) -> torch.nn.Linear:
     return heads[-1]
 
 
-def _sigmoid(z: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * z))  # overflow-free
+def sigmoid(z: np.ndarray) -> np.ndarray:
+    """The logistic function of logits ``z`` (any shape), written with tanh so large |z| cannot overflow."""
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
 
 
 def fit_logit_calibration(labels: np.ndarray, logits: np.ndarray, mode: str = "temperature_shift") -> dict:

@@ -14,7 +14,15 @@ import numpy as np
 
 from ..geometry.rigid import random_rotation
 from ..pipelines.registration import correspondence_input
+from .calibration import (
+    apply_logit_calibration,
+    expected_calibration_error,
+    f1_best_threshold,
+    fit_logit_calibration,
+    sigmoid,
+)
 from .correspondence import Sample, fit
+from .metrics import precision_recall_f1
 
 __all__ = ["DATA_DIR", "calibrate_registration", "default_architecture", "eval_cli", "registration_sample",
            "train_cli"]
@@ -92,21 +100,10 @@ def calibrate_registration(predictor, val_pairs) -> dict[str, Any]:
         ``{"method", "temperature", "shift", "threshold", "ece_before", "ece_after", "f1_at_0.5_before",
         "f1_at_threshold_after", "candidates", "validation_pairs"}``.
     """
-    from .calibration import (
-        apply_logit_calibration,
-        expected_calibration_error,
-        f1_best_threshold,
-        fit_logit_calibration,
-    )
-    from .metrics import precision_recall_f1
-
     samples = [registration_sample(p, None) for p in val_pairs]
     logits = [predictor.point_logits([s.network_input])[0] for s in samples]
     labels = [s.labels for s in samples]
     pooled_logits, pooled_labels = np.concatenate(logits), np.concatenate(labels)
-
-    def sigmoid(z):
-        return 0.5 * (1.0 + np.tanh(0.5 * z))
 
     candidates = {}
     for mode in CALIBRATION_MODES:
