@@ -18,11 +18,11 @@ from torch import nn
 
 from .inference import DEFAULT_SHIFT_SPAN, Predictor
 from .models import build_model, model_config
+from .tasks import TASKS
 
 __all__ = ["CheckpointError", "LoadedModel", "save_checkpoint", "load_checkpoint", "find_checkpoints",
            "sha256_file", "TASKS"]
 
-TASKS = ("line", "plane", "registration", "essential")
 _REQUIRED = ("name", "task", "dimension", "architecture", "sha256", "weights")
 
 

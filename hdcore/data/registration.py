@@ -20,7 +20,7 @@ the source so that the ground truth is arbitrary. Room scans live in their first
 3DMatch fragments); object scans in an object-centred frame (as turntable scans such as the bunny's).
 
 ``make_correspondence_pair`` turns a scan pair into the network's training data with the service's own
-matching code (``hdcore.pipelines.registration.match_pointclouds``): FPFH nearest neighbours, labelled
+matching code (``hdcore.geometry.features.match_pointclouds``): FPFH nearest neighbours, labelled
 inlier when ``||T x - x'|| < 2 v``. ``python -m hdcore.data.registration --split train --pairs 400 --out
 data_cache/registration`` writes a split as one npz. Train and test seeds are disjoint integer ranges, so
 their scenes are disjoint.
@@ -41,9 +41,9 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from hdcore.geometry.features import voxel_downsample
+from hdcore.geometry.features import match_pointclouds, voxel_downsample
 from hdcore.geometry.rigid import apply_transform, invert_transform, make_transform, random_rotation
-from hdcore.pipelines.registration import match_pointclouds
+from hdcore.tasks import RRE_MAX_DEG
 
 __all__ = [
     "SPLIT_SEED_BASE",
@@ -65,7 +65,6 @@ ROOM_VOXEL = 0.05  # metres: the 3DMatch voxel size
 ROOM_RTE_MAX = 0.30  # metres: the 3DMatch success threshold
 OBJECT_VOXEL_FRACTION = 1 / 40  # of the target's axis-aligned bounding-box diagonal
 OBJECT_RTE_FRACTION = 0.10  # of the target's bounding-box diagonal
-RRE_MAX_DEG = 15.0
 MAX_SCENES = 20  # scenes tried per pair before giving up
 
 
@@ -954,7 +953,7 @@ def make_correspondence_pair(
 ) -> CorrespondencePair:
     """FPFH correspondences of two clouds, labelled by the ground truth.
 
-    Uses ``hdcore.pipelines.registration.match_pointclouds`` (the service's code path): downsample at v,
+    Uses ``hdcore.geometry.features.match_pointclouds`` (the service's code path): downsample at v,
     FPFH, nearest neighbour in feature space; correspondence (x, x') is an inlier when
     ``||T x - x'|| < 2 v``.
 

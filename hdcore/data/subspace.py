@@ -27,13 +27,14 @@ split over DataLoader workers and DDP ranks without two of them producing the sa
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass
-from types import MappingProxyType
 
 import numpy as np
 import torch.utils.data
 from scipy.optimize import linprog
+
+from hdcore.tasks import SUBSPACE_COUNTS, SUBSPACE_RANK
 
 __all__ = [
     "NOISE_STD",
@@ -52,7 +53,6 @@ __all__ = [
 
 NOISE_STD = 0.01  # standard deviation of the inlier noise per coordinate (domain units)
 ORIGIN_HALF_WIDTH = 0.5  # the origin is uniform in [-0.5, 0.5]^D
-SUBSPACE_RANK: Mapping[str, int] = MappingProxyType({"line": 1, "plane": 2})
 # Seed of the test sets (hdcore.eval.subspace): sample i of a test set is drawn from default_rng([TEST_SEED, i]).
 # SubspaceDataset refuses it, so that no training stream can see a test sample.
 TEST_SEED = 20_200_614
@@ -81,16 +81,6 @@ def _draw_origin(rng: np.random.Generator, dimension: int, placement: str) -> np
     raise ValueError(f"placement must be one of {PLACEMENTS}, got {placement!r}")
 
 # (inliers, total points) per sample, DESIGN.md "Counts per sample".
-SUBSPACE_COUNTS: Mapping[str, Mapping[int, tuple[int, int]]] = MappingProxyType(
-    {
-        "line": MappingProxyType(
-            {4: (1_559, 10_000), 8: (554, 10_000), 16: (275, 10_000), 24: (40, 10_000), 32: (7, 10_000)}
-        ),
-        "plane": MappingProxyType(
-            {4: (5_992, 20_000), 8: (1_614, 20_000), 16: (68, 20_000), 24: (10, 100_000), 32: (5, 100_000)}
-        ),
-    }
-)
 
 
 @dataclass(frozen=True, eq=False)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hdcore.tasks import RRE_MAX_DEG, RTE_MAX
+
 __all__ = [
     "RRE_MAX_DEG",
     "RTE_MAX",
@@ -17,8 +19,6 @@ __all__ = [
     "translation_error",
 ]
 
-RRE_MAX_DEG = 15.0  # degrees: 3DMatch success threshold on the rotation error
-RTE_MAX = 0.30  # metres: 3DMatch success threshold on the translation error
 
 
 def _as_array(value, name: str, tail: tuple[int, ...]) -> np.ndarray:

@@ -22,6 +22,8 @@ The measurement behind the choice is in docs/architecture.md.
 from __future__ import annotations
 
 import os
+import time
+from dataclasses import dataclass, field
 
 import faiss
 import numpy as np
@@ -37,7 +39,9 @@ __all__ = [
     "FPFH_RADIUS",
     "NORMAL_MAX_NN",
     "NORMAL_RADIUS",
+    "Matches",
     "compute_fpfh",
+    "match_pointclouds",
     "match_features",
     "nearest_neighbours",
     "voxel_downsample",
@@ -224,3 +228,101 @@ def match_features(source_features, target_features, mutual: bool = False, *, de
         back = nearest_neighbours(target, source, device=device)
         pairs = pairs[back[pairs[:, 1]] == pairs[:, 0]]
     return pairs
+
+
+@dataclass(frozen=True)
+class Matches:
+    """FPFH correspondences between two raw clouds (``match_pointclouds``).
+
+    Row i is one correspondence. Coordinates are voxel centroids of the downsampled clouds (what the
+    network and the estimators see); indices are given both into the downsampled clouds and into the
+    caller's original clouds (the input point nearest to the voxel centroid).
+
+    Attributes:
+        source_points, target_points: float64 [K, 3], metres, in the source / target frame.
+        source_index, target_index: int64 [K] rows of the original ``source_cloud`` / ``target_cloud``.
+        source_voxel_index, target_voxel_index: int64 [K] rows of ``source_downsampled`` /
+            ``target_downsampled``.
+        source_downsampled, target_downsampled: float64 [Ms, 3], [Mt, 3] voxel centroids.
+        timing_ms: wall time per stage (``downsample``, ``features``, ``matching``), milliseconds.
+        source_normals, target_normals: float64 [Ms, 3], [Mt, 3] unit normals of the downsampled clouds (the
+            ones FPFH used; ``refine_icp`` takes them for point-to-plane ICP at the same resolution).
+    """
+
+    source_points: np.ndarray
+    target_points: np.ndarray
+    source_index: np.ndarray
+    target_index: np.ndarray
+    source_voxel_index: np.ndarray
+    target_voxel_index: np.ndarray
+    source_downsampled: np.ndarray
+    target_downsampled: np.ndarray
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    source_normals: np.ndarray | None = None
+    target_normals: np.ndarray | None = None
+
+    @property
+    def num_correspondences(self) -> int:
+        return len(self.source_points)
+
+
+def match_pointclouds(
+    source_cloud, target_cloud, voxel_size: float, mutual: bool = False, *, device: str | None = None
+) -> Matches:
+    """Downsample both clouds at ``voxel_size``, compute FPFH and match in feature space.
+
+    Every downsampled source point is matched to its nearest target descriptor (source -> target, the
+    3DMatch / DGR protocol; exhaustive search, :func:`match_features`); ``mutual`` keeps only
+    mutual nearest neighbours.
+
+    Args:
+        source_cloud: float [Ns, 3], metres, Ns >= 1.
+        target_cloud: float [Nt, 3], metres, Nt >= 1.
+        voxel_size: v in metres, > 0 (normals at 2v, FPFH at 5v).
+        mutual: keep only mutual nearest neighbours.
+        device: where the descriptor search runs (``"cpu"``, ``"cuda"``; None reads ``HDCONV_DEVICE``).
+
+    Returns:
+        ``Matches``; see its attributes for the two index conventions.
+
+    The two clouds are described one after the other: Open3D's legacy ``compute_fpfh_feature`` holds the GIL
+    (a sleeping Python thread ran 6 of ~7,500 ticks during three calls), so two threads would only take turns;
+    Open3D parallelises each cloud's normals and FPFH with OpenMP over the available cores instead.
+
+    Raises:
+        ValueError: if a cloud is not [N, 3], is empty or not finite, or ``voxel_size`` is not positive or too
+            small for the clouds' extent.
+    """
+    source_cloud = _points(source_cloud, "source_cloud")
+    target_cloud = _points(target_cloud, "target_cloud")
+    voxel = positive(voxel_size, "voxel_size")
+    if len(source_cloud) == 0:
+        raise ValueError("source_cloud must hold at least one point")
+    if len(target_cloud) == 0:
+        raise ValueError("target_cloud must hold at least one point")
+    start = time.perf_counter()
+    source_down, source_rep = voxel_downsample(source_cloud, voxel, return_index=True)
+    target_down, target_rep = voxel_downsample(target_cloud, voxel, return_index=True)
+    downsampled = time.perf_counter()
+    source_features, source_normals = compute_fpfh(source_down, voxel, return_normals=True)
+    target_features, target_normals = compute_fpfh(target_down, voxel, return_normals=True)
+    described = time.perf_counter()
+    pairs = match_features(source_features, target_features, mutual=mutual, device=device)
+    matched = time.perf_counter()
+    return Matches(
+        source_points=source_down[pairs[:, 0]],
+        target_points=target_down[pairs[:, 1]],
+        source_index=source_rep[pairs[:, 0]],
+        target_index=target_rep[pairs[:, 1]],
+        source_voxel_index=pairs[:, 0].copy(),
+        target_voxel_index=pairs[:, 1].copy(),
+        source_downsampled=source_down,
+        target_downsampled=target_down,
+        timing_ms={
+            "downsample": 1e3 * (downsampled - start),
+            "features": 1e3 * (described - downsampled),
+            "matching": 1e3 * (matched - described),
+        },
+        source_normals=source_normals,
+        target_normals=target_normals,
+    )

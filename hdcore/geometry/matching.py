@@ -22,6 +22,8 @@ import cv2
 import numpy as np
 import torch
 
+from hdcore.tasks import MATCHERS
+
 __all__ = [
     "DEFAULT_CONTRAST_THRESHOLD",
     "MATCHERS",
@@ -36,7 +38,6 @@ __all__ = [
 DEFAULT_MAX_FEATURES = 2000  # keypoints per image (Yi et al. 2018 and OANet use 2,000 on YFCC100M)
 DEFAULT_RATIO = 0.8  # Lowe's ratio test threshold
 DEFAULT_CONTRAST_THRESHOLD = 0.04  # OpenCV's SIFT default (Lowe's 0.03 on a [0, 1] image, over 3 scales)
-MATCHERS = ("ratio", "nn", "mutual_nn", "mutual_ratio", "top2")
 NO_RATIO_TEST = 2.0  # any ratio above 1 disables the test (d1 <= d2 always)
 
 

@@ -35,6 +35,8 @@ from hdcore.geometry.matching import (
     matcher_options,
 )
 from hdcore.inference import NetworkInput
+from hdcore.tasks import DEFAULT_ESSENTIAL_ESTIMATOR, DEFAULT_MATCHER, PROSAC_THRESHOLD
+from hdcore.tasks import ESSENTIAL_ESTIMATORS as ESTIMATORS
 
 __all__ = [
     "DEFAULT_ESTIMATOR",
@@ -56,22 +58,16 @@ __all__ = [
     "normalize_matches",
 ]
 
-ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_prosac")
-# The measured best (docs/results/essential.md; DESIGN.md): PoseLib LO-RANSAC with PROSAC sampling by probability.
-DEFAULT_ESTIMATOR = "poselib_prosac"
+DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
 # /v1/essential/images defaults: the ratio test on up to 8,000 SIFT keypoints, Ours+SC (PREFERRED_MODELS), PROSAC.
 # On the 30 held-out training pairs (docs/results/essential_validation.md) this ties the NN regime + essential-nn-sc
 # + PROSAC at p >= 0.5 (AUC@10 0.554 against 0.556; one pair is 3.3 points); the tie went to the ratio regime, with a
 # 20x smaller network input. docs/results/essential_nn.md says how, and what the real pairs showed.
-DEFAULT_MATCHER = "ratio"
 DEFAULT_IMAGE_FEATURES = 8000
 PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
                     "mutual_nn": "essential-nn-sc", "top2": "essential-nn-sc"}
 MAX_FEATURES_LIMIT = 20_000  # SIFT keypoints per image at most (a 20k x 20k descriptor distance matrix: 1.6 GB)
 MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
-# Probability threshold that suits PROSAC ordering (see estimate_essential): keep every match the network does not
-# clearly reject and let the ordering put the confident ones first.
-PROSAC_THRESHOLD = 0.05
 QUANTIZATION = 0.01  # normalized-coordinate voxel of the 4D network (seed paper, Sec. 4.3)
 # Sampson-distance thresholds in normalized units (1e-3 ~ 0.5 px at f = 500), per robust estimator: the best
 # pose mAP@10 on 60 synthetic test pairs among MAGSAC {2.5e-4, 5e-4, 1e-3, 2e-3, 4e-3}, RANSAC {5e-4, 1e-3,

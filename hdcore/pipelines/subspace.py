@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from hdcore.data.subspace import SUBSPACE_RANK
 from hdcore.geometry.subspace import fit_subspace_pca
 from hdcore.inference import NetworkInput
+from hdcore.tasks import SUBSPACE_RANK
 
 __all__ = ["DOMAIN_TOLERANCE", "GRID_SCALE", "VOXEL_SIZE", "Detection", "Subspace", "check_domain", "detect",
            "fit_subspace", "neighbour_counts", "subspace_input"]

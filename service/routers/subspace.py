@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from fastapi import APIRouter, Request
 
-from hdcore.data.subspace import SUBSPACE_COUNTS
 from hdcore.pipelines.subspace import DOMAIN_TOLERANCE, check_domain, fit_subspace, subspace_input
+from hdcore.tasks import SUBSPACE_COUNTS
 from service.arrays import check_array, encode_array
 from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, RegistryDep, SettingsDep
 from service.errors import ERROR_RESPONSES, InputError

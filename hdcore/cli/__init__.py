@@ -15,10 +15,11 @@ import sys
 import time
 from pathlib import Path
 
+from hdcore.tasks import SUBSPACE_DIMS
+
 __all__ = ["main"]
 
-SUBSPACE_DIMS = (4, 8, 16, 24, 32)
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parent.parent.parent
 
 
 def _threads(n: int | None) -> None:
@@ -34,10 +35,10 @@ def _subspace_checkpoint_dir(checkpoints: str | Path, method: str) -> Path:
 
 
 def _train_subspace(args: argparse.Namespace) -> None:
-    from .checkpoints import save_checkpoint
-    from .models import build_model
-    from .training.loop import TrainConfig, distributed_context, train
-    from .training.subspace import (
+    from hdcore.checkpoints import save_checkpoint
+    from hdcore.models import build_model
+    from hdcore.training.loop import TrainConfig, distributed_context, train
+    from hdcore.training.subspace import (
         TRAIN_SEED,
         VALIDATION_SEED,
         calibrate_logit_bias,
@@ -103,7 +104,7 @@ def _train_subspace(args: argparse.Namespace) -> None:
     path = save_checkpoint(model, meta, _subspace_checkpoint_dir(args.checkpoints, args.method), name)
     print(f"saved {path}")
     if history:
-        from .eval.subspace import plot_training_curves
+        from hdcore.eval.subspace import plot_training_curves
 
         plot_training_curves({args.method: history}, out / "curves.png")
 
@@ -112,7 +113,7 @@ def _inference_settings(args: argparse.Namespace, default: dict) -> dict:
     """The Predictor settings to store: ``default_inference`` unless ``--grid-shifts`` overrides it."""
     if args.grid_shifts is None:
         return dict(default)
-    from .inference import DEFAULT_SHIFT_SPAN
+    from hdcore.inference import DEFAULT_SHIFT_SPAN
 
     return {"grid_shifts": args.grid_shifts, "shift_span": default.get("shift_span", DEFAULT_SHIFT_SPAN)}
 
@@ -124,8 +125,8 @@ def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:
     refuses a calibrated one). With it, the checkpoint's inference switches to that many grids and the bias is
     calibrated again for the ensemble, on top of the earlier one (kept under ``calibration.previous``).
     """
-    from .checkpoints import load_checkpoint, save_checkpoint
-    from .training.subspace import calibrate_logit_bias, checkpoint_name
+    from hdcore.checkpoints import load_checkpoint, save_checkpoint
+    from hdcore.training.subspace import calibrate_logit_bias, checkpoint_name
 
     name = checkpoint_name(args.task, args.dim, args.method)
     directory = _subspace_checkpoint_dir(args.checkpoints, args.method)
@@ -151,10 +152,10 @@ def _calibrate_subspace_checkpoint(args: argparse.Namespace) -> None:
 
 
 def _eval_subspace(args: argparse.Namespace) -> None:
-    from .checkpoints import load_checkpoint
-    from .eval.subspace import evaluate, plot_training_curves
-    from .inference import Predictor
-    from .training.subspace import checkpoint_name
+    from hdcore.checkpoints import load_checkpoint
+    from hdcore.eval.subspace import evaluate, plot_training_curves
+    from hdcore.inference import Predictor
+    from hdcore.training.subspace import checkpoint_name
 
     dims = args.dims or SUBSPACE_DIMS
     predictors: dict[str, dict[int, object]] = {}
