@@ -1,4 +1,4 @@
-"""``hdconv``: serve | train TASK | eval TASK | bench.
+"""``hdconv``: serve | train TASK | eval TASK | bench | data DATASET.
 
 TASK is one of line, plane, registration, essential (DESIGN.md, "Command line"). Each command prints progress
 and writes its results under ``--out``.
@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from hdcore.cli import data as data_cli
 from hdcore.tasks import SUBSPACE_DIMS
 
 __all__ = ["main"]
@@ -292,6 +293,8 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("what", nargs="?", default="engine", choices=["engine", "service"])
     bench.add_argument("rest", nargs=argparse.REMAINDER)
     bench.set_defaults(run=_bench)
+
+    data_cli.add_parser(sub)
     return parser
 
 

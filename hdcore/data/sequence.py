@@ -1,12 +1,12 @@
 """Seeded image sequences with known poses: one video camera orbiting a rendered scene (SfM test data).
 
-The frames are rendered with the pair renderer of :mod:`hdcore.data.essential` (same procedural scenes, solid
-textures, shading and camera response; nothing is copied here): one scene, one lighting (a video, not a photo
+The frames are rendered with the pieces of the pair renderer (:mod:`hdcore.data.image_pairs`: the same procedural
+scenes, solid textures, shading and camera response; nothing is copied here): one scene, one lighting (a video, not a photo
 collection), one pinhole camera ``K`` for every frame. The camera orbits the scene's centre at a slowly varying
 distance and height; most steps are ``step_deg`` of azimuth, and every ``wide_every``-th step is ``wide_deg``
 (a wide-baseline frame, the case where robust verification matters most).
 
-``python -m hdcore.data.sequence --out DIR [--frames 24] [--seed 0] [--width 640 --height 480]`` writes
+``hdconv data sequence --out DIR [--frames 24] [--seed 0] [--width 640 --height 480]`` writes
 ``DIR/images/frame_000.png ...`` and ``DIR/cameras.json`` (see :func:`write_sequence`).
 
 Conventions (``../shared/DESIGN.md``): ``x_cam = R_cw @ x_world + t_cw``; pixels ``~ K @ x_cam`` with the origin at
@@ -16,7 +16,6 @@ the top-left pixel's centre (COLMAP puts it at that pixel's top-left corner: its
 
 from __future__ import annotations
 
-import argparse
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,19 +23,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hdcore.data.essential import (
-    DEFAULT_BASE_SEED,
-    Camera,
-    _cast,
-    _develop,
-    _lighting,
-    _look_at,
-    _objects_scene,
-    _shade,
-    _texture_volume,
-)
+from hdcore.data.cameras import Camera, cast_pixels, look_at
+from hdcore.data.noise import develop
+from hdcore.data.scene_kinds import objects_scene
+from hdcore.data.shading import draw_lighting, shade
+from hdcore.data.textures import DEFAULT_BASE_SEED, texture_volume
 
-__all__ = ["RenderedSequence", "load_sequence", "main", "orbit_cameras", "render_sequence", "write_sequence"]
+__all__ = ["RenderedSequence", "load_sequence", "orbit_cameras", "render_sequence", "write_sequence"]
 
 SEQUENCE_KINDS = ("objects",)  # scenes with a centre to orbit (the pair renderer's "objects" builder)
 
@@ -103,7 +96,7 @@ def orbit_cameras(
         elevation = np.deg2rad(elevation_deg + 6.0 * np.cos(1.5 * p))
         center = distance * np.array([np.cos(elevation) * np.cos(a), np.cos(elevation) * np.sin(a), np.sin(elevation)])
         target = np.array([0.0, 0.0, 0.3]) + rng.normal(0, 0.1, 3)
-        cameras.append(Camera(K, width, height, _look_at(center, target, rng.normal(0, 2.0)), center))
+        cameras.append(Camera(K, width, height, look_at(center, target, rng.normal(0, 2.0)), center))
     return cameras, wide, azimuth
 
 
@@ -143,16 +136,16 @@ def render_sequence(
     rng = np.random.default_rng([DEFAULT_BASE_SEED, 17, seed])
     focal = width / 2 / np.tan(np.deg2rad(fov_deg) / 2)
     K = np.array([[focal, 0.0, (width - 1) / 2], [0.0, focal, (height - 1) / 2], [0.0, 0.0, 1.0]])
-    scene, _pair_cameras = _objects_scene(rng)  # the pair sampler is unused: the orbit replaces it
+    scene, _pair_cameras = objects_scene(rng)  # the pair sampler is unused: the orbit replaces it
     raycaster = scene.raycasting_scene()
     cameras, wide, azimuth = orbit_cameras(rng, int(num_frames), K, width, height, step_deg=step_deg,
                                            wide_deg=wide_deg, wide_every=wide_every)
-    volume = _texture_volume(bank)
-    lighting = _lighting(scene, rng)
+    volume = texture_volume(bank)
+    lighting = draw_lighting(scene, rng)
     images = []
     for camera in cameras:
-        ray = _cast(raycaster, camera)
-        images.append(_develop(_shade(scene, raycaster, camera, ray, volume, lighting), rng))
+        ray = cast_pixels(raycaster, camera)
+        images.append(develop(shade(scene, raycaster, camera, ray, volume, lighting), rng))
     return RenderedSequence(images, cameras, wide, azimuth, kind, int(seed))
 
 
@@ -192,27 +185,3 @@ def load_sequence(folder) -> dict:
         frame["R_cw"] = np.array(frame["R_cw"], float)
         frame["center"] = np.array(frame["center"], float)
     return meta
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m hdcore.data.sequence --out DIR``: renders a sequence and writes it (see :func:`write_sequence`)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--frames", type=int, default=24)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--height", type=int, default=480)
-    parser.add_argument("--fov", type=float, default=60.0, help="horizontal field of view, degrees")
-    parser.add_argument("--step", type=float, default=5.0, help="azimuth step between frames, degrees")
-    parser.add_argument("--wide-step", type=float, default=25.0, help="azimuth step of a wide-baseline frame")
-    parser.add_argument("--wide-every", type=int, default=6, help="every N-th step is wide (0: none)")
-    args = parser.parse_args(argv)
-    sequence = render_sequence(args.seed, args.frames, width=args.width, height=args.height, fov_deg=args.fov,
-                               step_deg=args.step, wide_deg=args.wide_step, wide_every=args.wide_every)
-    images = write_sequence(sequence, args.out)
-    print(f"wrote {len(sequence.images)} frames to {images} and {args.out / 'cameras.json'}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
