@@ -22,7 +22,8 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hdcore.data.registration import SPLIT_SEED_BASE, generate_scan_pair  # noqa: E402
+from hdcore.data.registration import SPLIT_SEED_BASE  # noqa: E402
+from hdcore.data.scan_pairs import generate_scan_pair  # noqa: E402
 from hdcore.geometry.features import compute_fpfh, voxel_downsample  # noqa: E402
 
 

@@ -41,7 +41,7 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from hdcore.checkpoints import load_checkpoint
-from hdcore.data.essential import load_pairs
+from hdcore.data.essential_io import load_pairs
 from hdcore.eval.essential import estimate_pose_errors
 from hdcore.geometry.epipolar import essential_from_pose, pose_map, sampson_distances
 from hdcore.pipelines.essential import (

@@ -26,15 +26,9 @@ import cv2
 import numpy as np
 import torch
 
-from hdcore.data.essential import (
-    DEFAULT_BASE_SEED,
-    REAL_ROOT,
-    SPLITS,
-    _pair_seed,
-    load_real_pairs,
-    make_match_pair,
-    render_pair,
-)
+from hdcore.data.essential import REAL_ROOT, SPLITS, _pair_seed, load_real_pairs, make_match_pair
+from hdcore.data.image_pairs import render_pair
+from hdcore.data.textures import DEFAULT_BASE_SEED
 from hdcore.eval.essential import estimate_pose_errors
 from hdcore.geometry.epipolar import pose_auc
 from hdcore.pipelines.essential import estimate_essential

@@ -23,7 +23,8 @@ import numpy as np
 import torch
 
 from hdcore.checkpoints import load_checkpoint
-from hdcore.data.essential import load_pairs, load_real_pairs
+from hdcore.data.essential import load_real_pairs
+from hdcore.data.essential_io import load_pairs
 from hdcore.eval.essential import estimate_pose_errors
 from hdcore.geometry.epipolar import pose_map
 from hdcore.pipelines.essential import correspondence_input, estimate_essential

@@ -34,7 +34,7 @@ DEFAULTS = {"registration": ("registration", [5000, 50000]), "essential": ("esse
 
 def registration_items(sizes: list[int]) -> list:
     """Per N: the first N test correspondences at voxel 0.05 m, each pair shifted 50 m further along x."""
-    from hdcore.data.registration import load_pairs
+    from hdcore.data.registration_io import load_pairs
     from hdcore.pipelines.registration import correspondence_input
 
     n = max(sizes)
@@ -52,7 +52,7 @@ def registration_items(sizes: list[int]) -> list:
 
 def essential_items(sizes: list[int], data: str = "data_cache/essential/test.npz", ratios: bool = False) -> list:
     """Per N: the first N test matches (normalized coordinates), each pair shifted 10 units further."""
-    from hdcore.data.essential import load_pairs
+    from hdcore.data.essential_io import load_pairs
     from hdcore.pipelines.essential import correspondence_input
 
     n = max(sizes)

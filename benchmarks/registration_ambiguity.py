@@ -31,7 +31,7 @@ import torch
 from tqdm import tqdm
 
 from hdcore.checkpoints import load_checkpoint
-from hdcore.data.registration import load_pairs
+from hdcore.data.registration_io import load_pairs
 from hdcore.geometry.errors import registration_success, rotation_error_deg
 from hdcore.geometry.rigid import apply_transform
 from hdcore.pipelines.registration import DISTANCE_VOXELS, correspondence_input, estimate_transform

@@ -37,7 +37,8 @@ import open3d as o3d
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from hdcore.data.registration import SPLIT_SEED_BASE, generate_scan_pair  # noqa: E402
+from hdcore.data.registration import SPLIT_SEED_BASE  # noqa: E402
+from hdcore.data.scan_pairs import generate_scan_pair  # noqa: E402
 from hdcore.eval.registration import DEFAULT_REAL_ROOT  # noqa: E402
 from hdcore.geometry.errors import registration_success, rotation_error_deg, translation_error  # noqa: E402
 from hdcore.geometry.features import voxel_downsample  # noqa: E402

@@ -61,7 +61,9 @@ def _correspondence_pairs() -> list:
     """FPFH correspondence pairs like the network's training data: the registration test split when
     ``data_cache/registration/test.npz`` exists, else three pairs generated from seeds no split uses."""
     if not _PAIRS:
-        from hdcore.data.registration import generate_scan_pair, load_pairs, make_correspondence_pair
+        from hdcore.data.registration import make_correspondence_pair
+        from hdcore.data.registration_io import load_pairs
+        from hdcore.data.scan_pairs import generate_scan_pair
 
         path = REPO / "data_cache" / "registration" / "test.npz"
         if path.exists():

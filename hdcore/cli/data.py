@@ -58,7 +58,8 @@ def _registration(args: argparse.Namespace) -> None:
             ],
             "config": asdict(config),
             "seconds": seconds,
-            "command": f"hdconv data registration --split {args.split} --pairs {args.pairs} --out {args.out}",
+            "command": f"hdconv data registration --split {args.split} --pairs {args.pairs} --out {args.out}"
+                       f" --start {args.start}",
         },
     )
     counts = np.array([len(p.labels) for p in pairs])

@@ -176,8 +176,8 @@ def _object_pair(rng, config: ScanConfig):
         return points - np.array([0.0, 0.0, depth])
 
     def scan(T_world_camera):
-        sensor = draw_sensor(rng, config, near, far, noise, quantize)
-        return fuse_scan(scene, config, T_world_camera, sweep_poses(rng, config, 0.1), sensor, rng)
+        sweep = sweep_poses(rng, config, 0.1)  # drawn before the sensor, as the generator always has
+        return fuse_scan(scene, config, T_world_camera, sweep, draw_sensor(rng, config, near, far, noise, quantize), rng)
 
     for _ in range(config.max_attempts):
         azimuth, elevation = rng.uniform(0, 2 * np.pi), rng.uniform(0.1, 1.2)

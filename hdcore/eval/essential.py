@@ -47,7 +47,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from hdcore.data.essential import REAL_ROOT, SPLITS, EssentialPair, load_pairs, load_real_pairs, render_pair
+from hdcore.data.essential import REAL_ROOT, SPLITS, EssentialPair, load_real_pairs
+from hdcore.data.essential_io import load_pairs
+from hdcore.data.image_pairs import render_pair
 from hdcore.geometry.epipolar import pose_auc, pose_errors, pose_map
 from hdcore.geometry.matching import DEFAULT_RATIO
 from hdcore.inference import NetworkInput

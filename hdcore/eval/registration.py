@@ -49,7 +49,8 @@ import open3d as o3d
 from matplotlib.figure import Figure
 from tqdm import tqdm
 
-from hdcore.data.registration import CorrespondencePair, load_pairs, make_correspondence_pair
+from hdcore.data.registration import CorrespondencePair, make_correspondence_pair
+from hdcore.data.registration_io import load_pairs
 from hdcore.geometry.errors import registration_success, rotation_error_deg, translation_error
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.registration import (
@@ -766,7 +767,7 @@ def main_with_predictors(
 
     Args:
         predictor, baseline_predictor: as in :func:`evaluate`.
-        test_path: the test split written by ``python -m hdcore.data.registration --split test``.
+        test_path: the test split written by ``hdconv data registration --split test``.
         out_dir: output folder. real_root: ``../shared/data/real`` by default; ``""`` skips the real pairs.
         max_pairs: use the first pairs of the test split only. methods, pair_limits: as in :func:`evaluate`.
         command: printed in the Markdown.

@@ -3,7 +3,7 @@
 A match u <-> u' of normalized coordinates is the 4-D point (u, u') quantized at 0.01, with the four normalized
 coordinates as features; the true matches lie on the hyper-conic u'^T E u = 0. Augmentation swaps the two images
 (labels are symmetric: so is the epipolar distance; E becomes E^T) and subsamples the matches. Training data is
-``train.npz`` followed by its chunks ``train_NNNNN.npz`` (``python -m hdcore.data.essential --start N``).
+``train.npz`` followed by its chunks ``train_NNNNN.npz`` (``hdconv data essential --start N``).
 """
 
 from __future__ import annotations
@@ -83,10 +83,10 @@ def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = M
 
 
 def _load(path: Path):
-    from ..data.essential import load_pairs
+    from ..data.essential_io import load_pairs
 
     if not path.exists():
-        raise SystemExit(f"no data at {path}: run `python -m hdcore.data.essential --split "
+        raise SystemExit(f"no data at {path}: run `hdconv data essential --split "
                          f"{path.stem} --pairs N --out {path.parent}` first")
     return load_pairs(path)
 

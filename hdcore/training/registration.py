@@ -75,10 +75,10 @@ def registration_sample(pair, rng: np.random.Generator | None,
 
 
 def _load(path: Path):
-    from ..data.registration import load_pairs
+    from ..data.registration_io import load_pairs
 
     if not path.exists():
-        raise SystemExit(f"no training data at {path}: run `python -m hdcore.data.registration --split train "
+        raise SystemExit(f"no training data at {path}: run `hdconv data registration --split train "
                          f"--pairs 400 --out {path.parent}` first")
     return load_pairs(path)
 

@@ -1,4 +1,4 @@
-"""hdcore.data.essential: the seeded image-pair renderer, its matches and labels, files, and the real pairs."""
+"""hdcore.data.essential (and image_pairs, essential_io): the seeded image-pair renderer, its matches and labels, files, and the real pairs."""
 
 from __future__ import annotations
 
@@ -7,20 +7,19 @@ import json
 import numpy as np
 import pytest
 
+from hdcore.data.cameras import relative_pose
 from hdcore.data.essential import (
     MIN_MATCHES,
     REAL_ROOT,
-    SCENE_KINDS,
     EssentialPair,
     _pair_seed,
     generate_pairs,
-    load_pairs,
     load_real_pairs,
     make_match_pair,
-    relative_pose,
-    render_pair,
-    save_pairs,
 )
+from hdcore.data.essential_io import load_pairs, save_pairs
+from hdcore.data.image_pairs import render_pair
+from hdcore.data.scene_kinds import SCENE_KINDS
 from hdcore.geometry.epipolar import essential_from_pose, normalize_points, symmetric_epipolar_distance
 
 

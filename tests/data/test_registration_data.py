@@ -1,4 +1,4 @@
-"""hdcore.data.registration: seeded scan pairs with valid ground truth, labelled FPFH correspondences, npz I/O."""
+"""hdcore.data.registration (and scan_pairs, registration_io): seeded scan pairs with valid ground truth, labelled FPFH correspondences, npz I/O."""
 
 from __future__ import annotations
 
@@ -10,16 +10,10 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from hdcore.data.registration import (
-    SPLIT_SEED_BASE,
-    ScanConfig,
-    generate_scan_pair,
-    generate_split,
-    load_pairs,
-    main,
-    make_correspondence_pair,
-    save_pairs,
-)
+from hdcore.data.registration import SPLIT_SEED_BASE, generate_split, make_correspondence_pair
+from hdcore.data.registration_io import load_pairs, save_pairs
+from hdcore.data.scan_pairs import generate_scan_pair
+from hdcore.data.scans import ScanConfig
 
 ROOM_SEED, OBJECT_SEED = 2, 2  # fast seeds (a room and a table-top), fixed so the tests are deterministic
 
@@ -207,13 +201,3 @@ class TestGenerateSplit:
         with pytest.raises(ValueError, match="split"):
             generate_split("val", 1)
 
-
-class TestMain:
-    def test_cli_writes_one_npz_per_split(self, tmp_path, capsys):
-        assert main(["--split", "train", "--pairs", "1", "--start", "2", "--out", str(tmp_path)]) == 0
-        with np.load(tmp_path / "train.npz") as data:
-            assert data["offsets"][-1] == len(data["labels"]) == len(data["source"]) == len(data["target"])
-            assert data["T_target_source"].shape == (1, 4, 4)
-            meta = json.loads(str(data["metadata"]))
-        assert meta["split"] == "train" and meta["seeds"] == [2, 3]
-        assert "wrote" in capsys.readouterr().out

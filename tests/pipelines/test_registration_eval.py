@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from sklearn.metrics import precision_score, recall_score
 
-from hdcore.data.registration import ScanConfig, generate_split
+from hdcore.data.registration import generate_split
+from hdcore.data.scans import ScanConfig
 from hdcore.eval.registration import DEFAULT_REAL_ROOT, METHODS, evaluate, load_real_pairs
 
 ROWS = ["fpfh_fgr", "fpfh_ransac_100k", "fpfh_ours_ransac", "fpfh_ours_procrustes", "fpfh_yi_ransac"]

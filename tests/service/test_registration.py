@@ -152,7 +152,7 @@ class TestWithBundledModel:
         assert_recovers(response.json()["transform"], scene.T, VOXEL)
 
     def test_raw_scans_of_a_fresh_synthetic_room_are_registered(self, bundled_server):
-        from hdcore.data.registration import generate_scan_pair
+        from hdcore.data.scan_pairs import generate_scan_pair
         from tests.service.conftest import require_task
 
         pair = generate_scan_pair(900_003)  # outside the train (0 ...) and test (10,000,000 ...) seed ranges
