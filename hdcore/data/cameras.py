@@ -48,6 +48,7 @@ class Camera:
 
     @property
     def t_cw(self) -> np.ndarray:
+        """float64 [3] world-to-camera translation ``-R_cw @ center`` (metres)."""
         return -self.R_cw @ self.center
 
 

@@ -129,6 +129,7 @@ class EssentialPair:
 
     @property
     def inlier_ratio(self) -> float:
+        """Fraction of matches labelled inlier (0 for no matches)."""
         return float(self.labels.mean()) if len(self.labels) else 0.0
 
 

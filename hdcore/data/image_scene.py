@@ -63,6 +63,7 @@ class Scene:
             self.obstacles.append(((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, np.linalg.norm(hi[:2] - lo[:2]) / 2))
 
     def free(self, point: np.ndarray, margin: float = 0.5) -> bool:
+        """Whether ``point`` (world, metres; x and y used) is more than ``margin`` outside every obstacle disc."""
         return all(np.hypot(point[0] - x, point[1] - y) > r + margin for x, y, r in self.obstacles)
 
     def raycasting_scene(self, extra=()) -> o3d.t.geometry.RaycastingScene:

@@ -58,6 +58,7 @@ class CorrespondencePair:
 
     @property
     def inlier_ratio(self) -> float:
+        """Fraction of correspondences labelled inlier (0 for none)."""
         return float(self.labels.mean()) if len(self.labels) else 0.0
 
 

@@ -95,6 +95,8 @@ def look_at_transform(eye, centre, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Sensor:
+    """One scan's depth sensor: range limits ``near``, ``far`` (metres), noise scale, quantization, dropout."""
+
     near: float
     far: float
     noise_scale: float
@@ -157,6 +159,7 @@ def sweep_poses(rng, config: ScanConfig, scale: float) -> list[np.ndarray]:
 
 
 def draw_sensor(rng, config: ScanConfig, near: float, far: float, noise_scale: float, quantize: bool) -> Sensor:
+    """A ``Sensor`` with the given range and noise, its dropout and grazing limit drawn from ``rng``."""
     return Sensor(
         near, far, noise_scale, quantize, rng.uniform(*config.pixel_dropout), rng.uniform(0.03, 0.15)
     )

@@ -46,6 +46,7 @@ SCENE_WEIGHTS = (0.45, 0.25, 0.18, 0.12)  # mostly YFCC-like outdoor photos
 
 
 def landmark_scene(rng):
+    """A building with towers and annexes on terrain amid a city of repeated designs and trees; orbiting cameras."""
     ground_mesh, height = terrain_mesh(rng, 250.0, rng.uniform(0.0, 3.0))
     scene = Scene(light=sun_direction(rng), ground=height, transients=(0, 9), transient_scale=1.8, movers=(2, 10))
     scene.add(ground_mesh, random_material(rng, 0.25, (KIND_FBM, KIND_SPOTS)), anchor=np.zeros(3))
@@ -93,6 +94,7 @@ def landmark_scene(rng):
 
 
 def street_scene(rng):
+    """Row houses of a few repeated designs along a street with trees and parked cars; walking cameras."""
     ground_mesh, height = terrain_mesh(rng, 250.0, rng.uniform(0.0, 0.5))
     scene = Scene(light=sun_direction(rng), ground=height, transients=(0, 7), transient_scale=1.8, movers=(2, 10))
     scene.add(ground_mesh, random_material(rng, 0.04, (KIND_FBM, KIND_SPOTS, KIND_TILES)), anchor=np.zeros(3))
@@ -133,6 +135,7 @@ def street_scene(rng):
 
 
 def indoor_scene(rng):
+    """A room with repeated furniture, objects and posters, lit by a lamp; forward / sideways / mixed motion."""
     W, D, H = rng.uniform(4, 9), rng.uniform(4, 9), rng.uniform(2.5, 3.3)
     scene = Scene(outdoor=False, light=sun_direction(rng), lamp=np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), H - 0.3]),
                    transients=(1, 6), transient_scale=0.6, movers=(2, 7))
@@ -190,6 +193,7 @@ def indoor_scene(rng):
 
 
 def objects_scene(rng):
+    """A few repeated boxes, spheres and cylinders on a textured floor; cameras orbiting the centre."""
     scene = Scene(outdoor=rng.random() < 0.5, light=sun_direction(rng), lamp=np.array([0.0, 0.0, 6.0]), transients=(0, 3),
                    transient_scale=0.5)
     scene.add(box_mesh((40, 40, 0.1), (0, 0, -0.05)), random_material(rng, 0.015, (KIND_FBM, KIND_SPOTS, KIND_TILES)))
