@@ -34,6 +34,7 @@ frame: z up, metres. Camera frame: x right, y down, z forward.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,6 +66,8 @@ __all__ = [
     "summarize",
 ]
 
+
+logger = logging.getLogger(__name__)
 
 SPLITS = {"train": 0, "test": 1}  # split -> index of its seed stream and texture volume
 
@@ -242,6 +245,8 @@ def generate_pairs(
                                    matcher=matcher, contrast_threshold=contrast_threshold)
             if len(pair) >= MIN_MATCHES and pair.labels.sum() >= MIN_GT_INLIERS:
                 break
+            logger.debug("%s pair %d, draw %d: %d matches, %d ground-truth inliers; drawing again", split, index,
+                         attempt, len(pair), int(pair.labels.sum()))
         pairs.append(pair)
     return pairs
 

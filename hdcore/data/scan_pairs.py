@@ -17,6 +17,7 @@ such as the bunny's).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +48,8 @@ __all__ = [
     "generate_scan_pair",
 ]
 
+
+logger = logging.getLogger(__name__)
 
 ROOM_VOXEL = 0.05  # metres: the 3DMatch voxel size
 ROOM_RTE_MAX = 0.30  # metres: the 3DMatch success threshold
@@ -239,10 +242,12 @@ def generate_scan_pair(seed: int, kind: str | None = None, config: ScanConfig = 
         kind = "object" if rng.random() < config.object_fraction else "room"
     make = _object_pair if kind == "object" else _room_pair
     result = None
-    for _ in range(MAX_SCENES):  # a scene without any valid pose pair is replaced by a fresh one
+    for scene in range(MAX_SCENES):  # a scene without any valid pose pair is replaced by a fresh one
         result = make(rng, config)
         if result is not None:
             break
+        logger.debug("seed %d: %s scene %d gave no pair with overlap in %s, building another", seed, kind, scene,
+                     config.overlap)
     if result is None:
         raise RuntimeError(
             f"no pair with overlap in {config.overlap} after {MAX_SCENES} scenes (seed {seed})"
