@@ -1,7 +1,7 @@
 """Exact nearest-neighbour search of FPFH descriptors: faiss flat index, scipy cKDTree, Open3D KDTreeFlann and a
 chunked torch matmul (issue 16; the table in docs/architecture.md). Not part of CI.
 
-Descriptors are the FPFH of synthetic test scans (``hdcore.data.registration``) at 5 cm and 2.5 cm, plus a random
+Descriptors are the FPFH of synthetic test scans (``hdcore.data.scan_pairs``) at 5 cm and 2.5 cm, plus a random
 set with many all-zero rows (the descriptors of isolated points). One thread each; wall time of one search, and the
 fraction of rows whose neighbour equals scipy's float64 answer.
 

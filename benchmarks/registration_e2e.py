@@ -14,7 +14,7 @@ from the raw clouds, features included:
 Also per pair, free of extra cost: our estimate before ICP, and with ``--legacy-icp`` the ICP this replaced
 (point-to-point, clouds downsampled at v / 2, 50 iterations) on the same estimate, for its time and accuracy.
 
-Datasets: the synthetic test split (scan pairs regenerated from their seeds, ``hdcore.data.registration``) and
+Datasets: the synthetic test split (scan pairs regenerated from their seeds, ``hdcore.data.scan_pairs``) and
 the real ``reg3d`` pairs. Success as in the Table-3 eval (15 degrees, the pair's translation bound).
 
 Usage::
