@@ -14,7 +14,7 @@ from the raw clouds, features included:
 Also per pair, free of extra cost: our estimate before ICP, and with ``--legacy-icp`` the ICP this replaced
 (point-to-point, clouds downsampled at v / 2, 50 iterations) on the same estimate, for its time and accuracy.
 
-Datasets: the synthetic test split (scan pairs regenerated from their seeds, ``hdcore.data.registration``) and
+Datasets: the synthetic test split (scan pairs regenerated from their seeds, ``hdcore.data.scan_pairs``) and
 the real ``reg3d`` pairs. Success as in the Table-3 eval (15 degrees, the pair's translation bound).
 
 Usage::
@@ -37,7 +37,8 @@ import open3d as o3d
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from hdcore.data.registration import SPLIT_SEED_BASE, generate_scan_pair  # noqa: E402
+from hdcore.data.registration import SPLIT_SEED_BASE  # noqa: E402
+from hdcore.data.scan_pairs import generate_scan_pair  # noqa: E402
 from hdcore.eval.registration import DEFAULT_REAL_ROOT  # noqa: E402
 from hdcore.geometry.errors import registration_success, rotation_error_deg, translation_error  # noqa: E402
 from hdcore.geometry.features import voxel_downsample  # noqa: E402
