@@ -52,6 +52,7 @@ from tqdm import tqdm
 from hdcore.data.registration import CorrespondencePair, load_pairs, make_correspondence_pair
 from hdcore.geometry.errors import registration_success, rotation_error_deg, translation_error
 from hdcore.inference import NetworkInput
+from hdcore.metrics import precision_recall_f1
 from hdcore.pipelines.registration import (
     DISTANCE_VOXELS,
     RANSAC_CONFIDENCE,
@@ -60,7 +61,6 @@ from hdcore.pipelines.registration import (
     default_threshold,
     estimate_transform,
 )
-from hdcore.training.metrics import precision_recall_f1
 
 __all__ = [
     "DEFAULT_REAL_ROOT",

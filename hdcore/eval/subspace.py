@@ -36,9 +36,9 @@ from hdcore.data.subspace import (
     generate_sample,
     shifted_placement,
 )
+from hdcore.eval.subspace_metrics import AggregateMetrics, SampleMetrics, average_metrics, sample_metrics
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.subspace import fit_subspace, subspace_input
-from hdcore.training.metrics import AggregateMetrics, SampleMetrics, average_metrics, sample_metrics
 
 __all__ = [
     "METHOD_NAMES",

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 
-from .metrics import precision_recall_f1
+from ..metrics import precision_recall_f1
 
 __all__ = [
     "ECE_BINS",

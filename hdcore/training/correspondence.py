@@ -19,10 +19,10 @@ import torch
 
 from ..checkpoints import load_checkpoint, save_checkpoint
 from ..inference import NetworkInput, prepare_batch
+from ..metrics import average_precision, precision_recall_f1
 from ..models import build_model
 from .loop import TrainConfig, distributed_context, train
 from .losses import BceWithEssentialLoss, EpipolarTarget, balanced_bce
-from .metrics import average_precision, precision_recall_f1
 
 __all__ = [
     "Sample",

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry.rigid import random_rotation
+from ..metrics import precision_recall_f1
 from ..pipelines.registration import correspondence_input
 from .calibration import (
     apply_logit_calibration,
@@ -22,7 +23,6 @@ from .calibration import (
     sigmoid,
 )
 from .correspondence import Sample, fit
-from .metrics import precision_recall_f1
 
 __all__ = ["DATA_DIR", "calibrate_registration", "default_architecture", "eval_cli", "registration_sample",
            "train_cli"]

@@ -11,10 +11,10 @@ import torch
 
 from ..data.subspace import SUBSPACE_COUNTS, SubspaceDataset
 from ..inference import DEFAULT_SHIFT_SPAN, Predictor, prepare_batch
+from ..metrics import average_precision, precision_recall_f1
 from ..pipelines.subspace import subspace_input
 from .calibration import apply_logit_calibration, final_logit_layer
 from .correspondence import voxel_labels
-from .metrics import average_precision, precision_recall_f1
 
 __all__ = ["NEIGHBOUR_RADII", "TRAIN_SEED", "VALIDATION_SEED", "calibrate_logit_bias", "checkpoint_domain",
            "default_architecture",

@@ -1,11 +1,6 @@
-"""Per-sample inlier-classification and subspace metrics, and their average over a test set.
+"""Line / plane metrics of one sample and their average over a test set (DESIGN.md, "Metrics per sample").
 
-Definitions (DESIGN.md, "Metrics per sample, averaged over samples"):
-
-- a point is predicted an inlier when its probability is >= the threshold (0.5);
-- precision, recall and F1 of those predictions (0 where undefined: no predicted or no true inliers);
-- average precision: scikit-learn's ``average_precision_score`` (area under the precision-recall curve,
-  as the step-wise sum ``sum_n (R_n - R_{n-1}) P_n``), threshold-free;
+- precision, recall, F1 and average precision: :mod:`hdcore.metrics`;
 - MSE: least-squares (PCA) fit of the k-subspace to the predicted inliers, then the mean squared
   distance of the noise-free ground-truth inlier points to it; a sample with fewer than k + 1 predicted
   inliers has no MSE (None) and is counted as "failed".
@@ -17,85 +12,11 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from sklearn.metrics import average_precision_score, precision_recall_fscore_support
 
 from hdcore.geometry.subspace import distance_to_subspace, fit_subspace_pca
+from hdcore.metrics import DEFAULT_THRESHOLD, average_precision, check_threshold, precision_recall_f1
 
-__all__ = [
-    "DEFAULT_THRESHOLD",
-    "AggregateMetrics",
-    "SampleMetrics",
-    "average_metrics",
-    "average_precision",
-    "precision_recall_f1",
-    "sample_metrics",
-    "subspace_mse",
-]
-
-DEFAULT_THRESHOLD = 0.5  # probability at or above which a point is predicted an inlier
-
-
-def _check_labels_probability(labels: np.ndarray, probability: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    labels = np.asarray(labels)
-    probability = np.asarray(probability, dtype=np.float64)
-    if labels.ndim != 1:
-        raise ValueError(f"labels must be a 1D array [N], got shape {labels.shape}")
-    if probability.shape != labels.shape:
-        raise ValueError(f"probability must have the shape of labels {labels.shape}, got {probability.shape}")
-    if labels.dtype != bool:
-        if not np.all((labels == 0) | (labels == 1)):
-            raise ValueError("labels must be boolean (or 0/1)")
-        labels = labels.astype(bool)
-    if not np.all(np.isfinite(probability)):
-        raise ValueError("probability must be finite (no NaN or inf)")
-    return labels, probability
-
-
-def _check_threshold(threshold: float) -> float:
-    if not np.isfinite(threshold) or not 0.0 <= threshold <= 1.0:
-        raise ValueError(f"threshold must be in [0, 1], got {threshold!r}")
-    return float(threshold)
-
-
-def precision_recall_f1(
-    labels: np.ndarray, probability: np.ndarray, threshold: float = DEFAULT_THRESHOLD
-) -> tuple[float, float, float]:
-    """Precision, recall and F1 of the predictions ``probability >= threshold``.
-
-    Args:
-        labels: bool [N], True for the ground-truth inliers.
-        probability: float [N], predicted inlier probabilities in the order of labels.
-        threshold: decision threshold in [0, 1].
-
-    Returns:
-        ``(precision, recall, f1)`` floats in [0, 1]; each is 0 where its denominator is 0
-        (scikit-learn's ``zero_division=0``).
-    """
-    labels, probability = _check_labels_probability(labels, probability)
-    predicted = probability >= _check_threshold(threshold)
-    precision, recall, f1, _ = precision_recall_fscore_support(
-        labels, predicted, average="binary", pos_label=True, zero_division=0
-    )
-    return float(precision), float(recall), float(f1)
-
-
-def average_precision(labels: np.ndarray, probability: np.ndarray) -> float:
-    """Average precision (area under the precision-recall curve), scikit-learn's definition.
-
-    Args:
-        labels: bool [N] with at least one True.
-        probability: float [N] scores, higher meaning more likely an inlier.
-
-    Returns:
-        float in [0, 1].
-
-    Raises:
-        ValueError: labels without any inlier (AP is undefined).
-    """
-    labels, probability = _check_labels_probability(labels, probability)
-    if not labels.any():
-        raise ValueError("labels must contain at least one inlier for average precision")
-    return float(average_precision_score(labels, probability))
+__all__ = ["AggregateMetrics", "SampleMetrics", "average_metrics", "sample_metrics", "subspace_mse"]
 
 
 def subspace_mse(
@@ -133,7 +54,7 @@ def subspace_mse(
         )
     if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 1 <= k <= points.shape[1]:
         raise ValueError(f"k must be an integer in [1, D={points.shape[1]}], got {k!r}")
-    predicted = probability >= _check_threshold(threshold)
+    predicted = probability >= check_threshold(threshold)
     if np.count_nonzero(predicted) < k + 1:
         return None
     origin, basis = fit_subspace_pca(points[predicted], k)
