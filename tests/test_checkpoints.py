@@ -1,12 +1,22 @@
 from __future__ import annotations
 
+import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from hdcore.checkpoints import CheckpointError, find_checkpoints, load_checkpoint, save_checkpoint
+from hdcore.checkpoints import (
+    DERIVED_KEYS,
+    CheckpointError,
+    CheckpointMeta,
+    find_checkpoints,
+    load_checkpoint,
+    reproduce_command,
+    save_checkpoint,
+)
 from hdcore.inference import NetworkInput, Predictor, grid_offsets
 from hdcore.models import build_model
 
@@ -140,3 +150,56 @@ class TestGridShifts:
         path.write_text(json.dumps(meta))
         with pytest.raises(CheckpointError, match="inference"):
             load_checkpoint(path)
+
+
+COMMITTED = sorted(Path(__file__).resolve().parents[1].glob("checkpoints/**/*.json"))
+
+
+class TestCheckpointMeta:
+    @pytest.mark.parametrize("path", COMMITTED, ids=lambda p: p.stem)
+    def test_committed_metadata_round_trips_exactly(self, path):
+        raw = json.loads(path.read_text())
+        meta = CheckpointMeta.from_dict(raw)
+        assert meta.to_dict() == raw
+        assert dict(meta) == raw and len(meta) == len(raw) and set(meta) == set(raw)
+
+    def test_reads_like_the_json_object(self, saved):
+        _, path = saved
+        meta = load_checkpoint(path).meta
+        assert isinstance(meta, CheckpointMeta)
+        assert meta["task"] == meta.task == "essential" and meta.get("dimension") == 4
+        assert meta["metrics"] == {"f1": 0.5} and "metrics" in meta
+        assert "calibration" not in meta and meta.get("calibration", "absent") == "absent"
+        with pytest.raises(KeyError):
+            meta["calibration"]
+        assert "extra" not in meta
+        assert meta.to_dict() == json.loads(path.read_text())
+
+    def test_is_frozen(self, saved):
+        meta = load_checkpoint(saved[1]).meta
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            meta.task = "line"
+
+    def test_unknown_keys_ride_in_extra(self, saved):
+        meta = load_checkpoint(saved[1]).meta
+        again = CheckpointMeta.from_dict({**meta, "matcher": "ratio"})
+        assert again["matcher"] == "ratio" and again.extra == {"matcher": "ratio"}
+
+    def test_resave_keeps_the_metadata(self, saved, tmp_path):
+        model, path = saved
+        loaded = load_checkpoint(path)
+        keep = {k: v for k, v in loaded.meta.items() if k not in DERIVED_KEYS}
+        again = load_checkpoint(save_checkpoint(model, keep, tmp_path, "m"))
+        assert again.meta.to_dict() == loaded.meta.to_dict()
+
+    @pytest.mark.parametrize("raw,match", [({"task": "line"}, "lacks"),
+                                           ({**dict.fromkeys(("name", "dimension", "architecture", "sha256",
+                                                              "weights")), "task": "x"}, "task")])
+    def test_bad_metadata_raises(self, raw, match):
+        with pytest.raises(ValueError, match=match):
+            CheckpointMeta.from_dict(raw)
+
+
+class TestReproduceCommand:
+    def test_quotes_each_argument(self):
+        assert reproduce_command(["train", "line", "--out", "a b"]) == "hdconv train line --out 'a b'"
