@@ -1,6 +1,6 @@
 """End-to-end latency of ``/v1/essential/images`` on two 640x480 images (not in CI, not a test).
 
-Starts a real ``python -m service.main`` on 127.0.0.1 (``benchmarks/service.py``'s ``Server``) with only the
+Starts a real ``python -m service.main`` on 127.0.0.1 (``hdcore.cli.bench_service.Server``) with only the
 essential checkpoints of ``--checkpoints``, ``HDCONV_THREADS`` = ``--threads``, and posts the 640x480 real dev
 pairs (``pairs2d``, PNG as stored) with each parameter set below: the service defaults, and the options given by
 ``--params`` (JSON objects). Reported per set: the client's median and p90 wall time over ``--requests`` calls
@@ -12,7 +12,6 @@ after one warm-up, and the server's median ``timing_ms`` per stage.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import shutil
 import statistics
@@ -24,13 +23,8 @@ import cv2
 import httpx
 import numpy as np
 
+from hdcore.cli.bench_service import Server
 from hdcore.data.essential import REAL_ROOT
-
-# benchmarks/service.py's loopback server helper, loaded by path: its module name would shadow the service package.
-_spec = importlib.util.spec_from_file_location("service_benchmark", Path(__file__).with_name("service.py"))
-_service_benchmark = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_service_benchmark)
-Server = _service_benchmark.Server
 
 
 def pairs_640x480() -> list[tuple[str, bytes, bytes, dict]]:

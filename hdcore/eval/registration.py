@@ -28,7 +28,6 @@ size and thresholds). Plots use matplotlib's object API (no pyplot state).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import json
@@ -36,7 +35,6 @@ import math
 import os
 import platform
 import re
-import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -61,6 +59,7 @@ from hdcore.pipelines.registration import (
     default_threshold,
     estimate_transform,
 )
+from hdcore.training.calibration import ECE_BINS, expected_calibration_error, reliability_curve
 
 __all__ = [
     "DEFAULT_REAL_ROOT",
@@ -71,7 +70,6 @@ __all__ = [
     "RegistrationEvaluation",
     "evaluate",
     "load_real_pairs",
-    "main",
     "main_with_predictors",
     "plot_filtering",
 ]
@@ -504,8 +502,6 @@ def evaluate(
 
 def _calibration_summary(datasets, probabilities, calibration: Mapping, path: Path) -> dict:
     """ECE of "ours" per dataset after and before calibration, and the reliability diagram of every dataset."""
-    from hdcore.training.calibration import ECE_BINS, expected_calibration_error, reliability_curve
-
     temperature, shift = float(calibration["temperature"]), float(calibration["shift"])
     summary: dict = {"temperature": temperature, "shift": shift, "threshold": calibration.get("threshold"),
                      "bins": ECE_BINS, "datasets": {}, "figure": str(path)}
@@ -746,7 +742,7 @@ def plot_filtering(
     return path
 
 
-# -------------------------------------------------------------------------------------------------- CLI
+# ---------------------------------------------------------------------------------------------- splits
 
 
 def main_with_predictors(
@@ -762,7 +758,7 @@ def main_with_predictors(
     command: str | None = None,
     meta: Mapping | None = None,
 ) -> RegistrationEvaluation:
-    """Evaluate on the synthetic test split and the real reg3d pairs (``hdconv eval registration``).
+    """Evaluate on the synthetic test split and the real reg3d pairs (``hdconv eval registration`` runs it).
 
     Args:
         predictor, baseline_predictor: as in :func:`evaluate`.
@@ -788,52 +784,3 @@ def main_with_predictors(
         network_thresholds={"ours": default_threshold(meta)} if meta is not None else None,
         calibration=(meta or {}).get("calibration"),
     )
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m hdcore.eval.registration [--checkpoints DIR] [--model NAME] [--pairs N] [--methods ...]
-    [--limit M=K]``."""
-    parser = argparse.ArgumentParser(description="Table 3 of the seed paper on synthetic and real pairs")
-    parser.add_argument("--test", default="data_cache/registration/test.npz", help="test split npz")
-    parser.add_argument(
-        "--real", default=None, help="real data root ('' to skip; default ../shared/data/real)"
-    )
-    parser.add_argument("--pairs", type=int, default=None, help="first N test pairs only")
-    parser.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS))
-    parser.add_argument("--limit", action="append", default=[], help="METHOD=K: run METHOD on K pairs only")
-    parser.add_argument("--checkpoints", default=None, help="folder with registration.json (+ baselines/)")
-    parser.add_argument("--model", default="registration",
-                        help="checkpoint name evaluated as 'Ours' (e.g. registration-cube for the 3^6 variant)")
-    parser.add_argument("--out", default="docs/results")
-    args = parser.parse_args(argv)
-    predictor = baseline = meta = None
-    if args.checkpoints:
-        from hdcore.checkpoints import load_checkpoint
-
-        folder = Path(args.checkpoints)
-        loaded = load_checkpoint(folder / f"{args.model}.json")
-        predictor, meta = loaded.predictor, loaded.meta
-        if (folder / "baselines" / "registration-yi.json").exists():
-            baseline = load_checkpoint(folder / "baselines" / "registration-yi.json").predictor
-    limits = {}
-    for item in args.limit:
-        name, _, count = item.partition("=")
-        limits[name] = int(count)
-    evaluation = main_with_predictors(
-        predictor,
-        baseline,
-        test_path=args.test,
-        out_dir=args.out,
-        real_root=args.real,
-        max_pairs=args.pairs,
-        methods=args.methods,
-        pair_limits=limits,
-        command="python -m hdcore.eval.registration " + " ".join(argv if argv is not None else sys.argv[1:]),
-        meta=meta,
-    )
-    print(evaluation.markdown_path.read_text())
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -5,7 +5,7 @@ run uses), runs every method's predictor on each sample, and reports per method 
 metrics (MSE + failed count, F1, AP; precision and recall too) and the inference time per sample, beside
 the paper's numbers where they are sourced (:data:`PAPER_RESULTS`). It writes ``<kind>.md``,
 ``<kind>.json`` and, for lines with D = 16 evaluated, ``line_fig3.png`` (Fig. 3) under ``out_dir``.
-:func:`plot_training_curves` draws Fig. 4 (validation precision / recall / F1 per epoch).
+Fig. 4 (validation precision / recall / F1 per epoch) is ``hdcore.training.plots.plot_training_curves``.
 
 Plots use matplotlib's object API (``matplotlib.figure.Figure``), so importing this module selects no
 backend and touches no global pyplot state.
@@ -39,55 +39,26 @@ from hdcore.data.subspace import (
 from hdcore.eval.subspace_metrics import AggregateMetrics, SampleMetrics, average_metrics, sample_metrics
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.subspace import fit_subspace, subspace_input
+from hdcore.tasks import SUBSPACE_DIMS
+from hdcore.training.plots import METHOD_NAMES, ordered_methods
 
 __all__ = [
-    "METHOD_NAMES",
     "PAPER_RESULTS",
     "TEST_SEED",
     "MethodResult",
     "SubspaceEvaluation",
     "evaluate",
-    "plot_training_curves",
     "rewrite_markdown",
 ]
 
 
-METHOD_NAMES: Mapping[str, str] = MappingProxyType(
-    {
-        "ours": "Ours (HD ConvNet)",
-        "ours_1grid": "Ours, one grid (no shift ensemble)",
-        "paper": "Paper protocol (ours, occupancy only)",
-        "pointnet": "PointNet",
-        "deepsets_bn": "DeepSets + BN",
-        "deepsets_in": "DeepSets + IN",
-        "yi": "Yi et al.",
-    }
-)
-
 # The paper's Tables 1 (line) and 2 (plane): PAPER_RESULTS[kind][method][D][metric]. Only what could be
 # sourced is filled in: our method's F1, as quoted by issue 3 from the paper. The baselines' numbers and
 # the paper's MSE and AP could not be found in the stored references; they print as "n/s" (not sourced).
+_PAPER_F1 = {"line": (0.998, 0.999, 0.999, 0.994, 0.669), "plane": (0.991, 0.998, 0.951, 0.304, 0.138)}  # per SUBSPACE_DIMS
 PAPER_RESULTS: Mapping[str, Mapping[str, Mapping[int, Mapping[str, float]]]] = MappingProxyType(
-    {
-        "line": {
-            "ours": {
-                4: {"f1": 0.998},
-                8: {"f1": 0.999},
-                16: {"f1": 0.999},
-                24: {"f1": 0.994},
-                32: {"f1": 0.669},
-            }
-        },
-        "plane": {
-            "ours": {
-                4: {"f1": 0.991},
-                8: {"f1": 0.998},
-                16: {"f1": 0.951},
-                24: {"f1": 0.304},
-                32: {"f1": 0.138},
-            }
-        },
-    }
+    {kind: {"ours": {d: {"f1": f1} for d, f1 in zip(SUBSPACE_DIMS, values, strict=True)}}
+     for kind, values in _PAPER_F1.items()}
 )
 
 _TABLE_NUMBER = {"line": 1, "plane": 2}
@@ -319,7 +290,7 @@ def evaluate(
 
     markdown_path = out_dir / f"{kind}.md"
     json_path = out_dir / f"{kind}.json"
-    methods = _ordered_methods(predictors)
+    methods = ordered_methods(predictors)
     sets = [name for name, n in (("spec", samples), ("shifted", shifted_samples)) if n]
     commands = [{"command": command, "dims": dims, "sets": sets}]
     if merge and json_path.exists():
@@ -370,11 +341,6 @@ def evaluate(
         figure_path = out_dir / "line_fig3.png"
         _plot_line_figure(*figure_inputs, methods, threshold, figure_path)
     return SubspaceEvaluation(kind, samples, seed, results, markdown_path, json_path, figure_path, shifted)
-
-
-def _ordered_methods(predictors: Mapping[str, object]) -> list[str]:
-    known = [m for m in METHOD_NAMES if m in predictors]
-    return known + [m for m in predictors if m not in METHOD_NAMES]
 
 
 def _counts(results: Mapping[int, Mapping[str, MethodResult]], default: int) -> str:
@@ -675,59 +641,3 @@ def _plot_line_figure(
         fontsize=10,
     )
     figure.savefig(path, dpi=130)
-
-
-def plot_training_curves(logs: Mapping[str, Sequence[Mapping[str, float]]], path: str | os.PathLike) -> Path:
-    """Fig. 4: validation precision, recall and F1 per epoch, one curve per method.
-
-    Args:
-        logs: method name (:data:`METHOD_NAMES` keys or any) -> per-epoch entries, each a mapping with
-            ``epoch``, ``precision``, ``recall`` and ``f1`` (extra keys ignored), e.g. the training loop's
-            JSON log.
-        path: where to write the PNG; its folder is created if missing.
-
-    Returns:
-        The PNG path.
-
-    Raises:
-        ValueError: empty logs, or an entry missing a key or holding a non-finite value.
-    """
-    if not logs:
-        raise ValueError("logs must hold at least one method")
-    keys = ("epoch", "precision", "recall", "f1")
-    curves: dict[str, np.ndarray] = {}
-    for method, entries in logs.items():
-        if len(entries) == 0:
-            raise ValueError(f"logs[{method!r}] must hold at least one epoch")
-        for i, entry in enumerate(entries):
-            missing = [k for k in keys if k not in entry]
-            if missing:
-                raise ValueError(f"logs[{method!r}][{i}] is missing {missing}")
-        table = np.array([[float(entry[k]) for k in keys] for entry in entries])
-        if not np.all(np.isfinite(table)):
-            raise ValueError(f"logs[{method!r}] holds NaN or inf")
-        curves[method] = table[np.argsort(table[:, 0], kind="stable")]
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure = Figure(figsize=(11, 3.4), layout="constrained")
-    axes = figure.subplots(1, 3, sharey=True)
-    for ax, column, title in zip(
-        axes, (1, 2, 3), ("validation precision", "validation recall", "validation F1"), strict=False
-    ):
-        for method in _ordered_methods(curves):
-            table = curves[method]
-            ax.plot(
-                table[:, 0],
-                table[:, column],
-                marker="o",
-                markersize=2.5,
-                linewidth=1.2,
-                label=METHOD_NAMES.get(method, method),
-            )
-        ax.set_title(title, fontsize=10)
-        ax.set_xlabel("epoch")
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    figure.savefig(path, dpi=130)
-    return path

@@ -6,8 +6,7 @@ function with ``rng=None`` (no augmentation) for validation; everything else is 
 
 from __future__ import annotations
 
-import shlex
-import sys
+import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ from ..metrics import average_precision, precision_recall_f1
 from ..models import build_model
 from .loop import TrainConfig, distributed_context, train
 from .losses import BceWithEssentialLoss, EpipolarTarget, balanced_bce
+from .plots import plot_training_curves
 
 __all__ = [
     "Sample",
@@ -32,6 +32,8 @@ __all__ = [
     "fit",
     "voxel_labels",
 ]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -112,32 +114,40 @@ def correspondence_validator(samples: Sequence[Sample]):
 
 
 def fit(*, task: str, name: str, dimension: int, architecture: dict[str, Any], train_pairs: Sequence[Any],
-        val_samples: Sequence[Sample], make_sample, args, data_description: str,
+        val_samples: Sequence[Sample], make_sample, config: TrainConfig, batch_size: int, method: str,
+        checkpoints: str | Path, data_description: str, out: str | Path | None = None,
+        init: str | Path | None = None, essential_weight: float = 0.0, reproduce: str | None = None,
         extra_meta: dict[str, Any] | None = None) -> Path | None:
     """Train ``architecture`` on ``train_pairs`` with the shared loop and save ``checkpoints/[baselines/]name``.
 
-    ``args`` carries steps, lr, batch_size, steps_per_epoch, seed, out, checkpoints, method (the CLI's), and
-    optionally ``init`` (a checkpoint JSON whose weights start the run: fine-tuning) and ``essential_loss`` (the
-    weight of the essential-matrix loss beside the balanced BCE; 0 or absent: BCE alone).
-    Returns the checkpoint's JSON path (None on ranks other than 0).
+    Args:
+        config: steps, lr, steps_per_epoch and seed of the loop; batches draw with seed ``config.seed + 1``.
+        batch_size: pairs per step.
+        method: ``ours`` / ``ours-*`` (saved in ``checkpoints``) or a baseline (saved in ``checkpoints/baselines``).
+        out: the run folder (log, resumable state, ``curves.png``); default ``runs/<name>``.
+        init: a checkpoint JSON whose weights start the run (fine-tuning); its architecture must match.
+        essential_weight: weight of the essential-matrix loss beside the balanced BCE (0: BCE alone).
+        reproduce: the command recorded in the metadata (``hdcore.checkpoints.reproduce_command``).
+    Returns:
+        the checkpoint's JSON path (None on ranks other than 0).
+    Raises:
+        ValueError: ``init`` holds other weights than ``architecture``.
     """
     rank, world = distributed_context()
     model = build_model(architecture)
-    init = getattr(args, "init", None)
     if init:
         start = load_checkpoint(init)
         weights = start.predictor.model.state_dict()
         def shapes(state):
             return {k: tuple(v.shape) for k, v in state.items()}
         if shapes(weights) != shapes(model.state_dict()):
-            raise SystemExit(f"--init {init}: its architecture {start.meta.get('architecture')} has other "
+            raise ValueError(f"init {init}: its architecture {start.meta.get('architecture')} has other "
                              f"weights than the one being trained, {architecture}")
         model.load_state_dict(weights)
-    essential_weight = float(getattr(args, "essential_loss", 0.0) or 0.0)
+    essential_weight = float(essential_weight or 0.0)
     loss_fn = BceWithEssentialLoss(essential_weight) if essential_weight > 0 else balanced_bce
-    config = TrainConfig(steps=args.steps, lr=args.lr, steps_per_epoch=args.steps_per_epoch, seed=args.seed)
-    out = Path(args.out or f"runs/{name}")
-    batches = correspondence_batches(train_pairs, make_sample, args.batch_size, seed=args.seed + 1,
+    out = Path(out or f"runs/{name}")
+    batches = correspondence_batches(train_pairs, make_sample, batch_size, seed=config.seed + 1,
                                      world_size=world, epipolar=essential_weight > 0)
     began = time.monotonic()
     history = train(model, batches, correspondence_validator(val_samples), config, out, loss_fn=loss_fn)
@@ -146,11 +156,11 @@ def fit(*, task: str, name: str, dimension: int, architecture: dict[str, Any], t
     meta = {
         "task": task,
         "dimension": dimension,
-        "method": args.method,
+        "method": method,
         "training": {
             "data": data_description, "train_pairs": len(train_pairs), "validation_pairs": len(val_samples),
-            "steps": args.steps, "batch_size": args.batch_size, "world_size": world, "lr": args.lr,
-            "seed": args.seed, "wall_s_this_run": round(time.monotonic() - began, 1),
+            "steps": config.steps, "batch_size": batch_size, "world_size": world, "lr": config.lr,
+            "seed": config.seed, "wall_s_this_run": round(time.monotonic() - began, 1),
             "wall_s_total": round(history[-1]["wall_s"], 1) if history else None,
             "loss": "balanced binary cross-entropy" + (f" + {essential_weight:g} x essential-matrix loss (Yi et al.)"
                                                        if essential_weight > 0 else ""),
@@ -158,15 +168,12 @@ def fit(*, task: str, name: str, dimension: int, architecture: dict[str, Any], t
             **({"init": str(init)} if init else {}),
         },
         "metrics": {"validation": history[-1] if history else None},
-        "reproduce": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        "reproduce": reproduce,
         **(extra_meta or {}),
     }
-    directory = Path(args.checkpoints) / ("baselines" if args.method != "ours" and not
-                                          args.method.startswith("ours") else "")
+    directory = Path(checkpoints) / ("baselines" if method != "ours" and not method.startswith("ours") else "")
     path = save_checkpoint(model, meta, directory, name)
-    print(f"saved {path}")
+    logger.info("saved %s", path)
     if history:
-        from ..eval.subspace import plot_training_curves
-
-        plot_training_curves({args.method: history}, out / "curves.png")
+        plot_training_curves({method: history}, out / "curves.png")
     return path

@@ -1,4 +1,4 @@
-"""4-D correspondence network for image matches (seed paper, Sec. 4.3): data, architectures, train / eval CLI.
+"""4-D correspondence network for image matches (seed paper, Sec. 4.3): data, architectures, training data.
 
 A match u <-> u' of normalized coordinates is the 4-D point (u, u') quantized at 0.01, with the four normalized
 coordinates as features; the true matches lie on the hyper-conic u'^T E u = 0. Augmentation swaps the two images
@@ -8,26 +8,26 @@ coordinates as features; the true matches lie on the hyper-conic u'^T E u = 0. A
 
 from __future__ import annotations
 
-import functools
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..data.essential import EssentialPair, load_pairs
 from ..geometry.epipolar import essential_from_pose
 from ..pipelines.essential import correspondence_input
-from .correspondence import Sample, fit
+from .correspondence import Sample
 
 __all__ = [
     "CHECKPOINT_NAMES",
     "DATA_DIR",
     "default_architecture",
+    "FEATURES",
+    "MAX_TRAIN_MATCHES",
+    "NN_DATA_DIR",
     "essential_sample",
-    "eval_cli",
     "load_training_pairs",
     "split_validation",
-    "train_cli",
 ]
 
 DATA_DIR = Path("data_cache/essential")
@@ -82,17 +82,19 @@ def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = M
     return Sample(correspondence_input(x1, x2, ratios), np.asarray(labels, dtype=bool), (x1, x2, E))
 
 
-def _load(path: Path):
-    from ..data.essential import load_pairs
-
+def _load(path: Path) -> list[EssentialPair]:
     if not path.exists():
-        raise SystemExit(f"no data at {path}: run `python -m hdcore.data.essential --split "
+        raise FileNotFoundError(f"no data at {path}: run `python -m hdcore.data.essential --split "
                          f"{path.stem} --pairs N --out {path.parent}` first")
     return load_pairs(path)
 
 
-def load_training_pairs(data: Path = DATA_DIR) -> list:
-    """``data/train.npz`` then every chunk ``data/train_NNNNN.npz`` in index order, as one list."""
+def load_training_pairs(data: Path = DATA_DIR) -> list[EssentialPair]:
+    """``data/train.npz`` then every chunk ``data/train_NNNNN.npz`` in index order, as one list.
+
+    Raises:
+        FileNotFoundError: ``data/train.npz`` is missing (the message names the command that writes it).
+    """
     chunks = sorted(data.glob("train_[0-9][0-9][0-9][0-9][0-9].npz"))
     pairs = _load(data / "train.npz")
     for chunk in chunks:
@@ -106,51 +108,3 @@ def split_validation(pairs: list, held_out: int = VALIDATION_PAIRS) -> tuple[lis
         raise ValueError(f"held_out must be >= 1, got {held_out}")
     held_out = min(int(held_out), max(1, len(pairs) // 8))
     return pairs[:-held_out], pairs[-held_out:]
-
-
-def train_cli(args) -> None:
-    """``hdconv train essential [--method ours|ours-sc|yi] [--data DIR] [--features coords|coords+ratio]
-    [--train-points N] [--name NAME]``."""
-    data = Path(args.data) if args.data else DATA_DIR
-    pairs = load_training_pairs(data)
-    train_pairs, val_pairs = split_validation(pairs, args.val_pairs)
-    held_out = len(val_pairs)
-    features = getattr(args, "features", None) or "coords"
-    architecture = default_architecture(args.method, features)
-    with_ratios = architecture.get("in_channels") == 5
-    max_matches = getattr(args, "train_points", None) or MAX_TRAIN_MATCHES
-    make_sample = functools.partial(essential_sample, max_matches=max_matches, with_ratios=with_ratios)
-    val = [make_sample(p, None) for p in val_pairs]
-    name = getattr(args, "name", None) or CHECKPOINT_NAMES.get(args.method, f"essential-{args.method}")
-    ratios = [p.inlier_ratio for p in train_pairs]
-    config = {}
-    summary = data / "train_summary.json"
-    if summary.exists():
-        config = json.loads(summary.read_text())
-    matcher = config.get("matcher") or "ratio"
-    fit(task="essential", name=name, dimension=4, architecture=architecture,
-        train_pairs=train_pairs, val_samples=val, make_sample=make_sample, args=args,
-        data_description=(f"{data / 'train*.npz'}: {len(train_pairs)} rendered calibrated image pairs "
-                          f"(hdcore.data.essential), {config.get('max_features', 2000)} SIFT keypoints, matcher "
-                          f"{matcher!r}, hard fraction {config.get('hard_fraction', 0.0)}, median inlier ratio "
-                          f"{np.median(ratios):.3f}; last {held_out} pairs held out for validation; at most "
-                          f"{max_matches} matches per training sample"),
-        extra_meta={"features": features, "matcher": matcher})
-
-
-def eval_cli(args) -> None:
-    """``hdconv eval essential``: Table 4 on the synthetic test split and the real dev pairs (8,000 SIFT
-    keypoints, nearest-neighbour matches; the ratio rows use their ratio-test subset)."""
-    from ..data.essential import REAL_ROOT
-    from ..eval.essential import evaluate, load_datasets, load_predictors
-
-    checkpoints = Path(args.checkpoints)
-    names = ["essential", "essential-sc", "baselines/essential-yi"]
-    names += sorted(p.stem for p in checkpoints.glob("essential-nn*.json"))
-    names += sorted(f"baselines/{p.stem}" for p in (checkpoints / "baselines").glob("essential-nn*.json"))
-    predictors, regimes = load_predictors([checkpoints / f"{n}.json" for n in names
-                                           if (checkpoints / f"{n}.json").exists()])
-    data = Path(args.data) if args.data else NN_DATA_DIR
-    datasets = load_datasets(data / "test.npz", REAL_ROOT)
-    results = evaluate(datasets, predictors, args.out, regimes=regimes)
-    print(Path(results["files"][0]).read_text())

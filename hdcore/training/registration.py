@@ -1,4 +1,4 @@
-"""6-D correspondence network for 3-D registration (seed paper, Sec. 4.2): data, architecture, train / eval CLI.
+"""6-D correspondence network for 3-D registration (seed paper, Sec. 4.2): data, architecture, calibration.
 
 A correspondence (x, x') is the 6-D point (x, x') / voxel_size; the true ones lie on the 3-D "plane"
 x' = R x + t. Augmentation rotates the source and target scans independently about their centroids (the plane
@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..data.registration import CorrespondencePair, load_pairs
 from ..geometry.rigid import random_rotation
 from ..metrics import precision_recall_f1
 from ..pipelines.registration import correspondence_input
@@ -22,10 +23,10 @@ from .calibration import (
     fit_logit_calibration,
     sigmoid,
 )
-from .correspondence import Sample, fit
+from .correspondence import Sample
 
-__all__ = ["DATA_DIR", "calibrate_registration", "default_architecture", "eval_cli", "registration_sample",
-           "train_cli"]
+__all__ = ["DATA_DIR", "VALIDATION_PAIRS", "calibrate_registration", "checkpoint_name", "default_architecture",
+           "load_split", "registration_sample"]
 
 DATA_DIR = Path("data_cache/registration")
 MAX_TRAIN_CORRESPONDENCES = 5000  # per pair and step, at most
@@ -74,13 +75,18 @@ def registration_sample(pair, rng: np.random.Generator | None,
     return Sample(correspondence_input(source, target, pair.voxel_size), np.asarray(labels, dtype=bool))
 
 
-def _load(path: Path):
-    from ..data.registration import load_pairs
-
+def load_split(path: Path) -> list[CorrespondencePair]:
+    """The stored pairs of one split file; FileNotFoundError naming the command that writes it."""
     if not path.exists():
-        raise SystemExit(f"no training data at {path}: run `python -m hdcore.data.registration --split train "
-                         f"--pairs 400 --out {path.parent}` first")
+        raise FileNotFoundError(f"no training data at {path}: run `python -m hdcore.data.registration --split train "
+                                f"--pairs 400 --out {path.parent}` first")
     return load_pairs(path)
+
+
+def checkpoint_name(method: str) -> str:
+    """The checkpoint of ``method``: the cross-shaped variant is the served default ("registration", it meets the
+    CPU latency budget), the 3^6 cube is "registration-cube", a baseline "registration-<method>"."""
+    return {"ours-cross": "registration", "ours": "registration-cube"}.get(method, f"registration-{method}")
 
 
 def calibrate_registration(predictor, val_pairs) -> dict[str, Any]:
@@ -127,63 +133,3 @@ def calibrate_registration(predictor, val_pairs) -> dict[str, Any]:
         "candidates": candidates,
         "validation_pairs": len(val_pairs),
     }
-
-
-def _calibrate_checkpoint(args, name: str, val_pairs) -> None:
-    """``--calibrate-only``: calibrate the committed checkpoint ``name`` in ``args.checkpoints``, other metadata kept."""
-    import shlex
-    import sys
-
-    from ..checkpoints import load_checkpoint, save_checkpoint
-
-    directory = Path(args.checkpoints)
-    loaded = load_checkpoint(directory / f"{name}.json")
-    if "calibration" in loaded.meta:
-        raise SystemExit(f"{name} is already calibrated (T {loaded.meta['calibration']['temperature']:.3g}, "
-                         f"b {loaded.meta['calibration']['shift']:+.3g})")
-    calibration = calibrate_registration(loaded.predictor, val_pairs)
-    keep = {k: v for k, v in loaded.meta.items()
-            if k not in ("name", "weights", "num_parameters", "architecture", "kernel", "channels", "sha256")}
-    keep["calibration"] = {**calibration,
-                           "applied_after_training_by": "hdconv " + " ".join(shlex.quote(a) for a in sys.argv[1:])}
-    path = save_checkpoint(loaded.predictor.model, keep, directory, name)
-    print(f"{name}: T {calibration['temperature']:.3f}, b {calibration['shift']:+.3f}, threshold "
-          f"{calibration['threshold']:.2f}; validation ECE {calibration['ece_before']:.3f} -> "
-          f"{calibration['ece_after']:.3f}, F1 {calibration['f1_at_0.5_before']:.3f} (p >= 0.5) -> "
-          f"{calibration['f1_at_threshold_after']:.3f}; saved {path}")
-
-
-def train_cli(args) -> None:
-    """``hdconv train registration [--method ours|ours-cross|yi] [--data DIR] [--calibrate-only]``."""
-    data = Path(args.data) if args.data else DATA_DIR
-    name = {"ours-cross": "registration", "ours": "registration-cube"}.get(args.method,
-                                                                        f"registration-{args.method}")
-    if getattr(args, "calibrate_only", False):
-        # The validation pairs alone (the last VALIDATION_PAIRS of the training split) suffice.
-        path = data / "validation.npz"
-        _calibrate_checkpoint(args, name, _load(path) if path.exists() else _load(data / "train.npz")[-VALIDATION_PAIRS:])
-        return
-    pairs = _load(data / "train.npz")
-    train_pairs, val_pairs = pairs[:-VALIDATION_PAIRS], pairs[-VALIDATION_PAIRS:]
-    val = [registration_sample(p, None) for p in val_pairs]
-    # The cross-shaped variant is the served default ("registration"): it meets the CPU latency budget.
-    ratios = [p.inlier_ratio for p in train_pairs]
-    fit(task="registration", name=name, dimension=6, architecture=default_architecture(args.method),
-        train_pairs=train_pairs, val_samples=val, make_sample=registration_sample, args=args,
-        data_description=(f"{data / 'train.npz'}: {len(train_pairs)} synthetic scan pairs "
-                          f"(hdcore.data.registration), FPFH correspondences, median inlier ratio "
-                          f"{np.median(ratios):.3f}; last {VALIDATION_PAIRS} pairs held out for validation"))
-
-
-def eval_cli(args) -> None:
-    """``hdconv eval registration``: Table 3 on the synthetic test split and the real dev pairs."""
-    from ..checkpoints import load_checkpoint
-    from ..eval import registration as evaluation
-
-    checkpoints = Path(args.checkpoints)
-    loaded = load_checkpoint(checkpoints / "registration.json")
-    baseline_path = checkpoints / "baselines" / "registration-yi.json"
-    baseline = load_checkpoint(baseline_path).predictor if baseline_path.exists() else None
-    data = Path(args.data) if args.data else DATA_DIR
-    evaluation.main_with_predictors(loaded.predictor, baseline, test_path=data / "test.npz", out_dir=args.out,
-                                    meta=loaded.meta)

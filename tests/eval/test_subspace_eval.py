@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hdcore.data.subspace import SHIFTED_TEST_SEED, generate_sample, shifted_placement
-from hdcore.eval.subspace import PAPER_RESULTS, TEST_SEED, evaluate, plot_training_curves, rewrite_markdown
+from hdcore.eval.subspace import PAPER_RESULTS, TEST_SEED, evaluate, rewrite_markdown
 
 
 class _Oracle:
@@ -99,14 +99,3 @@ class TestEvaluate:
         arguments = dict(kind="line", dims=[4], predictors={"ours": _Null(4)}, samples=1, out_dir=tmp_path) | kwargs
         with pytest.raises(ValueError, match=match):
             evaluate(**arguments)
-
-
-class TestPlotTrainingCurves:
-    def test_writes_a_png(self, tmp_path):
-        logs = {"ours": [{"epoch": e, "precision": 0.1 * e, "recall": 0.1 * e, "f1": 0.1 * e} for e in range(5)]}
-        path = plot_training_curves(logs, tmp_path / "fig4" / "curves.png")
-        assert path.read_bytes()[:4] == b"\x89PNG"
-
-    def test_missing_key_raises(self, tmp_path):
-        with pytest.raises(ValueError, match="recall"):
-            plot_training_curves({"ours": [{"epoch": 0, "precision": 0.5, "f1": 0.5}]}, tmp_path / "x.png")

@@ -9,11 +9,19 @@ import numpy as np
 import pytest
 import torch
 
+from hdcore.checkpoints import load_checkpoint
 from hdcore.geometry.epipolar import essential_from_pose, symmetric_epipolar_distance
 from hdcore.geometry.rigid import random_rotation
 from hdcore.inference import prepare_batch
-from hdcore.training.correspondence import correspondence_batches, epipolar_target, voxel_labels
-from hdcore.training.essential import essential_sample, load_training_pairs, split_validation
+from hdcore.training import essential
+from hdcore.training.correspondence import correspondence_batches, epipolar_target, fit, voxel_labels
+from hdcore.training.essential import (
+    default_architecture,
+    essential_sample,
+    load_training_pairs,
+    split_validation,
+)
+from hdcore.training.loop import TrainConfig
 from hdcore.training.losses import BceWithEssentialLoss, EpipolarTarget, balanced_bce, essential_matrix_loss
 
 
@@ -120,8 +128,6 @@ class TestSamplesAndBatches:
 
 
 def test_training_data_is_the_split_followed_by_its_chunks(tmp_path, monkeypatch):
-    from hdcore.training import essential
-
     loaded = []
     monkeypatch.setattr(essential, "_load", lambda path: loaded.append(path.name) or [path.name])
     for name in ("train.npz", "train_01700.npz", "train_01000.npz", "test.npz", "train_summary.json"):
@@ -141,31 +147,27 @@ def test_validation_needs_a_pair():
 
 
 def test_fine_tuning_with_the_essential_loss_starts_from_the_given_weights(tmp_path):
-    from hdcore.checkpoints import load_checkpoint
-    from hdcore.training.correspondence import fit
-    from hdcore.training.essential import default_architecture
-
     architecture = {**default_architecture("ours"), "channels": [8, 8], "context_blocks": 1}
     pairs = [_pair(n=120, seed=s) for s in range(3)]
     val = [essential_sample(p, None) for p in pairs[:1]]
 
     def run(name, lr=1e-3, **extra):
-        args = SimpleNamespace(steps=2, lr=lr, batch_size=2, steps_per_epoch=2, seed=0, method="ours",
-                               out=str(tmp_path / name), checkpoints=str(tmp_path / "ckpt"), **extra)
         return fit(task="essential", name=name, dimension=4, architecture=architecture, train_pairs=pairs,
-                   val_samples=val, make_sample=essential_sample, args=args, data_description="test pairs")
+                   val_samples=val, make_sample=essential_sample, data_description="test pairs",
+                   config=TrainConfig(steps=2, lr=lr, steps_per_epoch=2, seed=0), batch_size=2, method="ours",
+                   out=tmp_path / name, checkpoints=tmp_path / "ckpt", **extra)
 
     first = run("first")
     # Zero learning rate: the fine-tuned net must equal its start exactly (weights loaded, then untouched).
-    second = run("second", lr=0.0, init=str(first), essential_loss=0.5)
+    second = run("second", lr=0.0, init=str(first), essential_weight=0.5)
     a, b = load_checkpoint(first), load_checkpoint(second)
     for (name, p), q in zip(a.predictor.model.state_dict().items(), b.predictor.model.state_dict().values(), strict=False):
         if "running" not in name and "num_batches" not in name:  # batch-norm statistics move without lr
             assert torch.equal(p, q), name
     assert "essential-matrix loss" in b.meta["training"]["loss"] and b.meta["training"]["init"] == str(first)
 
-    with pytest.raises(SystemExit, match="architecture"):
+    with pytest.raises(ValueError, match="architecture"):
         fit(task="essential", name="third", dimension=4, architecture={**architecture, "channels": [8, 16]},
             train_pairs=pairs, val_samples=val, make_sample=essential_sample, data_description="test pairs",
-            args=SimpleNamespace(steps=1, lr=0.0, batch_size=2, steps_per_epoch=1, seed=0, method="ours",
-                                 out=str(tmp_path / "third"), checkpoints=str(tmp_path / "ckpt"), init=str(first)))
+            config=TrainConfig(steps=1, lr=0.0, steps_per_epoch=1, seed=0), batch_size=2, method="ours",
+            out=tmp_path / "third", checkpoints=tmp_path / "ckpt", init=str(first))

@@ -5,11 +5,16 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import torch
 
 from hdcore.geometry.rigid import random_rotation
+from hdcore.inference import Predictor
+from hdcore.models import build_model
 from hdcore.training.registration import (
     MAX_TRAIN_CORRESPONDENCES,
     MIN_TRAIN_CORRESPONDENCES,
+    calibrate_registration,
+    default_architecture,
     registration_sample,
 )
 
@@ -55,12 +60,6 @@ def test_validation_samples_are_the_pair_as_stored():
 def test_calibration_folds_into_the_head_and_reports_before_and_after():
     # An untrained small net: calibration must make its probabilities match the 10 % inlier rate on average,
     # and the returned parameters must be exactly what the head now applies.
-    import torch
-
-    from hdcore.inference import Predictor
-    from hdcore.models import build_model
-    from hdcore.training.registration import calibrate_registration, default_architecture
-
     torch.manual_seed(0)
     architecture = {**default_architecture("ours-cross"), "channels": [8, 8]}
     model = build_model(architecture)

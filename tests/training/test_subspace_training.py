@@ -8,12 +8,14 @@ import torch
 
 from hdcore.models import build_model
 from hdcore.models.config import UNetConfig
+from hdcore.training.losses import balanced_bce
 from hdcore.training.subspace import (
     calibrate_logit_bias,
     default_architecture,
     default_inference,
     default_input_features,
     default_placement,
+    subspace_batches,
 )
 
 
@@ -26,9 +28,6 @@ def test_sparse_high_d_nets_use_a_large_instance_norm_eps():
 
 def test_large_eps_keeps_the_first_32d_backward_finite():
     # With eps 1e-5 this backward overflowed (gradient norm inf at step 0): the regression that norm_eps fixes.
-    from hdcore.training.losses import balanced_bce
-    from hdcore.training.subspace import subspace_batches
-
     torch.manual_seed(0)
     architecture = default_architecture("line", 32)
     model = build_model(architecture)

@@ -1,4 +1,4 @@
-"""Bounded loopback benchmark of the inference service (issue 4). Not part of CI.
+"""``hdconv bench service``: bounded loopback benchmark of the inference service (issue 4). Not part of CI.
 
 Measures, against real ``python -m service.main`` processes on 127.0.0.1:
 
@@ -18,14 +18,18 @@ does: an untrained network's probabilities make Procrustes fall back to RANSAC).
 
 Usage::
 
-    python benchmarks/service.py [--checkpoints DIR] [--out docs/results] [--load-seconds 120] [--quick]
-    python benchmarks/service.py --estimator-only --out runs/service   # 16 clients: default estimator vs none
+    hdconv bench service [--checkpoints DIR] [--out docs/results] [--load-seconds 120] [--quick]
+    hdconv bench service --estimator-only --out runs/service   # 16 clients: default estimator vs none
+
+Paths are relative to the working directory (run it from the checkout for the bundled ``checkpoints/`` and
+``data_cache/``); the servers import the same ``hdcore`` / ``service`` as this process.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import base64
 import json
 import os
 import platform
@@ -40,9 +44,21 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import pydantic_core
+from matplotlib.figure import Figure
+from prometheus_client.parser import text_string_to_metric_families
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+import hdcore
+from hdcore.checkpoints import find_checkpoints, save_checkpoint
+from hdcore.data.registration import generate_scan_pair, load_pairs, make_correspondence_pair
+from hdcore.data.subspace import generate_sample
+from hdcore.models import build_model
+from hdcore.training import essential, registration, subspace
+from service.schemas.registration import RegistrationCorrespondencesRequest
+
+# The folder holding the hdcore and service packages this process runs (a checkout or site-packages): the
+# servers get it on their PYTHONPATH so they run the same code.
+PACKAGE_ROOT = Path(hdcore.__file__).resolve().parents[1]
 
 REG = "/v1/registration/correspondences"
 ESS = "/v1/essential/correspondences"
@@ -61,9 +77,7 @@ def _correspondence_pairs() -> list:
     """FPFH correspondence pairs like the network's training data: the registration test split when
     ``data_cache/registration/test.npz`` exists, else three pairs generated from seeds no split uses."""
     if not _PAIRS:
-        from hdcore.data.registration import generate_scan_pair, load_pairs, make_correspondence_pair
-
-        path = REPO / "data_cache" / "registration" / "test.npz"
+        path = Path("data_cache") / "registration" / "test.npz"
         if path.exists():
             _PAIRS.extend(load_pairs(path)[:6])
         else:
@@ -104,16 +118,12 @@ def essential_body(n: int, seed: int = 0) -> dict:
 
 
 def subspace_body(n: int, dimension: int, seed: int = 0) -> dict:
-    from hdcore.data.subspace import generate_sample
-
     inliers = max(2, int(0.15 * n))
     sample = generate_sample("line", dimension, seed, num_inliers=inliers, num_points=n)
     return {"points": sample.points.astype(float).tolist(), "kind": "line"}
 
 
 def encode(array: np.ndarray) -> dict:
-    import base64
-
     values = np.ascontiguousarray(array, dtype="<f8")
     return {"dtype": "float64", "shape": list(values.shape), "data": base64.b64encode(values.tobytes()).decode()}
 
@@ -133,12 +143,12 @@ class Server:
     def __init__(self, checkpoint_dir: Path, log_dir: Path, **settings) -> None:
         self.port = free_port()
         env = {k: v for k, v in os.environ.items() if not k.startswith("HDCONV_")}
-        env.update({"PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")])), "HDCONV_PORT": str(self.port), "HDCONV_CHECKPOINT_DIR": str(checkpoint_dir),
+        env.update({"PYTHONPATH": os.pathsep.join(filter(None, [str(PACKAGE_ROOT), env.get("PYTHONPATH")])), "HDCONV_PORT": str(self.port), "HDCONV_CHECKPOINT_DIR": str(checkpoint_dir),
                     "HDCONV_LOG_LEVEL": "warning"})
         env.update({f"HDCONV_{k.upper()}": str(v) for k, v in settings.items()})
         self.log = log_dir / f"server-{self.port}.log"
         with open(self.log, "wb") as log:
-            self.process = subprocess.Popen([sys.executable, "-m", "service.main"], cwd=REPO, env=env, stdout=log,
+            self.process = subprocess.Popen([sys.executable, "-m", "service.main"], env=env, stdout=log,
                                             stderr=subprocess.STDOUT)
         self.url = f"http://127.0.0.1:{self.port}"
         deadline = time.monotonic() + 180
@@ -165,10 +175,6 @@ class Server:
 
 def prepare_checkpoints(source: Path, work: Path) -> tuple[Path, dict[str, str]]:
     """Copy the checkpoints; add untrained stand-ins for tasks without one. Returns (folder, task -> label)."""
-    from hdcore.checkpoints import find_checkpoints, save_checkpoint
-    from hdcore.models import build_model
-    from hdcore.training import essential, registration, subspace
-
     folder = work / "checkpoints"
     folder.mkdir(parents=True)
     labels = {}
@@ -262,8 +268,6 @@ async def _closed_loop(url: str, bodies: list[tuple[str, bytes]], clients: int, 
 
 def _batch_totals(url: str) -> tuple[float, float]:
     """(forwards, items) summed over every model, from /metrics."""
-    from prometheus_client.parser import text_string_to_metric_families
-
     count = total = 0.0
     for family in text_string_to_metric_families(httpx.get(f"{url}/metrics", timeout=30).text):
         for sample in family.samples:
@@ -335,10 +339,6 @@ def estimator_throughput(url: str, clients: int, seconds: float, rounds: int) ->
 def parse_comparison(rows: int = 50_000, repeats: int = 5) -> dict:
     """In-process: the service's JSON decode (pydantic-core, as ``JsonRoute``) + request validation of
     source / target [50,000, 3] each (50,000 x 6 floats)."""
-    import pydantic_core
-
-    from service.schemas.registration import RegistrationCorrespondencesRequest
-
     rng = np.random.default_rng(0)
     source, target = rng.standard_normal((rows, 3)), rng.standard_normal((rows, 3))
     bodies = {
@@ -391,12 +391,8 @@ def load_test(server: Server, seconds: float, line_dimension: int) -> dict:
 
 
 def plot(latency: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axis = plt.subplots(figsize=(7, 4.5))
+    figure = Figure(figsize=(7, 4.5))
+    axis = figure.subplots()
     for route in dict.fromkeys(row["route"] for row in latency):
         rows = [r for r in latency if r["route"] == route]
         n = [r["n"] for r in rows]
@@ -490,9 +486,10 @@ def write_report(results: dict, out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoints", type=Path, default=REPO / "checkpoints")
-    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results")
+    """``hdconv bench service [OPTIONS]``; returns the exit status."""
+    parser = argparse.ArgumentParser(prog="hdconv bench service", description=__doc__.split("\n")[0])
+    parser.add_argument("--checkpoints", type=Path, default=Path("checkpoints"))
+    parser.add_argument("--out", type=Path, default=Path("docs") / "results")
     parser.add_argument("--threads", type=int, default=1, help="HDCONV_THREADS of the servers")
     parser.add_argument("--load-seconds", type=float, default=120.0)
     parser.add_argument("--quick", action="store_true", help="smaller sweeps and shorter runs (smoke test)")
@@ -502,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     quick = args.quick
-    results: dict = {"command": " ".join(["python benchmarks/service.py", *(argv if argv is not None else sys.argv[1:])]),
+    results: dict = {"command": " ".join(["hdconv bench service", *(argv if argv is not None else sys.argv[1:])]),
                      "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
                      "load_start": " ".join(f"{x:.1f}" for x in os.getloadavg())}
     settings_on = {"threads": args.threads, "max_batch": 16, "batch_delay_ms": 5, "max_queue": 64}
@@ -569,7 +566,3 @@ def main(argv: list[str] | None = None) -> int:
     write_report(results, args.out)
     print((args.out / "service.md").read_text())
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

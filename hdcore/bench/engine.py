@@ -16,22 +16,24 @@ Data: 3-D points on the surfaces of random boxes and spheres (scan-like, ~9 neig
 on a random 2-D / 3-D affine manifold plus 30 % uniform outliers (correspondence-like); 32-D uniform points (the
 line / plane detection domain at 64 cells per axis).
 
-    python benchmarks/engine.py [--repeats 5] [--threads 2] [--out docs/results/engine.json] [--quick]
+    hdconv bench engine [--repeats 5] [--threads 2] [--out docs/results/engine.json] [--quick]
+
+:func:`engine_rows` measures and yields one row per case; ``hdcore.cli.bench`` prints them and writes the JSON.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
 import statistics
 import time
-from pathlib import Path
+from collections.abc import Iterator
 
 import torch
 
 from hdcore.nn import functional as F
 from hdcore.sparse import KernelRegion, SparseTensor, build_kernel_map, unique_coordinates
+from hdcore.sparse.keys import CoordinateHashTable, KeyEncoder
+
+__all__ = ["engine_rows", "manifold_like", "scan_like", "uniform"]
 
 
 def scan_like(n: int, generator: torch.Generator) -> torch.Tensor:
@@ -130,8 +132,6 @@ def interleaved_ratio(ours_fn, theirs_fn, repeats: int) -> float:
 
 def lookup_strategies(coords: torch.Tensor, region: KernelRegion, repeats: int) -> dict:
     """Time the N x K neighbour queries of one kernel map with our open-addressing table vs sort + searchsorted."""
-    from hdcore.sparse.keys import CoordinateHashTable, KeyEncoder
-
     offsets = torch.cat([torch.zeros(region.volume, 1, dtype=torch.long), region.offsets()], 1)
     encoder = KeyEncoder.for_coordinates(coords, margin=offsets.abs().max(0).values)
     if not encoder.exact:
@@ -212,16 +212,19 @@ def spconv_layer(coords: torch.Tensor, dimension: int, channels: int, repeats: i
     return result, calls
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--out", default="docs/results/engine.json")
-    parser.add_argument("--quick", action="store_true", help="one tenth of every N (smoke run)")
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+def engine_rows(repeats: int = 5, quick: bool = False) -> Iterator[dict]:
+    """Measure every case of the module docstring; yield one result row per case as it finishes.
+
+    Args:
+        repeats: timed calls per measurement (the median is kept).
+        quick: one tenth of every N (a smoke run).
+    Returns:
+        rows ``{"case", "n", "pairs", "kernel_map_s", "forward_s", "forward_backward_s", "gflops",
+        "torch_mm_gflops", ...}`` (seconds), with ``"lookup"`` for D = 3 and 6 and ``"spconv"`` plus the
+        ``..._ratio_vs_spconv`` entries where spconv imports.
+    """
     g = torch.Generator().manual_seed(0)
-    scale = 0.1 if args.quick else 1.0
+    scale = 0.1 if quick else 1.0
     cases = [
         ("D=3 N=100k cube3 C=32", lambda n: scan_like(n, g), 100_000, KernelRegion.cube(3, 3), 32),
         ("D=3 N=100k cube3 C=64", lambda n: scan_like(n, g), 100_000, KernelRegion.cube(3, 3), 64),
@@ -230,48 +233,23 @@ def main() -> None:
         ("D=32 N=10k cross3 C=32", lambda n: uniform(n, 32, g), 10_000, KernelRegion.cross(32, 3), 32),
         ("D=32 N=100k cross3 C=32", lambda n: uniform(n, 32, g), 100_000, KernelRegion.cross(32, 3), 32),
     ]
-    results = []
     for name, make, n, region, channels in cases:
         coords = make(int(n * scale))
-        numbers, our_calls = ours(coords, region, channels, args.repeats)
+        numbers, our_calls = ours(coords, region, channels, repeats)
         row = {"case": name, "n": len(coords), **numbers}
         if region.dimension in (3, 6):
-            row["lookup"] = lookup_strategies(coords, region, args.repeats)
-            if row["lookup"]:
-                print(f"  lookup of {row['lookup']['queries']} queries: hash table "
-                      f"{row['lookup']['hash_table_s']*1e3:.1f} ms, sort + searchsorted "
-                      f"{row['lookup']['sort_searchsorted_s']*1e3:.1f} ms", flush=True)
-        measured = spconv_layer(coords, region.dimension, channels, args.repeats)
-        ref = None
+            row["lookup"] = lookup_strategies(coords, region, repeats)
+        measured = spconv_layer(coords, region.dimension, channels, repeats)
         if measured is not None:
             ref, their_calls = measured
             row["spconv"] = ref
             # Cached-map ratios from back-to-back calls (interleaved_ratio); the ratios with the map / index
             # build are of medians timed apart and carry the machine's drift.
             row["forward_ratio_vs_spconv"] = interleaved_ratio(our_calls["forward"], their_calls["forward"],
-                                                               args.repeats)
+                                                               repeats)
             row["forward_with_map_ratio_vs_spconv"] = (row["kernel_map_s"] + row["forward_s"]) / ref["forward_s"]
             row["forward_backward_ratio_vs_spconv"] = interleaved_ratio(
-                our_calls["forward_backward"], their_calls["forward_backward"], args.repeats)
+                our_calls["forward_backward"], their_calls["forward_backward"], repeats)
             row["forward_backward_with_map_ratio_vs_spconv"] = (
                 (row["kernel_map_s"] + row["forward_backward_s"]) / ref["forward_backward_s"])
-        results.append(row)
-        print(f"{name:26s} N={len(coords):6d} pairs={row['pairs']:8d} kmap {row['kernel_map_s']*1e3:8.1f} ms  "
-              f"fwd {row['forward_s']*1e3:8.1f} ms  fwd+bwd {row['forward_backward_s']*1e3:8.1f} ms  "
-              f"{row['gflops']:6.2f} GFLOP/s (mm {row['torch_mm_gflops']:6.2f})"
-              + (f"  spconv (cached pairs) fwd {ref['forward_cached_s']*1e3:.1f} ms ratio "
-                 f"{row['forward_ratio_vs_spconv']:.2f}, fwd+bwd {ref['forward_backward_cached_s']*1e3:.1f} ms ratio "
-                 f"{row['forward_backward_ratio_vs_spconv']:.2f}; with index build: fwd ratio "
-                 f"{row['forward_with_map_ratio_vs_spconv']:.2f}, fwd+bwd ratio "
-                 f"{row['forward_backward_with_map_ratio_vs_spconv']:.2f}" if ref else ""),
-              flush=True)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"threads": args.threads, "repeats": args.repeats, "torch": torch.__version__,
-                               "machine": platform.processor() or platform.machine(), "results": results},
-                              indent=2) + "\n")
-    print(f"wrote {out}")
-
-
-if __name__ == "__main__":
-    main()
+        yield row

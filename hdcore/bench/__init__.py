@@ -1,0 +1,1 @@
+"""Benchmarks that ship with the package (``hdconv bench``): they measure, ``hdcore.cli.bench`` prints."""
