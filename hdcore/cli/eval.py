@@ -14,6 +14,7 @@ from hdcore.data.essential import REAL_ROOT
 from hdcore.eval import essential as essential_eval
 from hdcore.eval import registration as registration_eval
 from hdcore.eval import subspace as subspace_eval
+from hdcore.eval.registration_results import METHODS
 from hdcore.inference import Predictor
 from hdcore.tasks import SUBSPACE_DIMS
 from hdcore.training import essential, registration
@@ -141,7 +142,7 @@ def _add_subspace(sub: argparse._SubParsersAction, task: str) -> None:
 
 
 def _add_registration(sub: argparse._SubParsersAction) -> None:
-    methods = list(registration_eval.METHODS)
+    methods = list(METHODS)
     parser = sub.add_parser("registration", help="Table 3: synthetic test split and the real reg3d pairs")
     parser.add_argument("--checkpoints", default="checkpoints",
                         help="folder with <model>.json (+ baselines/registration-yi.json); '' for the rows "

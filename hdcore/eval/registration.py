@@ -22,178 +22,47 @@ its debug log: it exits early once its confidence criterion is met) plus the hyp
 allows at the final inlier ratio.
 
 :func:`evaluate` writes ``registration.md``, ``registration.json`` and ``registration_fig6.png`` under
-``out_dir``; :func:`load_real_pairs` reads ``../shared/data/real/reg3d`` (each pair with its own voxel
-size and thresholds). Plots use matplotlib's object API (no pyplot state).
+``out_dir`` (:mod:`hdcore.eval.registration_report`); :func:`load_real_pairs` reads ``../shared/data/real/reg3d``
+(each pair with its own voxel size and thresholds). The rows and result records are
+:mod:`hdcore.eval.registration_results`, the RANSAC validation count :mod:`hdcore.eval.ransac_log`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import math
 import os
-import platform
-import re
 import time
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from types import MappingProxyType
-from typing import Protocol
 
 import numpy as np
-import open3d as o3d
-from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from hdcore.data.registration import CorrespondencePair, load_pairs, make_correspondence_pair
+from hdcore.eval.ransac_log import open3d_debug_log, ransac_hypotheses, ransac_validations
+from hdcore.eval.registration_report import calibration_summary as report_calibration
+from hdcore.eval.registration_report import plot_filtering, write_json, write_markdown
+from hdcore.eval.registration_results import (
+    METHODS,
+    MethodSummary,
+    PairResult,
+    RegistrationEvaluation,
+    SupportsPredict,
+)
 from hdcore.geometry.errors import registration_success, rotation_error_deg, translation_error
-from hdcore.inference import NetworkInput
 from hdcore.metrics import precision_recall_f1
 from hdcore.pipelines.registration import (
     DISTANCE_VOXELS,
-    RANSAC_CONFIDENCE,
-    RANSAC_SAMPLE,
     correspondence_input,
     default_threshold,
     estimate_transform,
 )
-from hdcore.training.calibration import ECE_BINS, expected_calibration_error, reliability_curve
 
-__all__ = [
-    "DEFAULT_REAL_ROOT",
-    "METHODS",
-    "Method",
-    "MethodSummary",
-    "PairResult",
-    "RegistrationEvaluation",
-    "evaluate",
-    "load_real_pairs",
-    "main_with_predictors",
-    "plot_filtering",
-]
+__all__ = ["DEFAULT_REAL_ROOT", "evaluate", "load_real_pairs", "main_with_predictors"]
 
 DEFAULT_REAL_ROOT = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"  # ../shared/data/real
-FIGURE_CORRESPONDENCES = 100  # Fig. 6 draws 100 random correspondences before and after filtering
-
-
-@dataclass(frozen=True)
-class Method:
-    """One row of Table 3.
-
-    Attributes:
-        label: the row's name.
-        network: ``None`` (all FPFH correspondences), ``"ours"`` or ``"yi"`` (the predictor filtering them).
-        estimator: ``"fgr"``, ``"ransac"`` or ``"procrustes"`` (``estimate_transform``'s names).
-        ransac_iterations: RANSAC's hypothesis budget (also the safeguard's for ``"procrustes"``).
-    """
-
-    label: str
-    network: str | None
-    estimator: str
-    ransac_iterations: int = 100_000
-
-
-METHODS: Mapping[str, Method] = MappingProxyType(
-    {
-        "fpfh_fgr": Method("FPFH + FGR", None, "fgr"),
-        "fpfh_ours_fgr": Method("FPFH + Ours + FGR", "ours", "fgr"),
-        "fpfh_ransac_4m": Method("FPFH + RANSAC (4M)", None, "ransac", 4_000_000),
-        "fpfh_ransac_100k": Method("FPFH + RANSAC (100k)", None, "ransac", 100_000),
-        "fpfh_ours_ransac": Method("FPFH + Ours + RANSAC", "ours", "ransac", 100_000),
-        "fpfh_ours_procrustes": Method("FPFH + Ours + Procrustes", "ours", "procrustes", 100_000),
-        "fpfh_yi_ransac": Method("FPFH + Yi et al. + RANSAC", "yi", "ransac", 100_000),
-    }
-)
-
-
-class SupportsPredict(Protocol):
-    """Anything with ``predict(list[NetworkInput]) -> list[float [N_i] probabilities]`` (e.g. Predictor)."""
-
-    def predict(self, items: list[NetworkInput]) -> list[np.ndarray]: ...
-
-
-@dataclass(frozen=True)
-class PairResult:
-    """One method on one pair.
-
-    Attributes:
-        pair: the pair's name. method: the ``METHODS`` key.
-        success: registration success under the pair's thresholds (False without a transform).
-        rre_deg, rte: rotation error (degrees) and translation error (metres); NaN without a transform.
-        seconds: network + estimator wall time. network_seconds: the predictor's share (0 without one).
-        num_input: correspondences the estimator received. input_inlier_ratio: their GT inlier fraction.
-        estimator: the estimator actually used (``"ransac"`` when the Procrustes safeguard fired).
-        reason: why no transform was estimated (None otherwise).
-        ransac_validations: hypotheses Open3D validated (None when RANSAC did not run).
-        ransac_hypotheses: hypotheses Open3D's confidence criterion allows at the final inlier ratio,
-            capped at the budget (None when RANSAC did not run).
-        precision, recall, f1: the network's, at the threshold (NaN without a network).
-    """
-
-    pair: str
-    method: str
-    success: bool
-    rre_deg: float
-    rte: float
-    seconds: float
-    network_seconds: float
-    num_input: int
-    input_inlier_ratio: float
-    estimator: str
-    reason: str | None
-    ransac_validations: int | None
-    ransac_hypotheses: int | None
-    precision: float
-    recall: float
-    f1: float
-
-
-@dataclass(frozen=True)
-class MethodSummary:
-    """One method over one dataset (what a Table-3 row shows)."""
-
-    method: str
-    label: str
-    pairs: int
-    success_rate: float
-    rre_mean_success: float
-    rte_mean_success: float
-    rre_median: float
-    rte_median: float
-    seconds_mean: float
-    seconds_median: float
-    input_inlier_ratio_mean: float
-    precision: float
-    recall: float
-    f1: float
-    safeguard_rate: float
-    ransac_validations_mean: float
-    ransac_hypotheses_mean: float
-
-
-@dataclass(frozen=True)
-class RegistrationEvaluation:
-    """What :func:`evaluate` measured and wrote.
-
-    Attributes:
-        summaries: ``summaries[dataset][method]``.
-        results: ``results[dataset]``: every :class:`PairResult`.
-        feature_seconds: ``feature_seconds[dataset]``: mean FPFH time per pair (shared by all rows).
-        skipped: methods not run, with the reason.
-        markdown_path, json_path: the written files. figure_path: the Fig.-6 PNG, or None.
-        calibration: ECE before / after calibration per dataset and the reliability PNG, or None.
-    """
-
-    summaries: Mapping[str, Mapping[str, MethodSummary]]
-    results: Mapping[str, Sequence[PairResult]]
-    feature_seconds: Mapping[str, float]
-    skipped: Mapping[str, str]
-    markdown_path: Path
-    json_path: Path
-    figure_path: Path | None = field(default=None)
-    calibration: Mapping | None = field(default=None)
 
 
 # ------------------------------------------------------------------------------------------ real pairs
@@ -236,39 +105,6 @@ def load_real_pairs(root=None, *, mutual: bool = False) -> list[CorrespondencePa
     return pairs
 
 
-# ------------------------------------------------------------------------------------------ RANSAC log
-
-
-@contextlib.contextmanager
-def _open3d_debug_log() -> Iterator[list[str]]:
-    """Capture Open3D's debug log into the yielded list (one string, appended on exit).
-
-    Open3D's Python module prints its log through Python's ``sys.stdout``, so redirecting that suffices.
-    """
-    captured: list[str] = []
-    buffer = io.StringIO()
-    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Debug)
-    try:
-        with contextlib.redirect_stdout(buffer):
-            yield captured
-    finally:
-        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Warning)
-        captured.append(buffer.getvalue())
-
-
-_VALIDATIONS = re.compile(r"RANSAC exits after (\d+) validations")
-
-
-def _hypotheses(inlier_ratio: float, budget: int) -> int:
-    """Open3D's exit bound log(1 - confidence) / log(1 - w^n), capped at the budget."""
-    p = inlier_ratio**RANSAC_SAMPLE
-    if p <= 0:
-        return budget
-    if p >= 1:
-        return 1
-    return int(min(budget, math.ceil(math.log(1 - RANSAC_CONFIDENCE) / math.log(1 - p))))
-
-
 # ---------------------------------------------------------------------------------------------- running
 
 
@@ -280,7 +116,7 @@ def _run_method(pair: CorrespondencePair, key: str, probability, network_seconds
         probability = np.ones(len(source))
     uses_ransac = method.estimator in ("ransac", "procrustes")
     log: list[str] = []
-    with _open3d_debug_log() if (count and uses_ransac) else contextlib.nullcontext(log) as log:
+    with open3d_debug_log() if (count and uses_ransac) else contextlib.nullcontext(log) as log:
         start = time.perf_counter()
         estimate = estimate_transform(
             source,
@@ -296,13 +132,12 @@ def _run_method(pair: CorrespondencePair, key: str, probability, network_seconds
     given = np.arange(len(source)) if estimate.safeguard_triggered else estimate.inliers
     validations = hypotheses = None
     if estimate.estimator == "ransac" and len(given) >= 3:
-        found = _VALIDATIONS.findall("".join(log))
-        validations = int(found[-1]) if found else None
+        validations = ransac_validations(log)
         if estimate.transform is not None:
             T = estimate.transform
             residual = np.linalg.norm(source[given] @ T[:3, :3].T + T[:3, 3] - target[given], axis=1)
             ratio = float(np.mean(residual < DISTANCE_VOXELS * pair.voxel_size))
-            hypotheses = _hypotheses(ratio, method.ransac_iterations)
+            hypotheses = ransac_hypotheses(ratio, method.ransac_iterations)
     T = estimate.transform
     rre = rotation_error_deg(T[:3, :3], pair.T_target_source[:3, :3]) if T is not None else math.nan
     rte = translation_error(T[:3, 3], pair.T_target_source[:3, 3]) if T is not None else math.nan
@@ -483,7 +318,7 @@ def evaluate(
         )
     calibration_summary = None
     if calibration is not None and "ours" in networks:
-        calibration_summary = _calibration_summary(datasets, probabilities, calibration,
+        calibration_summary = report_calibration(datasets, probabilities, calibration,
                                                    out_dir / "registration_reliability.png")
     evaluation = RegistrationEvaluation(
         summaries=summaries,
@@ -495,251 +330,9 @@ def evaluate(
         figure_path=figure_path,
         calibration=calibration_summary,
     )
-    _write_json(evaluation, datasets, thresholds, command)
-    _write_markdown(evaluation, datasets, thresholds, command)
+    write_json(evaluation, datasets, thresholds, command)
+    write_markdown(evaluation, datasets, thresholds, command)
     return evaluation
-
-
-def _calibration_summary(datasets, probabilities, calibration: Mapping, path: Path) -> dict:
-    """ECE of "ours" per dataset after and before calibration, and the reliability diagram of every dataset."""
-    temperature, shift = float(calibration["temperature"]), float(calibration["shift"])
-    summary: dict = {"temperature": temperature, "shift": shift, "threshold": calibration.get("threshold"),
-                     "bins": ECE_BINS, "datasets": {}, "figure": str(path)}
-    figure = Figure(figsize=(5.5 * len(datasets), 5))
-    for column, (dataset, items) in enumerate(datasets.items()):
-        labels = np.concatenate([p.labels for p in items])
-        after = np.clip(np.concatenate(probabilities[dataset]["ours"]), 1e-7, 1 - 1e-7)
-        # Undo the calibration folded into the head: z_before = (z_after - b) * T.
-        before = 1.0 / (1.0 + np.exp(-(np.log(after / (1 - after)) - shift) * temperature))
-        summary["datasets"][dataset] = {"ece_before": expected_calibration_error(labels, before),
-                                        "ece_after": expected_calibration_error(labels, after),
-                                        "correspondences": int(len(labels))}
-        ax = figure.add_subplot(1, len(datasets), column + 1)
-        ax.plot([0, 1], [0, 1], c="0.6", lw=1, ls="--", label="perfect calibration")
-        for name, p in (("before", before), ("after", after)):
-            count, confidence, accuracy = reliability_curve(labels, p)
-            used = count > 0
-            ece = summary["datasets"][dataset][f"ece_{name}"]
-            ax.plot(confidence[used], accuracy[used], marker="o", label=f"{name}: ECE {ece:.3f}")
-        ax.set_xlabel("predicted inlier probability (bin mean)")
-        ax.set_ylabel("ground-truth inlier fraction")
-        ax.set_title(dataset)
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1)
-        ax.legend(loc="upper left")
-    figure.suptitle(f"Reliability of the network's inlier probability, {ECE_BINS} bins "
-                    f"(calibration: logit / {temperature:.3f} {shift:+.3f})")
-    figure.tight_layout()
-    figure.savefig(path, dpi=100)
-    return summary
-
-
-# ---------------------------------------------------------------------------------------------- outputs
-
-
-def _machine() -> str:
-    return (
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()},"
-        f" Open3D {o3d.__version__}"
-    )
-
-
-def _clean(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_clean(v) for v in value]
-    return value
-
-
-def _write_json(evaluation: RegistrationEvaluation, datasets, thresholds: Mapping[str, float],
-                command: str | None) -> None:
-    body = {
-        "command": command,
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "machine": _machine(),
-        "thresholds": dict(thresholds),
-        "calibration": evaluation.calibration,
-        "skipped": dict(evaluation.skipped),
-        "datasets": {
-            dataset: {
-                "pairs": len(items),
-                "feature_seconds_mean": evaluation.feature_seconds[dataset],
-                "gt_inlier_ratio_mean": float(np.mean([p.inlier_ratio for p in items])),
-                "methods": {k: asdict(s) for k, s in evaluation.summaries[dataset].items()},
-                "per_pair": [asdict(r) for r in evaluation.results[dataset]],
-            }
-            for dataset, items in datasets.items()
-        },
-        "figure": str(evaluation.figure_path) if evaluation.figure_path else None,
-    }
-    evaluation.json_path.write_text(json.dumps(_clean(body), indent=1) + "\n")
-
-
-def _fmt(value: float, digits: int = 2, scale: float = 1.0) -> str:
-    return "—" if value is None or not math.isfinite(value) else f"{value * scale:.{digits}f}"
-
-
-_LEGEND = (
-    "Every row starts from the same FPFH correspondences (voxel v, normals 2v, FPFH 5v, nearest neighbour in "
-    "feature space). Success: rotation error < 15° and translation error < the pair's bound (0.30 m for synthetic "
-    "rooms, 10 % of the bounding-box diagonal for objects, the real pairs' own `rte_max`). RE / TE: means over the "
-    "successful pairs (the paper's convention); med.: medians over all estimates. Inlier ratio: ground-truth "
-    "inlier fraction of what the estimator received. Time: network + estimator per pair (the shared FPFH time is "
-    "given per dataset). Network threshold {threshold}. RANSAC validations: hypotheses Open3D validated before "
-    "its confidence criterion (0.999) stopped it; hypotheses (est.): that criterion's bound at the final inlier "
-    "ratio, capped at the row's budget (4M or 100k)."
-)
-_HEADER = (
-    "| Method | pairs | success (%) | RE (°) | TE (m) | RE med. (°) | TE med. (m) | inlier ratio (%) | "
-    "time / pair (s) | precision | recall | F1 | safeguard (%) | RANSAC validations | hypotheses (est.) |\n"
-    "| --- |" + " ---: |" * 14
-)
-_FIGURE_CAPTION = (
-    f"{FIGURE_CORRESPONDENCES} random correspondences of one test pair before (left) and after (right) the "
-    "network's filtering; green: ground-truth inlier, red: outlier. The source is drawn in the target's frame "
-    "(ground truth), shifted to the left."
-)
-
-
-def _row(key: str, s: MethodSummary) -> str:
-    safeguard = _fmt(s.safeguard_rate, 0, 100) if METHODS[key].estimator == "procrustes" else "—"
-    cells = [
-        s.label, str(s.pairs), _fmt(s.success_rate, 1, 100), _fmt(s.rre_mean_success), _fmt(s.rte_mean_success, 3),
-        _fmt(s.rre_median), _fmt(s.rte_median, 3), _fmt(s.input_inlier_ratio_mean, 1, 100),
-        _fmt(s.seconds_mean, 3), _fmt(s.precision, 3), _fmt(s.recall, 3), _fmt(s.f1, 3), safeguard,
-        _fmt(s.ransac_validations_mean, 0), _fmt(s.ransac_hypotheses_mean, 0),
-    ]  # fmt: skip
-    return "| " + " | ".join(cells) + " |"
-
-
-def _per_pair(evaluation: RegistrationEvaluation, dataset: str, items) -> list[str]:
-    keys = list(evaluation.summaries[dataset])
-    found = {(r.pair, r.method): r for r in evaluation.results[dataset]}
-    lines = [
-        "",
-        "Per pair (success, RE °, TE m):",
-        "",
-        "| pair | " + " | ".join(METHODS[k].label for k in keys) + " |",
-    ]
-    lines.append("| --- |" + " --- |" * len(keys))
-    for pair in items:
-        cells = [f"{pair.name} (v = {pair.voxel_size:g} m, TE bound {pair.rte_max:g} m)"]
-        for key in keys:
-            r = found.get((pair.name, key))
-            cells.append(
-                "—" if r is None else f"{'✓' if r.success else '✗'} {_fmt(r.rre_deg, 1)} / {_fmt(r.rte, 3)}"
-            )
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines
-
-
-def _write_markdown(
-    evaluation: RegistrationEvaluation, datasets, thresholds: Mapping[str, float], command: str | None
-) -> None:
-    by = command or "hdcore.eval.registration.evaluate"
-    lines = ["# 3D registration (seed paper, Table 3)", ""]
-    lines += [f"Generated by `{by}` on {time.strftime('%Y-%m-%d')} ({_machine()}).", ""]
-    shown = ", ".join(f"{k} {v:g}" for k, v in thresholds.items())
-    lines += [_LEGEND.format(threshold=shown), ""]
-    for dataset, items in datasets.items():
-        ratios = [p.inlier_ratio for p in items]
-        counts = [len(p.labels) for p in items]
-        lines += [f"## {dataset}: {len(items)} pairs", ""]
-        lines.append(
-            f"FPFH correspondences per pair: median {np.median(counts):.0f}; GT inlier ratio mean "
-            f"{100 * np.mean(ratios):.1f} %, median {100 * np.median(ratios):.1f} %; FPFH time "
-            f"{_fmt(evaluation.feature_seconds[dataset])} s per pair."
-        )
-        lines += ["", _HEADER]
-        lines += [_row(key, s) for key, s in evaluation.summaries[dataset].items()]
-        lines += [
-            f"| {METHODS[k].label} | not run: {why} |" + " |" * 13 for k, why in evaluation.skipped.items()
-        ]
-        if len(items) <= 10:
-            lines += _per_pair(evaluation, dataset, items)
-        lines.append("")
-    if evaluation.calibration is not None:
-        c = evaluation.calibration
-        lines += ["## Calibration of the network's probabilities", "",
-                  f"The served checkpoint's final logit z is calibrated to z / {c['temperature']:.3f} "
-                  f"{c['shift']:+.3f} on the held-out validation pairs of the training split (never the test split; "
-                  f"`hdconv train registration --method ours-cross --calibrate-only`), and served at the F1-best "
-                  f"validation threshold p >= {c['threshold']:g}. Expected calibration error over all "
-                  f"correspondences ({c['bins']} equal-width bins); \"before\" undoes the calibration:", "",
-                  "| dataset | correspondences | ECE before | ECE after |", "| --- | ---: | ---: | ---: |"]
-        for dataset, row in c["datasets"].items():
-            lines.append(f"| {dataset} | {row['correspondences']} | {row['ece_before']:.3f} | {row['ece_after']:.3f} |")
-        lines += ["", f"![reliability diagram]({Path(c['figure']).name})", ""]
-    if evaluation.figure_path is not None:
-        lines += [f"![Fig. 6]({evaluation.figure_path.name})", "", _FIGURE_CAPTION, ""]
-    evaluation.markdown_path.write_text("\n".join(lines))
-
-
-def plot_filtering(
-    pairs: Sequence[CorrespondencePair],
-    probabilities: Sequence[np.ndarray],
-    path,
-    *,
-    threshold: float = 0.5,
-    count: int = FIGURE_CORRESPONDENCES,
-    seed: int = 0,
-) -> Path:
-    """Draw the paper's Fig. 6 for one pair: ``count`` random correspondences before and after filtering.
-
-    The pair shown is the one with the median GT inlier ratio among those where the filter keeps at least
-    10 correspondences (else the first pair). The view is the target frame seen along its direction of
-    least spread; the source (moved by the ground truth) is drawn beside the target, and every
-    correspondence is a line coloured by its ground-truth label.
-
-    Args:
-        pairs: candidate pairs. probabilities: the network's float [N_i] per pair.
-        path: the PNG to write. threshold: the network's inlier threshold.
-        count: correspondences per panel. seed: which random correspondences.
-
-    Returns:
-        ``Path(path)``.
-    """
-    kept = [int((p >= threshold).sum()) for p in probabilities]
-    candidates = [i for i, k in enumerate(kept) if k >= 10] or [0]
-    candidates.sort(key=lambda i: pairs[i].inlier_ratio)
-    index = candidates[len(candidates) // 2]
-    pair, probability = pairs[index], probabilities[index]
-    T = pair.T_target_source
-    source = pair.source.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    target = pair.target.astype(np.float64)
-    centre = target.mean(axis=0)
-    _, _, axes = np.linalg.svd(target - centre, full_matrices=False)
-    def view(x):
-        return (x - centre) @ axes[:2].T  # project onto the target's two main axes
-    source_2d, target_2d = view(source), view(target)
-    shift = np.array([target_2d[:, 0].max() - source_2d[:, 0].min() + 0.3 * np.ptp(target_2d[:, 0]), 0.0])
-    source_2d = source_2d - shift
-    rng = np.random.default_rng(seed)
-    figure = Figure(figsize=(12, 5))
-    panels = [
-        ("before filtering", np.arange(len(probability))),
-        ("after filtering", np.flatnonzero(probability >= threshold)),
-    ]
-    for column, (title, pool) in enumerate(panels):
-        ax = figure.add_subplot(1, 2, column + 1)
-        ax.scatter(*source_2d.T, s=1, c="0.6")
-        ax.scatter(*target_2d.T, s=1, c="0.3")
-        chosen = rng.choice(pool, size=min(count, len(pool)), replace=False) if len(pool) else pool
-        for i in chosen:
-            colour = "tab:green" if pair.labels[i] else "tab:red"
-            ax.plot([source_2d[i, 0], target_2d[i, 0]], [source_2d[i, 1], target_2d[i, 1]], c=colour, lw=0.7)
-        inliers = int(pair.labels[chosen].sum()) if len(chosen) else 0
-        ax.set_title(f"{title}: {inliers} / {len(chosen)} inliers")
-        ax.set_aspect("equal")
-        ax.set_axis_off()
-    figure.suptitle(f"{pair.name}: FPFH correspondences coloured by ground truth (green inlier, red outlier)")
-    figure.tight_layout()
-    path = Path(path)
-    figure.savefig(path, dpi=110)
-    return path
 
 
 # ---------------------------------------------------------------------------------------------- splits

@@ -9,7 +9,8 @@ import pytest
 from sklearn.metrics import precision_score, recall_score
 
 from hdcore.data.registration import ScanConfig, generate_split
-from hdcore.eval.registration import DEFAULT_REAL_ROOT, METHODS, evaluate, load_real_pairs
+from hdcore.eval.registration import DEFAULT_REAL_ROOT, evaluate, load_real_pairs
+from hdcore.eval.registration_results import METHODS
 
 ROWS = ["fpfh_fgr", "fpfh_ransac_100k", "fpfh_ours_ransac", "fpfh_ours_procrustes", "fpfh_yi_ransac"]
 
