@@ -36,11 +36,10 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-import torch
+from _common import model_and_pairs
 from matplotlib.figure import Figure
 from tqdm import tqdm
 
-from hdcore.checkpoints import load_checkpoint
 from hdcore.data.essential import load_pairs
 from hdcore.eval.essential import estimate_pose_errors
 from hdcore.geometry.epipolar import essential_from_pose, pose_map, sampson_distances
@@ -198,12 +197,7 @@ def main() -> None:
     parser.add_argument("--data", default="data_cache/essential/test.npz")
     parser.add_argument("--pairs", type=int, default=300)
     parser.add_argument("--seeds", type=int, default=5, help="RANSAC seeds for the pipelines' seed spread")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", default="docs/results")
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    predictor = load_checkpoint(args.model).predictor
-    pairs = load_pairs(args.data)[: args.pairs]
+    args, predictor, pairs = model_and_pairs(parser, load_pairs)
     rows = [analyse(pair, predictor, args.seeds) for pair in tqdm(pairs, desc="pairs")]
     command = "python benchmarks/essential_ambiguity.py " + " ".join(
         f"--{k} {v}" for k, v in (("model", args.model), ("pairs", args.pairs), ("seeds", args.seeds)))

@@ -27,10 +27,9 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-import torch
+from _common import model_and_pairs
 from tqdm import tqdm
 
-from hdcore.checkpoints import load_checkpoint
 from hdcore.data.registration import load_pairs
 from hdcore.geometry.errors import registration_success, rotation_error_deg
 from hdcore.geometry.rigid import apply_transform
@@ -91,12 +90,7 @@ def main() -> None:
     parser.add_argument("--model", default="checkpoints/registration.json", help="the bundled cross net by default")
     parser.add_argument("--data", default="data_cache/registration/test.npz")
     parser.add_argument("--pairs", type=int, default=200)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", default="docs/results")
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    predictor = load_checkpoint(args.model).predictor
-    pairs = load_pairs(args.data)[: args.pairs]
+    args, predictor, pairs = model_and_pairs(parser, load_pairs)
     rows = [analyse(pair, predictor) for pair in tqdm(pairs, desc="pairs")]
     command = "python benchmarks/registration_ambiguity.py " + " ".join(
         f"--{k} {v}" for k, v in (("model", args.model), ("pairs", args.pairs)))

@@ -331,9 +331,9 @@ def evaluate(
         methods += [m for table in (results, shifted) for per in table.values() for m in per if m not in methods]
         methods = [m for m in METHOD_NAMES if m in methods] + [m for m in methods if m not in METHOD_NAMES]
         dims = sorted(set(results) | set(shifted))
-    markdown_path.write_text(
-        _markdown(kind, dims, methods, results, shifted, samples, seed, threshold, commands, inputs))
-    data = _json(kind, dims, results, shifted, samples, seed, threshold, commands)
+    tables = _Tables(kind, dims, results, shifted, samples, seed, threshold, commands)
+    markdown_path.write_text(_markdown(tables, methods, inputs))
+    data = _json(tables)
     data["inputs"] = {str(d): inputs[d] for d in sorted(inputs)}
     json_path.write_text(json.dumps(data, indent=2) + "\n")
     figure_path = None
@@ -378,8 +378,9 @@ def rewrite_markdown(json_path: str | os.PathLike) -> Path:
     methods = [m for m in METHOD_NAMES if m in methods] + sorted({m for m in methods if m not in METHOD_NAMES})
     inputs = {int(d): per for d, per in data.get("inputs", {}).items()}
     path = json_path.with_suffix(".md")
-    path.write_text(_markdown(data["kind"], dims, methods, table, moved, data["samples"], data["seed"],
-                              data["threshold"], data["commands"], inputs))
+    tables = _Tables(data["kind"], dims, table, moved, data["samples"], data["seed"], data["threshold"],
+                     data["commands"])
+    path.write_text(_markdown(tables, methods, inputs))
     return path
 
 
@@ -406,18 +407,24 @@ def _hardware() -> str:
     )
 
 
-def _markdown(
-    kind: str,
-    dims: list[int],
-    methods: list[str],
-    results: Mapping[int, Mapping[str, MethodResult]],
-    shifted: Mapping[int, Mapping[str, MethodResult]],
-    samples: int,
-    seed: int,
-    threshold: float,
-    commands: list[dict],
-    inputs: Mapping[int, Mapping[str, str]] | None = None,
-) -> str:
+@dataclass(frozen=True)
+class _Tables:
+    """What the Markdown and the JSON of one evaluation are written from."""
+
+    kind: str
+    dims: list[int]
+    results: Mapping[int, Mapping[str, MethodResult]]
+    shifted: Mapping[int, Mapping[str, MethodResult]]
+    samples: int
+    seed: int
+    threshold: float
+    commands: list[dict]
+
+
+def _markdown(tables: _Tables, methods: list[str], inputs: Mapping[int, Mapping[str, str]] | None = None) -> str:
+    kind, dims, samples, seed, threshold, commands = (tables.kind, tables.dims, tables.samples, tables.seed,
+                                                      tables.threshold, tables.commands)
+    results, shifted = tables.results, tables.shifted
     name = METHOD_NAMES.get
     results = {d: results.get(d, {}) for d in dims}
     shifted = {d: shifted.get(d, {}) for d in dims}
@@ -540,25 +547,17 @@ def _markdown(
     return "\n".join(lines) + "\n"
 
 
-def _json(
-    kind: str,
-    dims: list[int],
-    results: Mapping[int, Mapping[str, MethodResult]],
-    shifted: Mapping[int, Mapping[str, MethodResult]],
-    samples: int,
-    seed: int,
-    threshold: float,
-    commands: list[dict],
-) -> dict:
+def _json(tables: _Tables) -> dict:
+    kind, dims, results, shifted = tables.kind, tables.dims, tables.results, tables.shifted
     paper = PAPER_RESULTS.get(kind, {})
     return {
         "kind": kind,
         "table": _TABLE_NUMBER[kind],
-        "samples": samples,
-        "seed": seed,
-        "threshold": threshold,
-        "command": commands[0]["command"],
-        "commands": commands,
+        "samples": tables.samples,
+        "seed": tables.seed,
+        "threshold": tables.threshold,
+        "command": tables.commands[0]["command"],
+        "commands": tables.commands,
         "hardware": _hardware(),
         "counts": {
             str(d): {"inliers": SUBSPACE_COUNTS[kind][d][0], "points": SUBSPACE_COUNTS[kind][d][1]}
