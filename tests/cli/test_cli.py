@@ -1,0 +1,45 @@
+"""hdcore.cli: one parser with a sub-command per module; handlers exit with the library's message."""
+
+from __future__ import annotations
+
+import pytest
+
+from hdcore.cli import _parser, bench, main
+from hdcore.eval.registration_results import METHODS
+
+
+class TestParser:
+    @pytest.mark.parametrize("argv", [["serve", "--port", "1"], ["train", "line", "--dim", "8"],
+                                      ["eval", "plane", "--dims", "4"], ["eval", "essential", "--pairs", "2"],
+                                      ["bench", "engine", "--quick"], ["bench"]])
+    def test_every_command_has_a_handler(self, argv):
+        assert callable(_parser().parse_args(argv).run)
+
+    def test_eval_registration_takes_the_evaluation_options(self):
+        args = _parser().parse_args(["eval", "registration", "--checkpoints", "", "--pairs", "3", "--methods",
+                                     "fpfh_fgr", "--limit", "fpfh_fgr=1"])
+        assert (args.task, args.checkpoints, args.pairs, args.methods, args.limit) == (
+            "registration", "", 3, ["fpfh_fgr"], ["fpfh_fgr=1"])
+        assert _parser().parse_args(["eval", "registration"]).methods == list(METHODS)
+
+    def test_task_options_do_not_leak_across_tasks(self):
+        with pytest.raises(SystemExit):
+            _parser().parse_args(["eval", "registration", "--dims", "4"])
+
+
+class TestHandlers:
+    def test_missing_training_data_exits_naming_the_command_that_writes_it(self, tmp_path):
+        with pytest.raises(SystemExit, match="no training data at .*hdcore.data.registration"):
+            main(["train", "registration", "--data", str(tmp_path)])
+
+    def test_line_training_needs_a_dimension(self):
+        with pytest.raises(SystemExit, match="--dim"):
+            main(["train", "line"])
+
+    def test_bench_engine_writes_its_json(self, tmp_path, monkeypatch, capsys):
+        rows = [{"case": "D=3 tiny", "n": 10, "pairs": 30, "kernel_map_s": 1e-3, "forward_s": 1e-3,
+                 "forward_backward_s": 2e-3, "gflops": 1.0, "torch_mm_gflops": 2.0, "lookup": {}}]
+        monkeypatch.setattr(bench, "engine_rows", lambda repeats, quick: iter(rows))
+        main(["bench", "engine", "--threads", "1", "--out", str(tmp_path / "engine.json")])
+        assert '"case": "D=3 tiny"' in (tmp_path / "engine.json").read_text()
+        assert "D=3 tiny" in capsys.readouterr().out
