@@ -49,7 +49,7 @@ from matplotlib.figure import Figure
 from prometheus_client.parser import text_string_to_metric_families
 
 import hdcore
-from hdcore.checkpoints import find_checkpoints, save_checkpoint
+from hdcore.checkpoints import find_checkpoints, reproduce_command, save_checkpoint
 from hdcore.data.registration import generate_scan_pair, load_pairs, make_correspondence_pair
 from hdcore.data.subspace import generate_sample
 from hdcore.models import build_model
@@ -499,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     quick = args.quick
-    results: dict = {"command": " ".join(["hdconv bench service", *(argv if argv is not None else sys.argv[1:])]),
+    results: dict = {"command": reproduce_command(["bench", "service", *(sys.argv[1:] if argv is None else argv)]),
                      "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
                      "load_start": " ".join(f"{x:.1f}" for x in os.getloadavg())}
     settings_on = {"threads": args.threads, "max_batch": 16, "batch_delay_ms": 5, "max_queue": 64}

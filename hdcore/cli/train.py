@@ -178,8 +178,8 @@ def _train_registration(args: argparse.Namespace) -> None:
     name = registration.checkpoint_name(args.method)
     if args.calibrate_only:
         # The validation pairs alone (the last VALIDATION_PAIRS of the training split) suffice.
-        path = data / "validation.npz"
-        val_pairs = (registration.load_split(path) if path.exists()
+        validation = data / "validation.npz"
+        val_pairs = (registration.load_split(validation) if validation.exists()
                      else registration.load_split(data / "train.npz")[-registration.VALIDATION_PAIRS:])
         _calibrate_registration_checkpoint(args, name, val_pairs)
         return
