@@ -1,5 +1,5 @@
-"""``python -m hdcore.cli``: the same as the ``hdconv`` command."""
+"""``python -m hdcore.cli``: the ``hdconv`` command (torchrun launches training this way)."""
 
-from . import main
+from hdcore.cli import main
 
 main()
