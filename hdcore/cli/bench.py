@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import platform
 from pathlib import Path
 
@@ -69,6 +70,7 @@ def _bench(args: argparse.Namespace) -> None:
     if args.what == "engine":
         engine_main(args.rest)
     else:
+        logging.getLogger("httpx").setLevel(logging.WARNING)  # not a line per benchmark request
         raise SystemExit(bench_service.main(args.rest))
 
 
