@@ -29,15 +29,28 @@ def strided_coordinates(coordinates: Tensor, stride: int) -> Tensor:
 class CoordinateCache:
     """Per-input store of coordinate sets by tensor stride and of the maps between them.
 
+    A trusted constructor: nothing here checks ``coordinates`` (uniqueness costs a sort). Build it directly only
+    from rows already known to be unique, as :func:`hdcore.sparse.batch.collate` does with the per-item unique
+    rows that :func:`hdcore.sparse.quantize.voxelize` returns; ``SparseTensor(features, coordinates)`` without a
+    cache checks them and builds one.
+
     Args:
         coordinates: int64 [N, 1 + D] unique coordinates of the input at tensor stride ``stride``.
         stride: tensor stride of ``coordinates``.
         batch_size: number of batch items B (items may be empty, so it is not always ``max(batch) + 1``).
+        item_rows: rows per batch item [B] when the rows of ``coordinates`` are grouped by item in batch order
+            (item b is rows ``sum(item_rows[:b])`` up to ``sum(item_rows[:b + 1])``), as after ``collate``;
+            None when unknown.
     """
 
-    def __init__(self, coordinates: Tensor, stride: int, batch_size: int) -> None:
+    def __init__(self, coordinates: Tensor, stride: int, batch_size: int,
+                 item_rows: tuple[int, ...] | None = None) -> None:
+        if item_rows is not None and (len(item_rows) != batch_size or sum(item_rows) != coordinates.shape[0]):
+            raise ValueError(f"item_rows must be B = {batch_size} counts summing to N = {coordinates.shape[0]}, "
+                             f"got {len(item_rows)} summing to {sum(item_rows)}")
         self.base_stride = stride
         self.batch_size = batch_size
+        self.item_rows = item_rows
         self.coordinates: dict[int, Tensor] = {stride: coordinates}
         # (fine stride, coarse stride) -> int64 [N_fine] coarse row of every fine row.
         self.pool_maps: dict[tuple[int, int], Tensor] = {}

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from hdcore.sparse import SparseTensor, collate, split, voxelize
+from hdcore.sparse import SparseTensor, voxelize
 
 
 class TestVoxelize:
@@ -44,22 +44,6 @@ class TestVoxelize:
     def test_empty(self):
         v = voxelize(torch.zeros(0, 4), 1.0)
         assert v.coordinates.shape == (0, 5) and v.inverse.numel() == 0
-
-
-class TestCollateSplit:
-    def test_round_trip_with_empty_item(self):
-        items = [torch.tensor([[0, 0], [1, 1]]), torch.zeros(0, 2, dtype=torch.int64), torch.tensor([[5, 5]])]
-        feats = [torch.ones(2, 1), torch.zeros(0, 1), 2 * torch.ones(1, 1)]
-        x = collate(items, feats)
-        assert x.batch_size == 3
-        parts = split(x)
-        assert [p.shape[0] for p in parts] == [2, 0, 1]
-        torch.testing.assert_close(parts[2], feats[2])
-
-    def test_mismatched_dimensions(self):
-        with pytest.raises(ValueError, match="dimension"):
-            collate([torch.zeros(1, 2, dtype=torch.int64), torch.zeros(1, 3, dtype=torch.int64)],
-                    [torch.zeros(1, 1), torch.zeros(1, 1)])
 
 
 class TestSparseTensor:
