@@ -6,6 +6,7 @@ from typing import Any
 
 from torch import nn
 
+from .baselines import BASELINES
 from .config import UNetConfig
 from .unet import UNet
 
@@ -17,9 +18,7 @@ def build_model(architecture: dict[str, Any]) -> nn.Module:
     kind = architecture.get("type")
     if kind == "unet":
         return UNet(UNetConfig.from_dict(architecture))
-    from .baselines import BASELINES  # baselines are optional for U-Net-only users; import on demand
-
-    if kind not in BASELINES:
+    if not isinstance(kind, str) or kind not in BASELINES:
         raise ValueError(f"architecture type must be 'unet' or one of {sorted(BASELINES)}, got {kind!r}")
     config_cls, model_cls = BASELINES[kind]
     return model_cls(config_cls.from_dict({k: v for k, v in architecture.items() if k != "type"}))

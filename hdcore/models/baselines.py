@@ -29,7 +29,7 @@ import itertools
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from types import MappingProxyType
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import torch
 import torch.nn.functional as F
@@ -475,8 +475,14 @@ class ContextNormNet(nn.Module):
         return self.classifier(out).squeeze(1)
 
 
+class BaselineConfigClass(Protocol):
+    """A baseline config class: ``from_dict(spec)`` builds the config from an architecture dict."""
+
+    def from_dict(self, spec: Mapping[str, Any], /) -> Any: ...
+
+
 # type -> (config class, model class): ``model_class(config_class.from_dict(spec))`` builds the baseline.
-BASELINES: Mapping[str, tuple[type, type[nn.Module]]] = MappingProxyType(
+BASELINES: Mapping[str, tuple[BaselineConfigClass, type[nn.Module]]] = MappingProxyType(
     {
         "pointnet": (PointNetConfig, PointNet),
         "deepsets_bn": (DeepSetsConfig, DeepSets),
@@ -499,7 +505,7 @@ def build_baseline(spec: Mapping[str, Any]) -> nn.Module:
         ValueError: unknown type or fields, or invalid field values.
     """
     kind = spec.get("type") if isinstance(spec, Mapping) else None
-    if kind not in BASELINES:
+    if not isinstance(kind, str) or kind not in BASELINES:
         raise ValueError(f"type must be one of {sorted(BASELINES)}, got {kind!r}")
     config_class, model_class = BASELINES[kind]
     return model_class(config_class.from_dict(spec))

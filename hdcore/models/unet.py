@@ -18,6 +18,7 @@ class _Down(nn.Module):
 
     def __init__(self, config: UNetConfig, c_in: int, c_out: int) -> None:
         super().__init__()
+        self.resample: nn.Module
         if config.down == "pool":
             self.resample = snn.Pool(2, "sum")
             self.conv = snn.Conv(c_in, c_out, 1, dimension=config.dimension, bias=False)
@@ -36,6 +37,9 @@ class _Up(nn.Module):
 
     def __init__(self, config: UNetConfig, c_in: int, c_out: int) -> None:
         super().__init__()
+        self.resample: nn.Module | None
+        self.conv: nn.Module | None
+        self.transpose: nn.Module | None
         if config.up == "unpool":
             self.resample = snn.Unpool(2)
             self.conv = snn.Conv(c_in, c_out, 1, dimension=config.dimension, bias=False)
@@ -47,7 +51,11 @@ class _Up(nn.Module):
         self.norm = norm_layer(config, c_out)
 
     def forward(self, x: SparseTensor) -> SparseTensor:
-        y = self.transpose(x) if self.transpose is not None else self.conv(self.resample(x))
+        if self.transpose is not None:
+            y = self.transpose(x)
+        else:
+            assert self.conv is not None and self.resample is not None  # set together in __init__
+            y = self.conv(self.resample(x))
         return _relu(self.norm(y))
 
 

@@ -32,6 +32,6 @@ class InstanceNorm(nn.Module):
 
     def forward(self, x: SparseTensor) -> SparseTensor:
         y = F.instance_norm(x.features, x.batch_index, x.batch_size, self.eps)
-        if self.weight is not None:
+        if self.weight is not None and self.bias is not None:
             y = y * self.weight + self.bias
         return x.replace(y)

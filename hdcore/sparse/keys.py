@@ -138,8 +138,8 @@ class CoordinateHashTable:
         result = torch.full_like(keys, -1)
         if self.coordinates.shape[0] == 0 or keys.numel() == 0:
             return result
-        verify = not self.encoder.exact
-        if verify and rows is None:
+        verify_rows = None if self.encoder.exact else rows
+        if not self.encoder.exact and verify_rows is None:
             raise ValueError("rows is required to verify lookups of a hashed encoder")
         active: Tensor | None = None  # None: every query (saves an index copy in the first, largest round)
         slots = self._slot(keys)
@@ -147,10 +147,10 @@ class CoordinateHashTable:
             items = self.slot_item[slots]
             occupied = items >= 0
             match = occupied & (self.slot_key[slots] == (keys if active is None else keys[active]))
-            if verify:
+            if verify_rows is not None:
                 candidates = match.nonzero().squeeze(1)
                 positions = candidates if active is None else active[candidates]
-                same = (self.coordinates[items[candidates]] == rows(positions)).all(1)
+                same = (self.coordinates[items[candidates]] == verify_rows(positions)).all(1)
                 match[candidates[~same]] = False
             hit = match.nonzero().squeeze(1)
             result[hit if active is None else active[hit]] = items[hit]

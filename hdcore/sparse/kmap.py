@@ -7,6 +7,7 @@ offset, so a convolution is one gather-GEMM-scatter per offset and memory is O(N
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -271,11 +272,11 @@ def build_kernel_map(
         ks = todo[start:start + per_chunk]
         k_tensor = torch.tensor(ks, dtype=torch.int64, device=device)
         query_keys = (out_keys[None, :] + deltas[k_tensor][:, None]).reshape(-1)
-        rows = None
+        query_rows: Callable[[Tensor], Tensor] | None = None
         if not encoder.exact:
-            def rows(positions: Tensor, ks=k_tensor) -> Tensor:
+            def query_rows(positions: Tensor, ks: Tensor = k_tensor) -> Tensor:
                 return unit_out[positions % num_out] + unit_offsets[ks[positions // num_out]]
-        found = table.lookup_keys(query_keys, rows=rows).reshape(len(ks), num_out)
+        found = table.lookup_keys(query_keys, rows=query_rows).reshape(len(ks), num_out)
         for j, k in enumerate(ks):
             hit = (found[j] >= 0).nonzero().squeeze(1)
             ins[k], outs[k] = found[j][hit], hit
@@ -283,15 +284,18 @@ def build_kernel_map(
         for k in range(volume):
             if ins[k] is None:
                 ins[k], outs[k] = outs[mirror[k]], ins[mirror[k]]
-    counts = [int(t.numel()) for t in ins]
+    pair_ins = [t for t in ins if t is not None]
+    pair_outs = [t for t in outs if t is not None]
+    assert len(pair_ins) == len(pair_outs) == volume, "every offset is queried or mirrored"
+    counts = [int(t.numel()) for t in pair_ins]
     bounds = [0]
     for c in counts:
         bounds.append(bounds[-1] + c)
     empty = torch.zeros(0, dtype=torch.int64, device=device)
     identity = tuple(centre_is_identity and k == zero_row for k in range(volume))
     return KernelMap(
-        in_index=torch.cat(ins) if volume else empty,
-        out_index=torch.cat(outs) if volume else empty,
+        in_index=torch.cat(pair_ins) if volume else empty,
+        out_index=torch.cat(pair_outs) if volume else empty,
         bounds=tuple(bounds),
         num_in=in_coordinates.shape[0],
         num_out=num_out,

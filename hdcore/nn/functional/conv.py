@@ -9,6 +9,7 @@ and reused by the backward pass, by every later layer with the same geometry and
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -105,13 +106,13 @@ class _KernelMapGemm(torch.autograd.Function):
     """Autograd Function of the gather-GEMM-scatter; backward reuses the forward's kernel map."""
 
     @staticmethod
-    def forward(ctx, features: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+    def forward(ctx: Any, features: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
         ctx.save_for_backward(features, weight)
         ctx.kmap = kmap
         return _gather_gemm_scatter(features, weight, kmap, transpose_weight=False)
 
     @staticmethod
-    def backward(ctx, grad_out: Tensor):
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
         features, weight = ctx.saved_tensors
         kmap: KernelMap = ctx.kmap
         grad_features = grad_weight = None
