@@ -1,25 +1,24 @@
 """Non-blocking client: :class:`AsyncClient` over ``httpx.AsyncClient``.
 
 Same methods, arguments, results and errors as :class:`hdconv_client.Client` (see its docstrings); each
-method is a coroutine. Requests are built by ``_base``; only sending and sleeping differ.
+method is a coroutine. Configuration and call state come from ``_base``, requests from ``_requests``; only
+sending and sleeping differ.
 """
 
 from __future__ import annotations
 
 import asyncio
-import random
-import time
-import uuid
 from collections.abc import Mapping, Sequence
 from typing import Any, Self, TypeVar
 
 import httpx
 import numpy as np
 
-from . import _base
-from . import _constants as C
-from ._sync import _check_retries, make_timeout
-from .errors import APIConnectionError, APIStatusError, HdconvError
+from . import _requests
+from ._base import BaseClient
+from ._requests import RequestSpec
+from ._retry import ReadinessPoll
+from .errors import APIConnectionError, APIStatusError
 from .io import ImageInput, encode_image
 from .types import (
     EssentialPair,
@@ -39,7 +38,7 @@ T = TypeVar("T")
 _sleep = asyncio.sleep  # module attribute so that the retry-timeline tests can record the delays instead
 
 
-class AsyncClient:
+class AsyncClient(BaseClient[httpx.AsyncBaseTransport]):
     """Asyncio client of an hdconv server; the twin of :class:`hdconv_client.Client`.
 
     Example:
@@ -52,29 +51,10 @@ class AsyncClient:
         transport: an ``httpx.AsyncBaseTransport`` (``httpx.MockTransport`` in tests); None for the default.
     """
 
-    def __init__(
-        self,
-        base_url: str = C.DEFAULT_BASE_URL,
-        *,
-        api_key: str | None = None,
-        timeout: float | httpx.Timeout | None = C.DEFAULT_TIMEOUT,
-        max_retries: int = C.DEFAULT_MAX_RETRIES,
-        array_encoding: str = C.DEFAULT_ARRAY_ENCODING,
-        headers: Mapping[str, str] | None = None,
-        transport: httpx.AsyncBaseTransport | None = None,
-    ) -> None:
-        if not isinstance(base_url, str) or not base_url.startswith(("http://", "https://")):
-            raise ValueError(f"base_url must be an http:// or https:// URL, got {base_url!r}")
-        self.base_url = base_url.rstrip("/")
-        self.max_retries = _check_retries(max_retries)
-        self.array_encoding = _base.check_encoding(array_encoding)
-        self._rng = random.Random()
-        self._http = httpx.AsyncClient(
-            base_url=self.base_url,
-            headers=_base.default_headers(api_key, headers),
-            timeout=make_timeout(timeout),
-            transport=transport,
-        )
+    _http: httpx.AsyncClient
+
+    def _open(self, **options: Any) -> httpx.AsyncClient:
+        return httpx.AsyncClient(**options)
 
     async def aclose(self) -> None:
         """Close the connection pool (also done by leaving an ``async with`` block)."""
@@ -86,64 +66,42 @@ class AsyncClient:
     async def __aexit__(self, *exc_info: object) -> None:
         await self.aclose()
 
-    def __repr__(self) -> str:
-        return f"AsyncClient(base_url={self.base_url!r}, array_encoding={self.array_encoding!r})"
-
-    async def _send(self, spec: _base.RequestSpec[T]) -> T:
-        attempt = 0
-        # One id for the logical call, sent on every attempt: the server logs (and echoes) it, so the
-        # attempts of a retried call can be found together.
-        headers = {C.REQUEST_ID_HEADER: uuid.uuid4().hex}
+    async def _send(self, spec: RequestSpec[T]) -> T:
+        attempts = self._attempts(spec)
         while True:
             try:
-                response = await self._http.request(
-                    spec.method, spec.path, json=spec.json, files=spec.files, data=spec.data, headers=headers
-                )
-            except httpx.TransportError as exc:
-                error: HdconvError = _base.connection_error(exc, f"{self.base_url}{spec.path}")
-            else:
-                try:
-                    return _base.handle_response(
-                        spec, response.status_code, response.headers, response.content, response.reason_phrase
-                    )
-                except APIStatusError as exc:
-                    error = exc
-            delay = _base.retry_delay(error, attempt, self.max_retries if spec.retry else 0, self._rng)
-            if delay is None:
-                raise error
-            await _sleep(delay)
-            attempt += 1
+                return attempts.result(await self._http.request(**attempts.request))
+            except (httpx.TransportError, APIStatusError) as exc:
+                await _sleep(attempts.next_delay(exc))
 
     async def health(self) -> HealthStatus:
         """GET /healthz; see :meth:`Client.health`."""
-        return await self._send(_base.build_health())
+        return await self._send(_requests.build_health())
 
     async def ready(self) -> ReadinessStatus:
         """GET /readyz; see :meth:`Client.ready`."""
-        return await self._send(_base.build_ready())
+        return await self._send(_requests.build_ready())
 
     async def wait_until_ready(self, timeout: float = 60.0, interval: float = 0.25) -> ReadinessStatus:
         """Poll /readyz until the server is ready; see :meth:`Client.wait_until_ready`."""
-        deadline = time.monotonic() + timeout
+        poll = ReadinessPoll(self.base_url, timeout)
         while True:
             try:
-                status = await self.ready()
-                last = f"/readyz answered {status.status_code}: {status.detail}"
-                if status.ready:
-                    return status
+                answer: ReadinessStatus | APIConnectionError = await self.ready()
             except APIConnectionError as exc:
-                last = exc.message
-            if time.monotonic() >= deadline:
-                raise _base.not_ready_error(self.base_url, timeout, last)
+                answer = exc
+            status = poll.check(answer)
+            if status is not None:
+                return status
             await asyncio.sleep(interval)
 
     async def models(self) -> list[ModelInfo]:
         """GET /v1/models; see :meth:`Client.models`."""
-        return await self._send(_base.build_models())
+        return await self._send(_requests.build_models())
 
     async def metrics(self) -> str:
         """GET /metrics; see :meth:`Client.metrics`."""
-        return await self._send(_base.build_metrics())
+        return await self._send(_requests.build_metrics())
 
     async def registration_correspondences(
         self,
@@ -157,13 +115,13 @@ class AsyncClient:
     ) -> RegistrationResult:
         """POST /v1/registration/correspondences; see :meth:`Client.registration_correspondences`."""
         pair = RegistrationPair(source, target, voxel_size, estimator, threshold, model)
-        return await self._send(_base.build_registration_correspondences(pair, self.array_encoding))
+        return await self._send(_requests.build_registration_correspondences(pair, self.array_encoding))
 
     async def registration_correspondences_batch(
         self, pairs: Sequence[RegistrationPair | Mapping[str, Any]]
     ) -> list[RegistrationResult]:
         """POST /v1/registration/correspondences/batch; see :meth:`Client.registration_correspondences_batch`."""
-        return await self._send(_base.build_registration_correspondences_batch(pairs, self.array_encoding))
+        return await self._send(_requests.build_registration_correspondences_batch(pairs, self.array_encoding))
 
     async def registration_pointclouds(
         self,
@@ -178,18 +136,9 @@ class AsyncClient:
         model: str | None = None,
     ) -> RegistrationResult:
         """POST /v1/registration/pointclouds; see :meth:`Client.registration_pointclouds`."""
-        spec = _base.build_registration_pointclouds(
-            source,
-            target,
-            voxel_size=voxel_size,
-            estimator=estimator,
-            refine=refine,
-            threshold=threshold,
-            mutual=mutual,
-            model=model,
-            encoding=self.array_encoding,
-        )
-        return await self._send(spec)
+        return await self._send(_requests.build_registration_pointclouds(
+            source, target, voxel_size=voxel_size, estimator=estimator, refine=refine, threshold=threshold,
+            mutual=mutual, model=model, encoding=self.array_encoding))
 
     async def essential_correspondences(
         self,
@@ -206,13 +155,13 @@ class AsyncClient:
     ) -> EssentialResult:
         """POST /v1/essential/correspondences; see :meth:`Client.essential_correspondences`."""
         pair = EssentialPair(points1, points2, K1, K2, dist1, dist2, estimator, threshold, model)
-        return await self._send(_base.build_essential_correspondences(pair, self.array_encoding))
+        return await self._send(_requests.build_essential_correspondences(pair, self.array_encoding))
 
     async def essential_correspondences_batch(
         self, pairs: Sequence[EssentialPair | Mapping[str, Any]]
     ) -> list[EssentialResult]:
         """POST /v1/essential/correspondences/batch; see :meth:`Client.essential_correspondences_batch`."""
-        return await self._send(_base.build_essential_correspondences_batch(pairs, self.array_encoding))
+        return await self._send(_requests.build_essential_correspondences_batch(pairs, self.array_encoding))
 
     async def essential_images(
         self,
@@ -239,29 +188,14 @@ class AsyncClient:
             asyncio.to_thread(encode_image, image1, "image1"),
             asyncio.to_thread(encode_image, image2, "image2"),
         )
-        spec = _base.build_essential_images(
-            first,
-            second,
-            K1=K1,
-            K2=K2,
-            dist1=dist1,
-            dist2=dist2,
-            max_features=max_features,
-            estimator=estimator,
-            threshold=threshold,
-            model=model,
-            encoding=self.array_encoding,
-            matcher=matcher,
-            ratio=ratio,
-            contrast_threshold=contrast_threshold,
-        )
-        return await self._send(spec)
+        return await self._send(_requests.build_essential_images(
+            first, second, K1=K1, K2=K2, dist1=dist1, dist2=dist2, max_features=max_features, estimator=estimator,
+            threshold=threshold, model=model, encoding=self.array_encoding, matcher=matcher, ratio=ratio,
+            contrast_threshold=contrast_threshold))
 
     async def subspace_detect(
         self, points: np.ndarray, *, kind: str, threshold: float | None = None, model: str | None = None
     ) -> SubspaceResult:
         """POST /v1/subspace/detect; see :meth:`Client.subspace_detect`."""
-        spec = _base.build_subspace_detect(
-            points, kind=kind, threshold=threshold, model=model, encoding=self.array_encoding
-        )
-        return await self._send(spec)
+        return await self._send(_requests.build_subspace_detect(
+            points, kind=kind, threshold=threshold, model=model, encoding=self.array_encoding))

@@ -1,23 +1,24 @@
 """Blocking client: :class:`Client` over ``httpx.Client``.
 
-Its twin :class:`hdconv_client.AsyncClient` has the same methods with the same signatures; both build their
-requests with ``_base`` and differ only in how they send them and sleep between retries.
+Its twin :class:`hdconv_client.AsyncClient` has the same methods with the same signatures; both share their
+configuration and call state through ``_base`` and their requests through ``_requests``, and differ only in
+how they send them and sleep between retries.
 """
 
 from __future__ import annotations
 
-import random
 import time
-import uuid
 from collections.abc import Mapping, Sequence
 from typing import Any, Self, TypeVar
 
 import httpx
 import numpy as np
 
-from . import _base
-from . import _constants as C
-from .errors import APIConnectionError, APIStatusError, HdconvError
+from . import _requests
+from ._base import BaseClient
+from ._requests import RequestSpec
+from ._retry import ReadinessPoll
+from .errors import APIConnectionError, APIStatusError
 from .io import ImageInput, encode_image
 from .types import (
     EssentialPair,
@@ -30,36 +31,14 @@ from .types import (
     SubspaceResult,
 )
 
-__all__ = ["Client", "make_timeout"]
+__all__ = ["Client"]
 
 T = TypeVar("T")
 
 _sleep = time.sleep  # module attribute so that the retry-timeline tests can record the delays instead
 
 
-def make_timeout(timeout: float | httpx.Timeout | None) -> httpx.Timeout:
-    """``timeout`` seconds for read / write / pool with a short connect timeout, or an ``httpx.Timeout`` as is.
-
-    Args:
-        timeout: seconds (> 0), an ``httpx.Timeout``, or None for no timeout at all.
-    """
-    if isinstance(timeout, httpx.Timeout):
-        return timeout
-    if timeout is None:
-        return httpx.Timeout(None)
-    seconds = float(timeout)
-    if not seconds > 0:
-        raise ValueError(f"timeout must be > 0 seconds or None, got {timeout!r}")
-    return httpx.Timeout(seconds, connect=min(C.DEFAULT_CONNECT_TIMEOUT, seconds))
-
-
-def _check_retries(max_retries: int) -> int:
-    if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
-        raise ValueError(f"max_retries must be an integer >= 0, got {max_retries!r}")
-    return max_retries
-
-
-class Client:
+class Client(BaseClient[httpx.BaseTransport]):
     """Blocking client of an hdconv server.
 
     Arrays go in and come out as numpy arrays; by default they travel base64-encoded (DESIGN.md), which is
@@ -84,29 +63,10 @@ class Client:
             ...); None for the default.
     """
 
-    def __init__(
-        self,
-        base_url: str = C.DEFAULT_BASE_URL,
-        *,
-        api_key: str | None = None,
-        timeout: float | httpx.Timeout | None = C.DEFAULT_TIMEOUT,
-        max_retries: int = C.DEFAULT_MAX_RETRIES,
-        array_encoding: str = C.DEFAULT_ARRAY_ENCODING,
-        headers: Mapping[str, str] | None = None,
-        transport: httpx.BaseTransport | None = None,
-    ) -> None:
-        if not isinstance(base_url, str) or not base_url.startswith(("http://", "https://")):
-            raise ValueError(f"base_url must be an http:// or https:// URL, got {base_url!r}")
-        self.base_url = base_url.rstrip("/")
-        self.max_retries = _check_retries(max_retries)
-        self.array_encoding = _base.check_encoding(array_encoding)
-        self._rng = random.Random()
-        self._http = httpx.Client(
-            base_url=self.base_url,
-            headers=_base.default_headers(api_key, headers),
-            timeout=make_timeout(timeout),
-            transport=transport,
-        )
+    _http: httpx.Client
+
+    def _open(self, **options: Any) -> httpx.Client:
+        return httpx.Client(**options)
 
     # -- lifecycle ------------------------------------------------------------------------------------------
 
@@ -120,45 +80,25 @@ class Client:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
-    def __repr__(self) -> str:
-        return f"Client(base_url={self.base_url!r}, array_encoding={self.array_encoding!r})"
-
     # -- transport ------------------------------------------------------------------------------------------
 
-    def _send(self, spec: _base.RequestSpec[T]) -> T:
-        attempt = 0
-        # One id for the logical call, sent on every attempt: the server logs (and echoes) it, so the
-        # attempts of a retried call can be found together.
-        headers = {C.REQUEST_ID_HEADER: uuid.uuid4().hex}
+    def _send(self, spec: RequestSpec[T]) -> T:
+        attempts = self._attempts(spec)
         while True:
             try:
-                response = self._http.request(
-                    spec.method, spec.path, json=spec.json, files=spec.files, data=spec.data, headers=headers
-                )
-            except httpx.TransportError as exc:
-                error: HdconvError = _base.connection_error(exc, f"{self.base_url}{spec.path}")
-            else:
-                try:
-                    return _base.handle_response(
-                        spec, response.status_code, response.headers, response.content, response.reason_phrase
-                    )
-                except APIStatusError as exc:
-                    error = exc
-            delay = _base.retry_delay(error, attempt, self.max_retries if spec.retry else 0, self._rng)
-            if delay is None:
-                raise error
-            _sleep(delay)
-            attempt += 1
+                return attempts.result(self._http.request(**attempts.request))
+            except (httpx.TransportError, APIStatusError) as exc:
+                _sleep(attempts.next_delay(exc))
 
     # -- service routes -------------------------------------------------------------------------------------
 
     def health(self) -> HealthStatus:
         """GET /healthz: liveness. Returns ``HealthStatus(status="ok")`` while the process serves."""
-        return self._send(_base.build_health())
+        return self._send(_requests.build_health())
 
     def ready(self) -> ReadinessStatus:
         """GET /readyz: ``ready`` is True once every checkpoint is loaded and warmed up (a 503 is False)."""
-        return self._send(_base.build_ready())
+        return self._send(_requests.build_ready())
 
     def wait_until_ready(self, timeout: float = 60.0, interval: float = 0.25) -> ReadinessStatus:
         """Poll /readyz until the server is ready.
@@ -171,26 +111,24 @@ class Client:
         Raises:
             APITimeoutError: when the server is not ready after ``timeout`` seconds.
         """
-        deadline = time.monotonic() + timeout
+        poll = ReadinessPoll(self.base_url, timeout)
         while True:
             try:
-                status = self.ready()
-                last = f"/readyz answered {status.status_code}: {status.detail}"
-                if status.ready:
-                    return status
+                answer: ReadinessStatus | APIConnectionError = self.ready()
             except APIConnectionError as exc:
-                last = exc.message
-            if time.monotonic() >= deadline:
-                raise _base.not_ready_error(self.base_url, timeout, last)
+                answer = exc
+            status = poll.check(answer)
+            if status is not None:
+                return status
             time.sleep(interval)
 
     def models(self) -> list[ModelInfo]:
         """GET /v1/models: the loaded models with their checkpoint metadata."""
-        return self._send(_base.build_models())
+        return self._send(_requests.build_models())
 
     def metrics(self) -> str:
         """GET /metrics: Prometheus text exposition (request counts, latency histograms, queue depth)."""
-        return self._send(_base.build_metrics())
+        return self._send(_requests.build_metrics())
 
     # -- registration ---------------------------------------------------------------------------------------
 
@@ -222,7 +160,7 @@ class Client:
             ValueError: for a bad argument (before sending). BadRequestError etc.: see :mod:`.errors`.
         """
         pair = RegistrationPair(source, target, voxel_size, estimator, threshold, model)
-        return self._send(_base.build_registration_correspondences(pair, self.array_encoding))
+        return self._send(_requests.build_registration_correspondences(pair, self.array_encoding))
 
     def registration_correspondences_batch(
         self, pairs: Sequence[RegistrationPair | Mapping[str, Any]]
@@ -235,7 +173,7 @@ class Client:
         Returns:
             One :class:`RegistrationResult` per item, in order.
         """
-        return self._send(_base.build_registration_correspondences_batch(pairs, self.array_encoding))
+        return self._send(_requests.build_registration_correspondences_batch(pairs, self.array_encoding))
 
     def registration_pointclouds(
         self,
@@ -266,18 +204,9 @@ class Client:
             ``num_correspondences``, ``num_inliers``, ``correspondences`` int64 [C, 2] (source index,
             target index), ``timing_ms``.
         """
-        spec = _base.build_registration_pointclouds(
-            source,
-            target,
-            voxel_size=voxel_size,
-            estimator=estimator,
-            refine=refine,
-            threshold=threshold,
-            mutual=mutual,
-            model=model,
-            encoding=self.array_encoding,
-        )
-        return self._send(spec)
+        return self._send(_requests.build_registration_pointclouds(
+            source, target, voxel_size=voxel_size, estimator=estimator, refine=refine, threshold=threshold,
+            mutual=mutual, model=model, encoding=self.array_encoding))
 
     # -- essential ------------------------------------------------------------------------------------------
 
@@ -312,7 +241,7 @@ class Client:
             ``x_cam2 = R @ x_cam1 + t`` (or None with a ``reason``), ``inlier_probability`` [N], ``inliers``.
         """
         pair = EssentialPair(points1, points2, K1, K2, dist1, dist2, estimator, threshold, model)
-        return self._send(_base.build_essential_correspondences(pair, self.array_encoding))
+        return self._send(_requests.build_essential_correspondences(pair, self.array_encoding))
 
     def essential_correspondences_batch(
         self, pairs: Sequence[EssentialPair | Mapping[str, Any]]
@@ -325,7 +254,7 @@ class Client:
         Returns:
             One :class:`EssentialResult` per item, in order.
         """
-        return self._send(_base.build_essential_correspondences_batch(pairs, self.array_encoding))
+        return self._send(_requests.build_essential_correspondences_batch(pairs, self.array_encoding))
 
     def essential_images(
         self,
@@ -361,23 +290,10 @@ class Client:
             The estimate plus ``num_correspondences`` and the matches used, ``points1`` / ``points2``
             float [C, 2] pixels.
         """
-        spec = _base.build_essential_images(
-            encode_image(image1, "image1"),
-            encode_image(image2, "image2"),
-            K1=K1,
-            K2=K2,
-            dist1=dist1,
-            dist2=dist2,
-            max_features=max_features,
-            estimator=estimator,
-            threshold=threshold,
-            model=model,
-            encoding=self.array_encoding,
-            matcher=matcher,
-            ratio=ratio,
-            contrast_threshold=contrast_threshold,
-        )
-        return self._send(spec)
+        return self._send(_requests.build_essential_images(
+            encode_image(image1, "image1"), encode_image(image2, "image2"), K1=K1, K2=K2, dist1=dist1, dist2=dist2,
+            max_features=max_features, estimator=estimator, threshold=threshold, model=model,
+            encoding=self.array_encoding, matcher=matcher, ratio=ratio, contrast_threshold=contrast_threshold))
 
     # -- subspace -------------------------------------------------------------------------------------------
 
@@ -396,7 +312,5 @@ class Client:
             ``inlier_probability`` [N], ``inliers``, and ``subspace`` (origin [D], orthonormal basis [k, D])
             or None when fewer than k + 1 inliers were found.
         """
-        spec = _base.build_subspace_detect(
-            points, kind=kind, threshold=threshold, model=model, encoding=self.array_encoding
-        )
-        return self._send(spec)
+        return self._send(_requests.build_subspace_detect(
+            points, kind=kind, threshold=threshold, model=model, encoding=self.array_encoding))

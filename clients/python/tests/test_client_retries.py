@@ -1,4 +1,5 @@
-"""Retry timeline of Client and AsyncClient against httpx.MockTransport (the only use of mocks here).
+"""Retries: the pure policy of hdconv_client._retry, and the retry timeline of Client and AsyncClient against
+httpx.MockTransport (the only use of mocks here).
 
 The sleeps are recorded instead of slept, so these tests are instant and assert the exact delays.
 """
@@ -6,6 +7,7 @@ The sleeps are recorded instead of slept, so these tests are instant and assert 
 from __future__ import annotations
 
 import asyncio
+import random
 
 import httpx
 import numpy as np
@@ -15,13 +17,18 @@ import hdconv_client._async as async_module
 import hdconv_client._sync as sync_module
 from hdconv_client import (
     APIConnectionError,
+    APIStatusError,
     APITimeoutError,
     AsyncClient,
     BadRequestError,
     Client,
     InternalServerError,
+    ReadinessStatus,
     ServiceUnavailableError,
+    _responses,
+    _retry,
 )
+from hdconv_client import _constants as C
 
 HEALTHY = {
     "model": "m",
@@ -181,3 +188,87 @@ class TestAsyncRetryTimeline:
         with pytest.raises(APIConnectionError, match="refused"):
             asyncio.run(run())
         assert len(seen) == 3 and len(sleeps) == 2
+
+
+def _status(status: int, retry_after: str | None = None) -> APIStatusError:
+    headers = httpx.Headers({"Retry-After": retry_after} if retry_after else {})
+    return _responses.error_from_response(status, headers, b"")
+
+
+class TestRetryDelay:
+    @pytest.mark.parametrize("status", [400, 401, 404, 413, 422, 500])
+    def test_never_retries_4xx_or_500(self, status):
+        assert _retry.retry_delay(_status(status), 0, 5) is None
+
+    @pytest.mark.parametrize("status", [502, 503, 504])
+    def test_retries_gateway_and_unavailable(self, status):
+        assert _retry.retry_delay(_status(status), 0, 5) is not None
+
+    def test_honours_retry_after(self):
+        assert _retry.retry_delay(_status(503, "7"), 0, 5) == 7.0
+
+    def test_retry_after_beyond_cap_is_not_retried(self):
+        assert _retry.retry_delay(_status(503, str(C.MAX_RETRY_AFTER + 1)), 0, 5) is None
+
+    def test_zero_retry_after_falls_back_to_backoff(self):
+        delay = _retry.retry_delay(_status(503, "0"), 0, 5)
+        assert (1 - C.RETRY_JITTER) * C.INITIAL_RETRY_DELAY <= delay <= C.INITIAL_RETRY_DELAY
+
+    @pytest.mark.parametrize("attempt", [0, 1, 2, 3, 4, 5, 8])
+    def test_backoff_doubles_up_to_cap_with_jitter(self, attempt):
+        nominal = min(C.INITIAL_RETRY_DELAY * 2**attempt, C.MAX_RETRY_DELAY)
+        delay = _retry.retry_delay(_status(502), attempt, 10, random.Random(attempt))
+        assert nominal * (1 - C.RETRY_JITTER) <= delay <= nominal
+
+    def test_stops_after_max_retries(self):
+        assert _retry.retry_delay(_status(503, "1"), 2, 2) is None
+
+    def test_connection_errors_are_retried(self):
+        error = _responses.connection_error(httpx.ConnectError("refused"), "http://x")
+        assert isinstance(error, APIConnectionError) and _retry.retry_delay(error, 0, 2) is not None
+
+    def test_read_timeout_is_not_retried(self):
+        error = _responses.connection_error(httpx.ReadTimeout("slow"), "http://x")
+        assert isinstance(error, APITimeoutError) and _retry.retry_delay(error, 0, 2) is None
+
+    def test_connect_timeout_is_retried(self):
+        error = _responses.connection_error(httpx.ConnectTimeout("slow"), "http://x")
+        assert isinstance(error, APITimeoutError) and _retry.retry_delay(error, 0, 2) is not None
+
+
+class TestReadinessPoll:
+    def test_ready_answer_is_returned(self):
+        status = ReadinessStatus(ready=True, status_code=200, detail={"status": "ready"})
+        assert _retry.ReadinessPoll("http://x", 0.0).check(status) is status
+
+    def test_not_ready_before_the_deadline_polls_again(self):
+        poll = _retry.ReadinessPoll("http://x", 60.0)
+        assert poll.check(ReadinessStatus(ready=False, status_code=503, detail="loading")) is None
+        assert poll.check(APIConnectionError("refused")) is None
+
+    def test_after_the_deadline_names_the_last_answer(self):
+        poll = _retry.ReadinessPoll("http://x", 0.0)
+        with pytest.raises(APITimeoutError, match=r"http://x not ready after 0 s \(last: /readyz answered 503"):
+            poll.check(ReadinessStatus(ready=False, status_code=503, detail="loading"))
+        with pytest.raises(APITimeoutError, match=r"last: refused"):
+            poll.check(APIConnectionError("refused"))
+
+
+class TestWaitUntilReadyTimeline:
+    def test_sync_and_async_poll_until_200(self):
+        def answers():
+            return _timeline((503, {}, {"status": "loading"}), httpx.ConnectError("refused"), (200, {}, {"status": "ready"}))
+
+        handler, seen = answers()
+        with Client("http://hdconv.test", transport=httpx.MockTransport(handler)) as client:
+            assert client.wait_until_ready(timeout=30, interval=0).ready
+        assert len(seen) == 3
+
+        async def run():
+            handler, seen = answers()
+            async with AsyncClient("http://hdconv.test", transport=httpx.MockTransport(handler)) as client:
+                status = await client.wait_until_ready(timeout=30, interval=0)
+            return status, seen
+
+        status, seen = asyncio.run(run())
+        assert status.ready and len(seen) == 3
