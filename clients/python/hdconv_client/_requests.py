@@ -56,6 +56,7 @@ __all__ = [
 ]
 
 T = TypeVar("T")
+P = TypeVar("P", RegistrationPair, EssentialPair)
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,11 @@ def _essential_body(pair: EssentialPair, encoding: str) -> dict[str, Any]:
     )
 
 
+def _batch(path: str, items: list[dict[str, Any]], parse_item: Callable[[Mapping[str, Any]], T]) -> RequestSpec[list[T]]:
+    """POST ``{"items": items}`` to a batch route; its ``{"results": [...]}`` hold one result per item, in order."""
+    return RequestSpec("POST", path, lambda reply: parse_batch(reply, parse_item, len(items)), json={"items": items})
+
+
 def build_health() -> RequestSpec[HealthStatus]:
     """GET /healthz (liveness). Not retried: a probe wants the current answer."""
     return RequestSpec("GET", "/healthz", parse_health, retry=False)
@@ -178,13 +184,8 @@ def build_registration_correspondences_batch(
     pairs: Sequence[RegistrationPair], encoding: str
 ) -> RequestSpec[list[RegistrationResult]]:
     """POST /v1/registration/correspondences/batch: ``{"items": [...]}`` -> ``{"results": [...]}`` in order."""
-    items = [_registration_body(_as_pair(pair, RegistrationPair, "pairs"), encoding) for pair in pairs]
-    return RequestSpec(
-        "POST",
-        "/v1/registration/correspondences/batch",
-        lambda reply: parse_batch(reply, parse_registration, len(items)),
-        json={"items": items},
-    )
+    items = _batch_items(pairs, RegistrationPair, _registration_body, encoding)
+    return _batch("/v1/registration/correspondences/batch", items, parse_registration)
 
 
 def build_registration_pointclouds(
@@ -230,13 +231,8 @@ def build_essential_correspondences_batch(
     pairs: Sequence[EssentialPair], encoding: str
 ) -> RequestSpec[list[EssentialResult]]:
     """POST /v1/essential/correspondences/batch: ``{"items": [...]}`` -> ``{"results": [...]}`` in order."""
-    items = [_essential_body(_as_pair(pair, EssentialPair, "pairs"), encoding) for pair in pairs]
-    return RequestSpec(
-        "POST",
-        "/v1/essential/correspondences/batch",
-        lambda reply: parse_batch(reply, parse_essential, len(items)),
-        json={"items": items},
-    )
+    items = _batch_items(pairs, EssentialPair, _essential_body, encoding)
+    return _batch("/v1/essential/correspondences/batch", items, parse_essential)
 
 
 def build_essential_images(
@@ -311,7 +307,14 @@ def build_subspace_detect(
     return RequestSpec("POST", "/v1/subspace/detect", parse_subspace, json=body)
 
 
-def _as_pair(item: Any, kind: type, name: str) -> Any:
+def _batch_items(
+    pairs: Sequence[Any], kind: type[P], body: Callable[[P, str], dict[str, Any]], encoding: str
+) -> list[dict[str, Any]]:
+    """The body of every item of a batch: each a ``kind`` (validated when built) or a dict of its fields."""
+    return [body(_as_pair(pair, kind, "pairs"), encoding) for pair in pairs]
+
+
+def _as_pair(item: Any, kind: type[P], name: str) -> P:
     if isinstance(item, kind):
         return item
     if isinstance(item, Mapping):

@@ -180,6 +180,23 @@ def _label(item: Any, index: int) -> str:
     return os.fspath(item) if isinstance(item, (str, os.PathLike)) else f"#{index}"
 
 
+def _rows(
+    one: Callable[[X], Any],
+    items: Sequence[X],
+    keys: Callable[[X], Mapping[str, Any]],
+    *,
+    desc: str,
+    max_in_flight: int,
+    progress: bool,
+    include_arrays: bool,
+    raise_errors: bool,
+) -> list[dict[str, Any]]:
+    """``one`` on every item through :func:`run_concurrently`, each outcome a row keyed by ``keys(item)``."""
+    outcomes = run_concurrently(one, items, max_in_flight=max_in_flight, progress=progress, desc=desc,
+                                raise_errors=raise_errors)
+    return [_row(keys(item), outcome, include_arrays) for item, outcome in zip(items, outcomes, strict=True)]
+
+
 def register_sequence(
     client: Client,
     scans: Sequence[str | os.PathLike[str] | np.ndarray],
@@ -225,35 +242,14 @@ def register_sequence(
         return scan if isinstance(scan, np.ndarray) else read_point_cloud(scan)
 
     def one(index: int) -> RegistrationResult:
-        return client.registration_pointclouds(
-            load(scans[index + 1]),
-            load(scans[index]),
-            voxel_size=voxel_size,
-            estimator=estimator,
-            refine=refine,
-            model=model,
-        )
+        return client.registration_pointclouds(load(scans[index + 1]), load(scans[index]), voxel_size=voxel_size,
+                                               estimator=estimator, refine=refine, model=model)
 
-    outcomes = run_concurrently(
-        one,
-        range(len(scans) - 1),
-        max_in_flight=max_in_flight,
-        progress=progress,
-        desc="register",
-        raise_errors=raise_errors,
-    )
-    return [
-        _row(
-            {
-                "index": index,
-                "source": _label(scans[index + 1], index + 1),
-                "target": _label(scans[index], index),
-            },
-            outcome,
-            include_arrays,
-        )
-        for index, outcome in enumerate(outcomes)
-    ]
+    def keys(index: int) -> dict[str, Any]:
+        return {"index": index, "source": _label(scans[index + 1], index + 1), "target": _label(scans[index], index)}
+
+    return _rows(one, range(len(scans) - 1), keys, desc="register", max_in_flight=max_in_flight,
+                 progress=progress, include_arrays=include_arrays, raise_errors=raise_errors)
 
 
 def chain_transforms(rows: Sequence[Mapping[str, Any]]) -> list[np.ndarray | None]:
@@ -323,30 +319,15 @@ def essential_pairs(
         first, second = (os.fspath(name) for name in pair)
         paths = [root / name if root is not None else Path(name) for name in (first, second)]
         return client.essential_images(
-            paths[0],
-            paths[1],
-            K1=lookup(K, first, "K"),
-            K2=lookup(K, second, "K"),
-            dist1=lookup(dist, first, "dist"),
-            dist2=lookup(dist, second, "dist"),
-            max_features=max_features,
-            estimator=estimator,
-            threshold=threshold,
-            model=model,
-        )
+            paths[0], paths[1], K1=lookup(K, first, "K"), K2=lookup(K, second, "K"), dist1=lookup(dist, first, "dist"),
+            dist2=lookup(dist, second, "dist"), max_features=max_features, estimator=estimator, threshold=threshold,
+            model=model)
 
-    outcomes = run_concurrently(
-        one,
-        pairs,
-        max_in_flight=max_in_flight,
-        progress=progress,
-        desc="essential",
-        raise_errors=raise_errors,
-    )
-    return [
-        _row({"image1": os.fspath(pair[0]), "image2": os.fspath(pair[1])}, outcome, include_arrays)
-        for pair, outcome in zip(pairs, outcomes)
-    ]
+    def keys(pair: tuple[Any, Any]) -> dict[str, Any]:
+        return {"image1": os.fspath(pair[0]), "image2": os.fspath(pair[1])}
+
+    return _rows(one, pairs, keys, desc="essential", max_in_flight=max_in_flight, progress=progress,
+                 include_arrays=include_arrays, raise_errors=raise_errors)
 
 
 def write_jsonl(rows: Iterable[Mapping[str, Any]], path: str | os.PathLike[str]) -> Path:

@@ -280,61 +280,40 @@ def _write_out(path: str | None, result: RegistrationResult, out: TextIO, as_jso
         print(f"wrote {path}", file=out)
 
 
+def _given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The named options as keyword arguments of a client call (argparse's dest names are the SDK's)."""
+    return {name: getattr(args, name) for name in names}
+
+
+def _answer_registration(result: RegistrationResult, args: argparse.Namespace, out: TextIO) -> int:
+    _emit_json(result.to_dict(), out) if args.json else _print_registration(result, out)
+    _write_out(args.out, result, out, args.json)
+    return 0 if result.transform is not None else EXIT_NO_ESTIMATE
+
+
+def _answer_essential(result: EssentialResult, args: argparse.Namespace, out: TextIO) -> int:
+    _emit_json(result.to_dict(), out) if args.json else _print_essential(result, out)
+    return 0 if result.essential is not None else EXIT_NO_ESTIMATE
+
+
 def _run(args: argparse.Namespace, client: Client, out: TextIO) -> int:
     if args.command == "register":
         source, target = read_point_cloud(args.source), read_point_cloud(args.target)
-        result = client.registration_pointclouds(
-            source,
-            target,
-            voxel_size=args.voxel_size,
-            estimator=args.estimator,
-            refine=args.refine,
-            model=args.model,
-        )
-        _emit_json(result.to_dict(), out) if args.json else _print_registration(result, out)
-        _write_out(args.out, result, out, args.json)
-        return 0 if result.transform is not None else EXIT_NO_ESTIMATE
+        options = _given(args, "voxel_size", "estimator", "refine", "model")
+        return _answer_registration(client.registration_pointclouds(source, target, **options), args, out)
     if args.command == "essential":
-        result = client.essential_images(
-            args.image1,
-            args.image2,
-            K1=args.K,
-            K2=args.K2,
-            max_features=args.max_features,
-            estimator=args.estimator,
-            threshold=args.threshold,
-            model=args.model,
-            matcher=args.matcher,
-            ratio=args.ratio,
-            contrast_threshold=args.contrast_threshold,
-        )
-        _emit_json(result.to_dict(), out) if args.json else _print_essential(result, out)
-        return 0 if result.essential is not None else EXIT_NO_ESTIMATE
+        options = _given(args, "max_features", "estimator", "threshold", "model", "matcher", "ratio",
+                         "contrast_threshold")
+        result = client.essential_images(args.image1, args.image2, K1=args.K, K2=args.K2, **options)
+        return _answer_essential(result, args, out)
     if args.command == "correspondences":
         first, second = read_correspondences(args.file, args.task)
         if args.task == "registration":
-            reg = client.registration_correspondences(
-                first,
-                second,
-                voxel_size=args.voxel_size,
-                estimator=args.estimator,
-                threshold=args.threshold,
-                model=args.model,
-            )
-            _emit_json(reg.to_dict(), out) if args.json else _print_registration(reg, out)
-            _write_out(args.out, reg, out, args.json)
-            return 0 if reg.transform is not None else EXIT_NO_ESTIMATE
-        ess = client.essential_correspondences(
-            first,
-            second,
-            K1=args.K,
-            K2=args.K2,
-            estimator=args.estimator,
-            threshold=args.threshold,
-            model=args.model,
-        )
-        _emit_json(ess.to_dict(), out) if args.json else _print_essential(ess, out)
-        return 0 if ess.essential is not None else EXIT_NO_ESTIMATE
+            options = _given(args, "voxel_size", "estimator", "threshold", "model")
+            return _answer_registration(client.registration_correspondences(first, second, **options), args, out)
+        options = _given(args, "estimator", "threshold", "model")
+        result = client.essential_correspondences(first, second, K1=args.K, K2=args.K2, **options)
+        return _answer_essential(result, args, out)
     if args.command == "colmap":
         return _colmap_verify(args, client, out)
     if args.command == "models":
@@ -355,22 +334,12 @@ def _run(args: argparse.Namespace, client: Client, out: TextIO) -> int:
 
 def _colmap_verify(args: argparse.Namespace, client: Client, out: TextIO) -> int:
     try:
-        from . import colmap
+        from . import colmap  # the optional extra (pycolmap): only this command needs it
     except ImportError as exc:  # the optional extra is missing: bad setup, said as such
         raise ValueError(str(exc)) from None
-    report = colmap.verify(
-        args.database,
-        client,
-        estimator=args.estimator,
-        threshold=args.threshold,
-        model=args.model,
-        min_inliers=args.min_inliers,
-        max_error=args.max_error,
-        max_pairs_in_flight=args.max_pairs_in_flight,
-        batch_size=args.batch_size,
-        overwrite=args.overwrite,
-        progress=not args.no_progress,
-    )
+    options = _given(args, "estimator", "threshold", "model", "min_inliers", "max_error", "max_pairs_in_flight",
+                     "batch_size", "overwrite")
+    report = colmap.verify(args.database, client, progress=not args.no_progress, **options)
     _emit_json(report.to_dict(), out) if args.json else print(colmap.describe(report), file=out)
     return 0
 

@@ -85,6 +85,21 @@ def as_points(value: Any, name: str, dimension: int | None = None, *, min_dimens
     return array
 
 
+
+def _paired_points(
+    first: Any, second: Any, names: tuple[str, str], dimension: int, unit: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two point sets [N, dimension] (see :func:`as_points`) with the same N: row i of one pairs with row i of the
+    other (``unit``: "correspondence", "match")."""
+    a, b = as_points(first, names[0], dimension), as_points(second, names[1], dimension)
+    if a.shape[0] != b.shape[0]:
+        raise ValueError(
+            f"{names[0]} and {names[1]} must have the same number of rows (one {unit} each), "
+            f"got {a.shape[0]} and {b.shape[0]}"
+        )
+    return a, b
+
+
 def as_matrix3(value: Any, name: str) -> np.ndarray:
     """Convert a camera matrix to a finite float64 [3, 3] array.
 
@@ -189,13 +204,7 @@ class RegistrationPair:
     model: str | None = None
 
     def __post_init__(self) -> None:
-        source = as_points(self.source, "source", 3)
-        target = as_points(self.target, "target", 3)
-        if source.shape[0] != target.shape[0]:
-            raise ValueError(
-                f"source and target must have the same number of rows (one correspondence each), "
-                f"got {source.shape[0]} and {target.shape[0]}"
-            )
+        source, target = _paired_points(self.source, self.target, ("source", "target"), 3, "correspondence")
         object.__setattr__(self, "source", source)
         object.__setattr__(self, "target", target)
         object.__setattr__(self, "voxel_size", check_positive(self.voxel_size, "voxel_size"))
@@ -232,13 +241,7 @@ class EssentialPair:
     model: str | None = None
 
     def __post_init__(self) -> None:
-        points1 = as_points(self.points1, "points1", 2)
-        points2 = as_points(self.points2, "points2", 2)
-        if points1.shape[0] != points2.shape[0]:
-            raise ValueError(
-                f"points1 and points2 must have the same number of rows (one match each), "
-                f"got {points1.shape[0]} and {points2.shape[0]}"
-            )
+        points1, points2 = _paired_points(self.points1, self.points2, ("points1", "points2"), 2, "match")
         object.__setattr__(self, "points1", points1)
         object.__setattr__(self, "points2", points2)
         object.__setattr__(self, "K1", as_matrix3(self.K1, "K1"))
