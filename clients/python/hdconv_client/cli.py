@@ -63,6 +63,17 @@ def _positive(value: str) -> float:
     return number
 
 
+_ESSENTIAL_ESTIMATORS = "poselib_prosac (default) | poselib | magsac | ransac | weighted8pt"
+
+
+def _add_estimate_options(parser: argparse.ArgumentParser, estimators: str, *, threshold: bool = True) -> None:
+    """``--estimator`` (the names ``estimators`` lists), ``--threshold`` (inlier probability) and ``--model``."""
+    parser.add_argument("--estimator", help=estimators)
+    if threshold:
+        parser.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
+    parser.add_argument("--model", help="checkpoint name (see `models`)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(
@@ -90,28 +101,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    register = commands.add_parser(
-        "register",
-        parents=[json_flag],
-        help="register two point clouds (.ply/.pcd/.xyz/.npy)",
-        description="Estimate T_target_source (x_target = R x_source + t, metres) from two raw point clouds.",
-    )
+    def command(name: str, help: str, description: str, into: Any = commands) -> argparse.ArgumentParser:
+        return into.add_parser(name, parents=[json_flag], help=help, description=description)
+
+    register = command("register", "register two point clouds (.ply/.pcd/.xyz/.npy)",
+                       "Estimate T_target_source (x_target = R x_source + t, metres) from two raw point clouds.")
     register.add_argument("source", help="source point cloud file")
     register.add_argument("target", help="target point cloud file")
     register.add_argument(
         "--voxel-size", type=_positive, required=True, help="metres, e.g. 0.05 for indoor scans"
     )
     register.add_argument("--out", help="write T_target_source here as a 4x4 text matrix")
-    register.add_argument("--estimator", help="procrustes (default) | ransac | fgr | none")
+    _add_estimate_options(register, "procrustes (default) | ransac | fgr | none", threshold=False)
     register.add_argument("--refine", help="icp (default) | none")
-    register.add_argument("--model", help="checkpoint name (see `models`)")
 
-    essential = commands.add_parser(
-        "essential",
-        parents=[json_flag],
-        help="relative pose from two images",
-        description="Estimate E, R, t (x_cam2 = R x_cam1 + t, unit t) from two PNG/JPEG images.",
-    )
+    essential = command("essential", "relative pose from two images",
+                        "Estimate E, R, t (x_cam2 = R x_cam1 + t, unit t) from two PNG/JPEG images.")
     essential.add_argument("image1")
     essential.add_argument("image2")
     essential.add_argument(
@@ -119,23 +124,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     essential.add_argument("--K2", type=_intrinsics, help="camera 2 intrinsics when they differ from --K")
     essential.add_argument("--max-features", type=int, help="SIFT keypoints per image")
-    essential.add_argument(
-        "--estimator", help="poselib_prosac (default) | poselib | magsac | ransac | weighted8pt"
-    )
+    _add_estimate_options(essential, _ESSENTIAL_ESTIMATORS)
     essential.add_argument(
         "--matcher", help="putative matches: ratio (server default) | nn | mutual_nn | mutual_ratio | top2"
     )
     essential.add_argument("--ratio", type=float, help="Lowe's ratio threshold in (0, 1]")
     essential.add_argument("--contrast-threshold", type=float, help="SIFT contrast threshold (> 0)")
-    essential.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
-    essential.add_argument("--model", help="checkpoint name (see `models`)")
 
-    corr = commands.add_parser(
-        "correspondences",
-        parents=[json_flag],
-        help="filter correspondences from a .npy/.npz file",
-        description="registration: [N, 6] (x y z x' y' z', metres); essential: [N, 4] (x1 y1 x2 y2, pixels).",
-    )
+    corr = command("correspondences", "filter correspondences from a .npy/.npz file",
+                   "registration: [N, 6] (x y z x' y' z', metres); essential: [N, 4] (x1 y1 x2 y2, pixels).")
     corr.add_argument("file", help=".npy ([N, 6] or [N, 4]) or .npz (source/target or points1/points2)")
     corr.add_argument("--task", choices=("registration", "essential"), required=True)
     corr.add_argument("--voxel-size", type=_positive, help="metres (registration, required)")
@@ -143,13 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--K", type=_intrinsics, help="intrinsics (essential, required): fx,fy,cx,cy | 9 numbers | file"
     )
     corr.add_argument("--K2", type=_intrinsics, help="camera 2 intrinsics (essential)")
-    corr.add_argument(
-        "--estimator",
-        help="registration: procrustes | ransac | fgr | none; "
-        "essential: poselib_prosac (default) | poselib | magsac | ransac | weighted8pt",
+    _add_estimate_options(
+        corr, f"registration: procrustes | ransac | fgr | none; essential: {_ESSENTIAL_ESTIMATORS}"
     )
-    corr.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
-    corr.add_argument("--model", help="checkpoint name (see `models`)")
     corr.add_argument("--out", help="registration: write T_target_source here as a 4x4 text matrix")
 
     colmap = commands.add_parser(
@@ -158,21 +151,17 @@ def build_parser() -> argparse.ArgumentParser:
         description="Work on a COLMAP database.",
     )
     colmap_commands = colmap.add_subparsers(dest="colmap_command", required=True, metavar="COLMAP_COMMAND")
-    verify = colmap_commands.add_parser(
+    verify = command(
         "verify",
-        parents=[json_flag],
-        help="write the two-view geometries of a COLMAP database from the service",
-        description="Geometric verification through the service: for every matched image pair of DATABASE "
+        "write the two-view geometries of a COLMAP database from the service",
+        "Geometric verification through the service: for every matched image pair of DATABASE "
         "(raw matches, e.g. from match_exhaustive with skip_geometric_verification), write the inlier "
         "matches, E, F and config CALIBRATED to two_view_geometries, so that COLMAP's mapper runs on them. "
         "Pairs already verified are skipped unless --overwrite.",
+        into=colmap_commands,
     )
     verify.add_argument("database", help="COLMAP database (.db) with keypoints and matches")
-    verify.add_argument(
-        "--estimator", help="poselib_prosac (default) | poselib | magsac | ransac | weighted8pt"
-    )
-    verify.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
-    verify.add_argument("--model", help="checkpoint name (see `models`)")
+    _add_estimate_options(verify, _ESSENTIAL_ESTIMATORS)
     verify.add_argument(
         "--min-inliers",
         type=int,
