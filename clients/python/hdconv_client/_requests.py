@@ -181,7 +181,7 @@ def build_registration_correspondences(
 
 
 def build_registration_correspondences_batch(
-    pairs: Sequence[RegistrationPair], encoding: str
+    pairs: Sequence[RegistrationPair | Mapping[str, Any]], encoding: str
 ) -> RequestSpec[list[RegistrationResult]]:
     """POST /v1/registration/correspondences/batch: ``{"items": [...]}`` -> ``{"results": [...]}`` in order."""
     items = _batch_items(pairs, RegistrationPair, _registration_body, encoding)
@@ -228,7 +228,7 @@ def build_essential_correspondences(pair: EssentialPair, encoding: str) -> Reque
 
 
 def build_essential_correspondences_batch(
-    pairs: Sequence[EssentialPair], encoding: str
+    pairs: Sequence[EssentialPair | Mapping[str, Any]], encoding: str
 ) -> RequestSpec[list[EssentialResult]]:
     """POST /v1/essential/correspondences/batch: ``{"items": [...]}`` -> ``{"results": [...]}`` in order."""
     items = _batch_items(pairs, EssentialPair, _essential_body, encoding)

@@ -14,7 +14,7 @@ import numpy as np
 
 __all__ = ["ENCODINGS", "WIRE_DTYPES", "check_encoding", "decode_array", "encode_array"]
 
-WIRE_DTYPES = {  # DESIGN.md allows float32 / float64; integer indices are accepted should a server send them
+WIRE_DTYPES: dict[str, np.dtype[Any]] = {  # DESIGN.md allows float32 / float64; integer indices are accepted should a server send them
     "float32": np.dtype("<f4"),
     "float64": np.dtype("<f8"),
     "int32": np.dtype("<i4"),

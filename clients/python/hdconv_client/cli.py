@@ -202,13 +202,15 @@ def _rotation_angle(rotation: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rotation)) - 1.0) / 2.0))))
 
 
-def _timing(result: Any) -> str:
+def _summary(result: RegistrationResult | EssentialResult) -> str:
+    """The last line of an estimate: inliers (of the matches found), model and total time."""
+    count = f" of {result.num_correspondences} matches" if result.num_correspondences is not None else ""
     total = result.timing_ms.get("total")
-    return f"model {result.model}" + (f", {total:.1f} ms" if isinstance(total, (int, float)) else "")
+    timing = f"model {result.model}" + (f", {total:.1f} ms" if isinstance(total, (int, float)) else "")
+    return f"inliers {result.num_inliers}{count}; {timing}"
 
 
 def _print_registration(result: RegistrationResult, out: TextIO) -> None:
-    count = f" of {result.num_correspondences} matches" if result.num_correspondences is not None else ""
     if result.transform is None:
         print(f"no transform: {result.reason or 'not estimated'}", file=out)
     else:
@@ -219,11 +221,10 @@ def _print_registration(result: RegistrationResult, out: TextIO) -> None:
             f"translation {np.linalg.norm(result.transform[:3, 3]):.4f} m",
             file=out,
         )
-    print(f"inliers {result.num_inliers}{count}; {_timing(result)}", file=out)
+    print(_summary(result), file=out)
 
 
 def _print_essential(result: EssentialResult, out: TextIO) -> None:
-    count = f" of {result.num_correspondences} matches" if result.num_correspondences is not None else ""
     if result.essential is None:
         print(f"no estimate: {result.reason or 'not estimated'}", file=out)
     else:
@@ -235,7 +236,7 @@ def _print_essential(result: EssentialResult, out: TextIO) -> None:
         if result.translation is not None:
             print("t (unit norm):", file=out)
             print(_matrix(result.translation), file=out)
-    print(f"inliers {result.num_inliers}{count}; {_timing(result)}", file=out)
+    print(_summary(result), file=out)
 
 
 def _print_models(models: list[ModelInfo], out: TextIO) -> None:
