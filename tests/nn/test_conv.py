@@ -151,21 +151,23 @@ class TestConvMatchesBruteForce:
         y = F.conv(x, weight, region)
         assert_close(y.features, naive_conv(x.features, coords, coords, weight, region.offsets(), region.dilation))
 
-    @pytest.mark.parametrize("dimension,region,extent", HIGH_D[:4])
-    def test_strided(self, dimension, region, extent):
-        coords = random_coordinates(200, dimension, 2 * extent, seed=dimension + 1)
+    @staticmethod
+    def _strided(n, dimension, region, extent, seed):
+        """A random input [n, 2 channels], weights [K, 2, 3] and its stride-2 convolution."""
+        coords = random_coordinates(n, dimension, 2 * extent, seed=seed)
         x = _sparse(coords, 2)
         weight = torch.randn(region.volume, 2, 3, dtype=torch.float64)
-        y = F.conv(x, weight, region, stride=2)
+        return coords, x, weight, F.conv(x, weight, region, stride=2)
+
+    @pytest.mark.parametrize("dimension,region,extent", HIGH_D[:4])
+    def test_strided(self, dimension, region, extent):
+        coords, x, weight, y = self._strided(200, dimension, region, extent, seed=dimension + 1)
         assert_close(y.features, naive_conv(x.features, coords, y.coordinates, weight, region.offsets(), 1))
 
     @pytest.mark.parametrize("dimension,region,extent", HIGH_D[:4])
     def test_transposed_is_adjoint_of_strided(self, dimension, region, extent):
         # <conv(x; W), z> == <x, conv_transpose(z; W^T)> when conv_transpose uses the transposed weights.
-        coords = random_coordinates(150, dimension, 2 * extent, seed=dimension + 2)
-        x = _sparse(coords, 2)
-        weight = torch.randn(region.volume, 2, 3, dtype=torch.float64)
-        y = F.conv(x, weight, region, stride=2)
+        _, x, weight, y = self._strided(150, dimension, region, extent, seed=dimension + 2)
         z = y.replace(torch.randn_like(y.features))
         back = F.conv_transpose(z, weight.transpose(1, 2), region, stride=2)
         torch.testing.assert_close((y.features * z.features).sum(), (x.features * back.features).sum())

@@ -210,12 +210,19 @@ def _summary(result: RegistrationResult | EssentialResult) -> str:
     return f"inliers {result.num_inliers}{count}; {timing}"
 
 
-def _print_registration(result: RegistrationResult, out: TextIO) -> None:
-    if result.transform is None:
-        print(f"no transform: {result.reason or 'not estimated'}", file=out)
+def _print_estimate(estimate: np.ndarray | None, header: str, missing: str, reason: str | None, out: TextIO) -> None:
+    """Print ``header`` and the matrix, or why there is none."""
+    if estimate is None:
+        print(f"{missing}: {reason or 'not estimated'}", file=out)
     else:
-        print("T_target_source (x_target = R x_source + t, metres):", file=out)
-        print(_matrix(result.transform), file=out)
+        print(header, file=out)
+        print(_matrix(estimate), file=out)
+
+
+def _print_registration(result: RegistrationResult, out: TextIO) -> None:
+    header = "T_target_source (x_target = R x_source + t, metres):"
+    _print_estimate(result.transform, header, "no transform", result.reason, out)
+    if result.transform is not None:
         print(
             f"rotation {_rotation_angle(result.transform[:3, :3]):.3f} deg, "
             f"translation {np.linalg.norm(result.transform[:3, 3]):.4f} m",
@@ -225,11 +232,9 @@ def _print_registration(result: RegistrationResult, out: TextIO) -> None:
 
 
 def _print_essential(result: EssentialResult, out: TextIO) -> None:
-    if result.essential is None:
-        print(f"no estimate: {result.reason or 'not estimated'}", file=out)
-    else:
-        print("E (u2^T E u1 = 0, normalized coordinates):", file=out)
-        print(_matrix(result.essential), file=out)
+    header = "E (u2^T E u1 = 0, normalized coordinates):"
+    _print_estimate(result.essential, header, "no estimate", result.reason, out)
+    if result.essential is not None:
         if result.rotation is not None:
             print(f"R (x_cam2 = R x_cam1 + t), {_rotation_angle(result.rotation):.3f} deg:", file=out)
             print(_matrix(result.rotation), file=out)
