@@ -1,4 +1,6 @@
-"""Retry policy (STYLE.md section 6): which failures are retried and how long to wait; pure, no sleeping."""
+"""Retries without I/O: the policy (STYLE.md section 6: which failures are retried, how long to wait), the
+attempts of one call (:class:`Attempts`) and the readiness poll (:class:`ReadinessPoll`) that both twins drive.
+"""
 
 from __future__ import annotations
 
