@@ -8,7 +8,7 @@ cache, and a cache never changes a result, it only avoids recomputing one.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 from torch import Tensor
 
@@ -17,6 +17,9 @@ from .keys import unique_coordinates
 from .kmap import KernelMap, build_kernel_map
 
 __all__ = ["CoordinateCache", "strided_coordinates"]
+
+K = TypeVar("K")
+V = TypeVar("V")
 
 
 def strided_coordinates(coordinates: Tensor, stride: int) -> Tensor:
@@ -56,7 +59,7 @@ class CoordinateCache:
         self.pool_maps: dict[tuple[int, int], Tensor] = {}
         self.kernel_maps: dict[tuple[Any, ...], KernelMap] = {}
 
-    def _memo(self, store: dict, key: Any, make: Callable[[], Any]) -> Any:
+    def _memo(self, store: dict[K, V], key: K, make: Callable[[], V]) -> V:
         value = store.get(key)
         if value is None:
             value = store[key] = make()

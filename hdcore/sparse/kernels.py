@@ -40,7 +40,7 @@ class KernelRegion:
     dimension: int
     size: int
     dilation: int = 1
-    _offsets: tuple = field(default=(), compare=False, repr=False)
+    _offsets: tuple[tuple[int, ...], ...] = field(default=(), compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.shape not in ("cube", "cross"):
