@@ -3,6 +3,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+import hdcore.sparse.tensor as tensor_module
 from hdcore.sparse import SparseTensor, batch_offsets, collate, split, unique_coordinates, voxelize
 
 
@@ -32,6 +33,15 @@ class TestCollate:
         assert x.cache.item_rows == tuple(len(c) for c in items)
         torch.testing.assert_close(x.coordinates[:, 1:], torch.cat(items))
         torch.testing.assert_close(x.batch_index, torch.cat([torch.full((len(c),), b) for b, c in enumerate(items)]))
+
+    def test_builds_the_cache_without_a_second_deduplication(self, monkeypatch):
+        def forbidden(*args, **kwargs):
+            raise AssertionError("collate de-duplicated rows that voxelize already made unique")
+
+        monkeypatch.setattr(tensor_module, "unique_coordinates", forbidden)
+        items = voxelized_items(6, [100, 80])
+        x = collate(items, [torch.ones(len(c), 1) for c in items])
+        assert len(x) == sum(len(c) for c in items) and x.cache.coordinates[1] is x.coordinates
 
     def test_mismatched_dimensions(self):
         with pytest.raises(ValueError, match="dimension"):
@@ -71,6 +81,17 @@ class TestSplit:
             for got, want in zip(split(t, values), split_reference(t, values), strict=True):
                 torch.testing.assert_close(got, want)
             torch.testing.assert_close(split(t), split_reference(t, t.features))
+
+    def test_collate_output_splits_without_sorting(self, monkeypatch):
+        items = voxelized_items(4, [50, 0, 30])
+        x = collate(items, [torch.randn(len(c), 2) for c in items])
+
+        def forbidden(*args, **kwargs):
+            raise AssertionError("split re-sorted the rows collate grouped")
+
+        monkeypatch.setattr(torch, "argsort", forbidden)
+        parts = split(x)
+        assert [len(p) for p in parts] == [len(c) for c in items]
 
     def test_rows_not_grouped_by_item(self):
         x = SparseTensor(torch.arange(4.0)[:, None], torch.tensor([[1, 0], [0, 0], [1, 1], [0, 5]]))
