@@ -69,6 +69,9 @@ def split(x: SparseTensor, values: Tensor | None = None) -> list[Tensor]:
     On the rows of a :func:`collate` output (any tensor sharing its coordinates, e.g. a submanifold convolution's
     or a U-Net's stride-1 output) the rows per item recorded by ``collate`` split the values as they are. Other
     tensors (e.g. a coarser stride) are grouped by batch index first, keeping each item's row order.
+
+    Returns:
+        B tensors [N_b, ...]; on grouped rows these are views of ``values`` (copy one before writing into it).
     """
     values = x.features if values is None else values
     if values.shape[0] != len(x):
