@@ -121,7 +121,7 @@ class AsyncClient(BaseClient[httpx.AsyncBaseTransport]):
         self, pairs: Sequence[RegistrationPair | Mapping[str, Any]]
     ) -> list[RegistrationResult]:
         """POST /v1/registration/correspondences/batch; see :meth:`Client.registration_correspondences_batch`."""
-        return await self._send(_requests.build_registration_correspondences_batch(pairs, self.array_encoding))
+        return await self._send(_requests.build_batch(_requests.REGISTRATION_BATCH, pairs, self.array_encoding))
 
     async def registration_pointclouds(
         self,
@@ -161,7 +161,7 @@ class AsyncClient(BaseClient[httpx.AsyncBaseTransport]):
         self, pairs: Sequence[EssentialPair | Mapping[str, Any]]
     ) -> list[EssentialResult]:
         """POST /v1/essential/correspondences/batch; see :meth:`Client.essential_correspondences_batch`."""
-        return await self._send(_requests.build_essential_correspondences_batch(pairs, self.array_encoding))
+        return await self._send(_requests.build_batch(_requests.ESSENTIAL_BATCH, pairs, self.array_encoding))
 
     async def essential_images(
         self,

@@ -40,23 +40,26 @@ from .types import (
 )
 
 __all__ = [
+    "ESSENTIAL_BATCH",
+    "REGISTRATION_BATCH",
+    "BatchRoute",
     "RequestSpec",
+    "build_batch",
     "build_essential_correspondences",
-    "build_essential_correspondences_batch",
     "build_essential_images",
     "build_health",
     "build_metrics",
     "build_models",
     "build_ready",
     "build_registration_correspondences",
-    "build_registration_correspondences_batch",
     "build_registration_pointclouds",
     "build_subspace_detect",
     "default_headers",
 ]
 
 T = TypeVar("T")
-P = TypeVar("P", RegistrationPair, EssentialPair)
+P = TypeVar("P", RegistrationPair, EssentialPair)  # an item of a batch route
+R = TypeVar("R")  # its result
 
 
 @dataclass(frozen=True)
@@ -143,11 +146,6 @@ def _essential_body(pair: EssentialPair, encoding: str) -> dict[str, Any]:
     )
 
 
-def _batch(path: str, items: list[dict[str, Any]], parse_item: Callable[[Mapping[str, Any]], T]) -> RequestSpec[list[T]]:
-    """POST ``{"items": items}`` to a batch route; its ``{"results": [...]}`` hold one result per item, in order."""
-    return RequestSpec("POST", path, lambda reply: parse_batch(reply, parse_item, len(items)), json={"items": items})
-
-
 def build_health() -> RequestSpec[HealthStatus]:
     """GET /healthz (liveness). Not retried: a probe wants the current answer."""
     return RequestSpec("GET", "/healthz", parse_health, retry=False)
@@ -180,12 +178,34 @@ def build_registration_correspondences(
     )
 
 
-def build_registration_correspondences_batch(
-    pairs: Sequence[RegistrationPair | Mapping[str, Any]], encoding: str
-) -> RequestSpec[list[RegistrationResult]]:
-    """POST /v1/registration/correspondences/batch: ``{"items": [...]}`` -> ``{"results": [...]}`` in order."""
-    items = _batch_items(pairs, RegistrationPair, _registration_body, encoding)
-    return _batch("/v1/registration/correspondences/batch", items, parse_registration)
+@dataclass(frozen=True)
+class BatchRoute(Generic[P, R]):
+    """A batch route: ``{"items": [body, ...]}`` -> ``{"results": [result, ...]}``, one result per item in order.
+
+    Attributes:
+        path: route path.
+        kind: the pair type of an item (a dict of its fields is accepted too, and validated the same way).
+        body: the request body of one validated item, given the array encoding.
+        parse: the result of one item of the answer.
+    """
+
+    path: str
+    kind: type[P]
+    body: Callable[[P, str], dict[str, Any]]
+    parse: Callable[[Mapping[str, Any]], R]
+
+
+REGISTRATION_BATCH = BatchRoute("/v1/registration/correspondences/batch", RegistrationPair, _registration_body,
+                                parse_registration)
+ESSENTIAL_BATCH = BatchRoute("/v1/essential/correspondences/batch", EssentialPair, _essential_body, parse_essential)
+
+
+def build_batch(route: BatchRoute[P, R], pairs: Sequence[P | Mapping[str, Any]], encoding: str) -> RequestSpec[list[R]]:
+    """POST many pairs to a batch route (one batched network forward on the server); results come in order."""
+    items = [route.body(_as_pair(pair, route.kind, "pairs"), encoding) for pair in pairs]
+    return RequestSpec(
+        "POST", route.path, lambda reply: parse_batch(reply, route.parse, len(items)), json={"items": items}
+    )
 
 
 def build_registration_pointclouds(
@@ -225,14 +245,6 @@ def build_essential_correspondences(pair: EssentialPair, encoding: str) -> Reque
     return RequestSpec(
         "POST", "/v1/essential/correspondences", parse_essential, json=_essential_body(pair, encoding)
     )
-
-
-def build_essential_correspondences_batch(
-    pairs: Sequence[EssentialPair | Mapping[str, Any]], encoding: str
-) -> RequestSpec[list[EssentialResult]]:
-    """POST /v1/essential/correspondences/batch: ``{"items": [...]}`` -> ``{"results": [...]}`` in order."""
-    items = _batch_items(pairs, EssentialPair, _essential_body, encoding)
-    return _batch("/v1/essential/correspondences/batch", items, parse_essential)
 
 
 def build_essential_images(
@@ -305,13 +317,6 @@ def build_subspace_detect(
         encoding,
     )
     return RequestSpec("POST", "/v1/subspace/detect", parse_subspace, json=body)
-
-
-def _batch_items(
-    pairs: Sequence[Any], kind: type[P], body: Callable[[P, str], dict[str, Any]], encoding: str
-) -> list[dict[str, Any]]:
-    """The body of every item of a batch: each a ``kind`` (validated when built) or a dict of its fields."""
-    return [body(_as_pair(pair, kind, "pairs"), encoding) for pair in pairs]
 
 
 def _as_pair(item: Any, kind: type[P], name: str) -> P:

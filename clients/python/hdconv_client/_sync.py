@@ -173,7 +173,7 @@ class Client(BaseClient[httpx.BaseTransport]):
         Returns:
             One :class:`RegistrationResult` per item, in order.
         """
-        return self._send(_requests.build_registration_correspondences_batch(pairs, self.array_encoding))
+        return self._send(_requests.build_batch(_requests.REGISTRATION_BATCH, pairs, self.array_encoding))
 
     def registration_pointclouds(
         self,
@@ -254,7 +254,7 @@ class Client(BaseClient[httpx.BaseTransport]):
         Returns:
             One :class:`EssentialResult` per item, in order.
         """
-        return self._send(_requests.build_essential_correspondences_batch(pairs, self.array_encoding))
+        return self._send(_requests.build_batch(_requests.ESSENTIAL_BATCH, pairs, self.array_encoding))
 
     def essential_images(
         self,

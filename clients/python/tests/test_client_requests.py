@@ -59,24 +59,24 @@ class TestBuildRegistrationCorrespondences:
 class TestBuildBatch:
     def test_items_are_single_pair_bodies_in_order(self):
         pairs = [RegistrationPair(np.full((2, 3), i, float), np.zeros((2, 3)), 0.05) for i in range(3)]
-        body = _requests.build_registration_correspondences_batch(pairs, "list").json
+        body = _requests.build_batch(_requests.REGISTRATION_BATCH, pairs, "list").json
         assert [item["source"][0][0] for item in body["items"]] == [0.0, 1.0, 2.0]
 
     def test_dict_items_are_validated(self):
         with pytest.raises(ValueError, match="voxel_size"):
-            _requests.build_registration_correspondences_batch(
-                [{"source": [[0, 0, 0]], "target": [[0, 0, 0]], "voxel_size": -1}], "list"
+            _requests.build_batch(
+                _requests.REGISTRATION_BATCH, [{"source": [[0, 0, 0]], "target": [[0, 0, 0]], "voxel_size": -1}], "list"
             )
 
     def test_unknown_dict_field_rejected(self):
         with pytest.raises(ValueError, match="pairs"):
-            _requests.build_essential_correspondences_batch(
-                [{"points1": [[0, 0]], "points2": [[0, 0]], "K": np.eye(3)}], "list"
+            _requests.build_batch(
+                _requests.ESSENTIAL_BATCH, [{"points1": [[0, 0]], "points2": [[0, 0]], "K": np.eye(3)}], "list"
             )
 
     def test_result_count_mismatch_is_a_response_error(self):
-        spec = _requests.build_essential_correspondences_batch(
-            [EssentialPair([[0, 0]], [[1, 1]], np.eye(3))] * 2, "list"
+        spec = _requests.build_batch(
+            _requests.ESSENTIAL_BATCH, [EssentialPair([[0, 0]], [[1, 1]], np.eye(3))] * 2, "list"
         )
         item = {"essential": None, "rotation": None, "translation": None, "num_inliers": 0}
         with pytest.raises(APIResponseError, match="1 results for 2 items"):
