@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import httpx
 import numpy as np
@@ -24,20 +24,17 @@ from ._responses import (
     parse_subspace,
 )
 from ._wire import encode_array
-from .types import (
-    EssentialPair,
-    EssentialResult,
-    HealthStatus,
-    ModelInfo,
-    ReadinessStatus,
-    RegistrationPair,
-    RegistrationResult,
-    SubspaceResult,
-    as_points,
-    check_option,
-    check_positive,
-    check_probability,
-)
+from .types import EssentialPair, RegistrationPair, as_points, check_option, check_positive, check_probability
+
+if TYPE_CHECKING:  # result types: built by the parsers, named here in annotations only
+    from .types import (
+        EssentialResult,
+        HealthStatus,
+        ModelInfo,
+        ReadinessStatus,
+        RegistrationResult,
+        SubspaceResult,
+    )
 
 __all__ = [
     "ESSENTIAL_BATCH",
