@@ -63,6 +63,17 @@ def _positive(value: str) -> float:
     return number
 
 
+_ESSENTIAL_ESTIMATORS = "poselib_prosac (default) | poselib | magsac | ransac | weighted8pt"
+
+
+def _add_estimate_options(parser: argparse.ArgumentParser, estimators: str, *, threshold: bool = True) -> None:
+    """``--estimator`` (the names ``estimators`` lists), ``--threshold`` (inlier probability) and ``--model``."""
+    parser.add_argument("--estimator", help=estimators)
+    if threshold:
+        parser.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
+    parser.add_argument("--model", help="checkpoint name (see `models`)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     parser = argparse.ArgumentParser(
@@ -90,28 +101,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    register = commands.add_parser(
-        "register",
-        parents=[json_flag],
-        help="register two point clouds (.ply/.pcd/.xyz/.npy)",
-        description="Estimate T_target_source (x_target = R x_source + t, metres) from two raw point clouds.",
-    )
+    def command(name: str, help: str, description: str, into: Any = commands) -> argparse.ArgumentParser:
+        return into.add_parser(name, parents=[json_flag], help=help, description=description)
+
+    register = command("register", "register two point clouds (.ply/.pcd/.xyz/.npy)",
+                       "Estimate T_target_source (x_target = R x_source + t, metres) from two raw point clouds.")
     register.add_argument("source", help="source point cloud file")
     register.add_argument("target", help="target point cloud file")
     register.add_argument(
         "--voxel-size", type=_positive, required=True, help="metres, e.g. 0.05 for indoor scans"
     )
     register.add_argument("--out", help="write T_target_source here as a 4x4 text matrix")
-    register.add_argument("--estimator", help="procrustes (default) | ransac | fgr | none")
+    _add_estimate_options(register, "procrustes (default) | ransac | fgr | none", threshold=False)
     register.add_argument("--refine", help="icp (default) | none")
-    register.add_argument("--model", help="checkpoint name (see `models`)")
 
-    essential = commands.add_parser(
-        "essential",
-        parents=[json_flag],
-        help="relative pose from two images",
-        description="Estimate E, R, t (x_cam2 = R x_cam1 + t, unit t) from two PNG/JPEG images.",
-    )
+    essential = command("essential", "relative pose from two images",
+                        "Estimate E, R, t (x_cam2 = R x_cam1 + t, unit t) from two PNG/JPEG images.")
     essential.add_argument("image1")
     essential.add_argument("image2")
     essential.add_argument(
@@ -119,23 +124,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     essential.add_argument("--K2", type=_intrinsics, help="camera 2 intrinsics when they differ from --K")
     essential.add_argument("--max-features", type=int, help="SIFT keypoints per image")
-    essential.add_argument(
-        "--estimator", help="poselib_prosac (default) | poselib | magsac | ransac | weighted8pt"
-    )
+    _add_estimate_options(essential, _ESSENTIAL_ESTIMATORS)
     essential.add_argument(
         "--matcher", help="putative matches: ratio (server default) | nn | mutual_nn | mutual_ratio | top2"
     )
     essential.add_argument("--ratio", type=float, help="Lowe's ratio threshold in (0, 1]")
     essential.add_argument("--contrast-threshold", type=float, help="SIFT contrast threshold (> 0)")
-    essential.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
-    essential.add_argument("--model", help="checkpoint name (see `models`)")
 
-    corr = commands.add_parser(
-        "correspondences",
-        parents=[json_flag],
-        help="filter correspondences from a .npy/.npz file",
-        description="registration: [N, 6] (x y z x' y' z', metres); essential: [N, 4] (x1 y1 x2 y2, pixels).",
-    )
+    corr = command("correspondences", "filter correspondences from a .npy/.npz file",
+                   "registration: [N, 6] (x y z x' y' z', metres); essential: [N, 4] (x1 y1 x2 y2, pixels).")
     corr.add_argument("file", help=".npy ([N, 6] or [N, 4]) or .npz (source/target or points1/points2)")
     corr.add_argument("--task", choices=("registration", "essential"), required=True)
     corr.add_argument("--voxel-size", type=_positive, help="metres (registration, required)")
@@ -143,13 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--K", type=_intrinsics, help="intrinsics (essential, required): fx,fy,cx,cy | 9 numbers | file"
     )
     corr.add_argument("--K2", type=_intrinsics, help="camera 2 intrinsics (essential)")
-    corr.add_argument(
-        "--estimator",
-        help="registration: procrustes | ransac | fgr | none; "
-        "essential: poselib_prosac (default) | poselib | magsac | ransac | weighted8pt",
+    _add_estimate_options(
+        corr, f"registration: procrustes | ransac | fgr | none; essential: {_ESSENTIAL_ESTIMATORS}"
     )
-    corr.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
-    corr.add_argument("--model", help="checkpoint name (see `models`)")
     corr.add_argument("--out", help="registration: write T_target_source here as a 4x4 text matrix")
 
     colmap = commands.add_parser(
@@ -158,21 +151,17 @@ def build_parser() -> argparse.ArgumentParser:
         description="Work on a COLMAP database.",
     )
     colmap_commands = colmap.add_subparsers(dest="colmap_command", required=True, metavar="COLMAP_COMMAND")
-    verify = colmap_commands.add_parser(
+    verify = command(
         "verify",
-        parents=[json_flag],
-        help="write the two-view geometries of a COLMAP database from the service",
-        description="Geometric verification through the service: for every matched image pair of DATABASE "
+        "write the two-view geometries of a COLMAP database from the service",
+        "Geometric verification through the service: for every matched image pair of DATABASE "
         "(raw matches, e.g. from match_exhaustive with skip_geometric_verification), write the inlier "
         "matches, E, F and config CALIBRATED to two_view_geometries, so that COLMAP's mapper runs on them. "
         "Pairs already verified are skipped unless --overwrite.",
+        into=colmap_commands,
     )
     verify.add_argument("database", help="COLMAP database (.db) with keypoints and matches")
-    verify.add_argument(
-        "--estimator", help="poselib_prosac (default) | poselib | magsac | ransac | weighted8pt"
-    )
-    verify.add_argument("--threshold", type=float, help="inlier probability threshold in [0, 1]")
-    verify.add_argument("--model", help="checkpoint name (see `models`)")
+    _add_estimate_options(verify, _ESSENTIAL_ESTIMATORS)
     verify.add_argument(
         "--min-inliers",
         type=int,
@@ -213,40 +202,46 @@ def _rotation_angle(rotation: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rotation)) - 1.0) / 2.0))))
 
 
-def _timing(result: Any) -> str:
+def _summary(result: RegistrationResult | EssentialResult) -> str:
+    """The last line of an estimate: inliers (of the matches found), model and total time."""
+    count = f" of {result.num_correspondences} matches" if result.num_correspondences is not None else ""
     total = result.timing_ms.get("total")
-    return f"model {result.model}" + (f", {total:.1f} ms" if isinstance(total, (int, float)) else "")
+    timing = f"model {result.model}" + (f", {total:.1f} ms" if isinstance(total, (int, float)) else "")
+    return f"inliers {result.num_inliers}{count}; {timing}"
+
+
+def _print_estimate(estimate: np.ndarray | None, header: str, missing: str, reason: str | None, out: TextIO) -> None:
+    """Print ``header`` and the matrix, or why there is none."""
+    if estimate is None:
+        print(f"{missing}: {reason or 'not estimated'}", file=out)
+    else:
+        print(header, file=out)
+        print(_matrix(estimate), file=out)
 
 
 def _print_registration(result: RegistrationResult, out: TextIO) -> None:
-    count = f" of {result.num_correspondences} matches" if result.num_correspondences is not None else ""
-    if result.transform is None:
-        print(f"no transform: {result.reason or 'not estimated'}", file=out)
-    else:
-        print("T_target_source (x_target = R x_source + t, metres):", file=out)
-        print(_matrix(result.transform), file=out)
+    header = "T_target_source (x_target = R x_source + t, metres):"
+    _print_estimate(result.transform, header, "no transform", result.reason, out)
+    if result.transform is not None:
         print(
             f"rotation {_rotation_angle(result.transform[:3, :3]):.3f} deg, "
             f"translation {np.linalg.norm(result.transform[:3, 3]):.4f} m",
             file=out,
         )
-    print(f"inliers {result.num_inliers}{count}; {_timing(result)}", file=out)
+    print(_summary(result), file=out)
 
 
 def _print_essential(result: EssentialResult, out: TextIO) -> None:
-    count = f" of {result.num_correspondences} matches" if result.num_correspondences is not None else ""
-    if result.essential is None:
-        print(f"no estimate: {result.reason or 'not estimated'}", file=out)
-    else:
-        print("E (u2^T E u1 = 0, normalized coordinates):", file=out)
-        print(_matrix(result.essential), file=out)
+    header = "E (u2^T E u1 = 0, normalized coordinates):"
+    _print_estimate(result.essential, header, "no estimate", result.reason, out)
+    if result.essential is not None:
         if result.rotation is not None:
             print(f"R (x_cam2 = R x_cam1 + t), {_rotation_angle(result.rotation):.3f} deg:", file=out)
             print(_matrix(result.rotation), file=out)
         if result.translation is not None:
             print("t (unit norm):", file=out)
             print(_matrix(result.translation), file=out)
-    print(f"inliers {result.num_inliers}{count}; {_timing(result)}", file=out)
+    print(_summary(result), file=out)
 
 
 def _print_models(models: list[ModelInfo], out: TextIO) -> None:
@@ -280,61 +275,40 @@ def _write_out(path: str | None, result: RegistrationResult, out: TextIO, as_jso
         print(f"wrote {path}", file=out)
 
 
+def _given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The named options as keyword arguments of a client call (argparse's dest names are the SDK's)."""
+    return {name: getattr(args, name) for name in names}
+
+
+def _answer_registration(result: RegistrationResult, args: argparse.Namespace, out: TextIO) -> int:
+    _emit_json(result.to_dict(), out) if args.json else _print_registration(result, out)
+    _write_out(args.out, result, out, args.json)
+    return 0 if result.transform is not None else EXIT_NO_ESTIMATE
+
+
+def _answer_essential(result: EssentialResult, args: argparse.Namespace, out: TextIO) -> int:
+    _emit_json(result.to_dict(), out) if args.json else _print_essential(result, out)
+    return 0 if result.essential is not None else EXIT_NO_ESTIMATE
+
+
 def _run(args: argparse.Namespace, client: Client, out: TextIO) -> int:
     if args.command == "register":
         source, target = read_point_cloud(args.source), read_point_cloud(args.target)
-        result = client.registration_pointclouds(
-            source,
-            target,
-            voxel_size=args.voxel_size,
-            estimator=args.estimator,
-            refine=args.refine,
-            model=args.model,
-        )
-        _emit_json(result.to_dict(), out) if args.json else _print_registration(result, out)
-        _write_out(args.out, result, out, args.json)
-        return 0 if result.transform is not None else EXIT_NO_ESTIMATE
+        options = _given(args, "voxel_size", "estimator", "refine", "model")
+        return _answer_registration(client.registration_pointclouds(source, target, **options), args, out)
     if args.command == "essential":
-        result = client.essential_images(
-            args.image1,
-            args.image2,
-            K1=args.K,
-            K2=args.K2,
-            max_features=args.max_features,
-            estimator=args.estimator,
-            threshold=args.threshold,
-            model=args.model,
-            matcher=args.matcher,
-            ratio=args.ratio,
-            contrast_threshold=args.contrast_threshold,
-        )
-        _emit_json(result.to_dict(), out) if args.json else _print_essential(result, out)
-        return 0 if result.essential is not None else EXIT_NO_ESTIMATE
+        options = _given(args, "max_features", "estimator", "threshold", "model", "matcher", "ratio",
+                         "contrast_threshold")
+        result = client.essential_images(args.image1, args.image2, K1=args.K, K2=args.K2, **options)
+        return _answer_essential(result, args, out)
     if args.command == "correspondences":
         first, second = read_correspondences(args.file, args.task)
         if args.task == "registration":
-            reg = client.registration_correspondences(
-                first,
-                second,
-                voxel_size=args.voxel_size,
-                estimator=args.estimator,
-                threshold=args.threshold,
-                model=args.model,
-            )
-            _emit_json(reg.to_dict(), out) if args.json else _print_registration(reg, out)
-            _write_out(args.out, reg, out, args.json)
-            return 0 if reg.transform is not None else EXIT_NO_ESTIMATE
-        ess = client.essential_correspondences(
-            first,
-            second,
-            K1=args.K,
-            K2=args.K2,
-            estimator=args.estimator,
-            threshold=args.threshold,
-            model=args.model,
-        )
-        _emit_json(ess.to_dict(), out) if args.json else _print_essential(ess, out)
-        return 0 if ess.essential is not None else EXIT_NO_ESTIMATE
+            options = _given(args, "voxel_size", "estimator", "threshold", "model")
+            return _answer_registration(client.registration_correspondences(first, second, **options), args, out)
+        options = _given(args, "estimator", "threshold", "model")
+        result = client.essential_correspondences(first, second, K1=args.K, K2=args.K2, **options)
+        return _answer_essential(result, args, out)
     if args.command == "colmap":
         return _colmap_verify(args, client, out)
     if args.command == "models":
@@ -355,22 +329,12 @@ def _run(args: argparse.Namespace, client: Client, out: TextIO) -> int:
 
 def _colmap_verify(args: argparse.Namespace, client: Client, out: TextIO) -> int:
     try:
-        from . import colmap
+        from . import colmap  # the optional extra (pycolmap): only this command needs it
     except ImportError as exc:  # the optional extra is missing: bad setup, said as such
         raise ValueError(str(exc)) from None
-    report = colmap.verify(
-        args.database,
-        client,
-        estimator=args.estimator,
-        threshold=args.threshold,
-        model=args.model,
-        min_inliers=args.min_inliers,
-        max_error=args.max_error,
-        max_pairs_in_flight=args.max_pairs_in_flight,
-        batch_size=args.batch_size,
-        overwrite=args.overwrite,
-        progress=not args.no_progress,
-    )
+    options = _given(args, "estimator", "threshold", "model", "min_inliers", "max_error", "max_pairs_in_flight",
+                     "batch_size", "overwrite")
+    report = colmap.verify(args.database, client, progress=not args.no_progress, **options)
     _emit_json(report.to_dict(), out) if args.json else print(colmap.describe(report), file=out)
     return 0
 
