@@ -29,7 +29,7 @@ class TestParser:
 
 class TestHandlers:
     def test_missing_training_data_exits_naming_the_command_that_writes_it(self, tmp_path):
-        with pytest.raises(SystemExit, match="no training data at .*hdcore.data.registration"):
+        with pytest.raises(SystemExit, match="no training data at .*hdconv data registration"):
             main(["train", "registration", "--data", str(tmp_path)])
 
     def test_line_training_needs_a_dimension(self):
