@@ -33,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from .checks import points3 as _points
 from .checks import positive
+from .estimators.open3d_registration import point_cloud as _cloud
 
 __all__ = [
     "FPFH_MAX_NN",
@@ -56,10 +57,6 @@ MAX_VOXELS_PER_AXIS = 2**31 - 1  # Open3D's voxel grid indexes cells with int
 
 def _voxel_size(value) -> float:
     return positive(value, "voxel_size")
-
-
-def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
-    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
 
 
 def voxel_downsample(points, voxel_size: float, *, return_index: bool = False):

@@ -13,7 +13,9 @@ from .checks import points3 as _points
 from .checks import transform4 as _transform
 
 __all__ = [
+    "DEGENERATE_RATIO",
     "apply_transform",
+    "degenerate_support",
     "invert_transform",
     "make_transform",
     "random_rotation",
@@ -22,6 +24,25 @@ __all__ = [
     "robust_procrustes_batch",
     "weighted_procrustes",
 ]
+
+DEGENERATE_RATIO = 1e-3  # second / first singular value of the support below this: collinear support
+
+
+def degenerate_support(points: np.ndarray, weights: np.ndarray) -> bool:
+    """True when the weighted points do not span a plane (a rotation fitted to them is then not determined).
+
+    Args:
+        points: float64 [N, 3], N >= 1, already validated.
+        weights: non-negative float [N] with a positive sum.
+
+    Returns:
+        Whether the second singular value of the weighted, centred points is below :data:`DEGENERATE_RATIO` times
+        the first (or the first is zero).
+    """
+    w = weights / weights.sum()
+    centred = (points - w @ points) * np.sqrt(w)[:, None]
+    singular = np.linalg.svd(centred, compute_uv=False)
+    return bool(singular[0] == 0.0 or singular[1] / singular[0] < DEGENERATE_RATIO)
 
 
 def weighted_procrustes(source, target, weights=None) -> np.ndarray:

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import poselib
 
 from hdcore.geometry.epipolar import (
     essential_from_pose,
@@ -26,6 +25,8 @@ from hdcore.geometry.epipolar import (
     validate_intrinsics,
     weighted_eight_point,
 )
+from hdcore.geometry.estimators.opencv_essential import find_essential
+from hdcore.geometry.estimators.poselib_essential import estimate_relative_pose, refine_pose
 from hdcore.geometry.matching import (
     DEFAULT_CONTRAST_THRESHOLD,
     DEFAULT_MAX_FEATURES,
@@ -76,8 +77,6 @@ QUANTIZATION = 0.01  # normalized-coordinate voxel of the 4D network (seed paper
 RANSAC_THRESHOLDS = {"magsac": 5e-4, "ransac": 2e-3, "poselib": 2e-3, "poselib_prosac": 2e-3}
 RANSAC_CONFIDENCE = 0.999  # OpenCV's early-exit confidence
 RANSAC_ITERATIONS = 10_000  # hypotheses at most (OpenCV, PoseLib)
-OPENCV_ATTEMPTS = 3  # calls of cv2.findEssentialMat before giving up when its five-point solver asserts
-REFINE_ROUNDS = 3  # Sampson refinements of an OpenCV pose, each on the re-selected consensus set
 
 
 @dataclass(frozen=True)
@@ -173,81 +172,6 @@ def correspondence_input(x1, x2, ratios=None) -> NetworkInput:
     return NetworkInput(grid_points=coordinates / QUANTIZATION, features=features.astype(np.float32))
 
 
-def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
-    return sampson_distances(x1, x2, E[None])[0]
-
-
-def _opencv(x1: np.ndarray, x2: np.ndarray, method: int, threshold: float):
-    E = mask = None
-    # OpenCV 5.1's classic RANSAC five-point solver asserts (solvePoly) on some samples, and on every call for
-    # pure sideways stereo motion: after OPENCV_ATTEMPTS tries, use the same RANSAC in OpenCV's USAC framework.
-    for attempt_method in [method] * OPENCV_ATTEMPTS + ([cv2.USAC_DEFAULT] if method == cv2.RANSAC else []):
-        try:
-            E, mask = cv2.findEssentialMat(x1, x2, np.eye(3), method=attempt_method, prob=RANSAC_CONFIDENCE,
-                                           threshold=threshold, maxIters=RANSAC_ITERATIONS)
-            break
-        except cv2.error:
-            continue
-    if E is None or E.size == 0 or mask is None:
-        return None, None
-    # OpenCV stacks several solutions [3k, 3] when its minimal solver returns more than one: keep the one with
-    # the largest Sampson consensus.
-    candidates = E.reshape(-1, 3, 3)
-    scores = [np.sum(_sampson(x1, x2, c) < threshold**2) for c in candidates]
-    best = candidates[int(np.argmax(scores))]
-    inliers = _sampson(x1, x2, best) < threshold**2 if len(candidates) > 1 else mask.ravel().astype(bool)
-    return best, inliers
-
-
-_IDENTITY_CAMERA = {"model": "PINHOLE", "width": 2, "height": 2, "params": [1.0, 1.0, 0.0, 0.0]}
-
-
-def _msac_cost(x1: np.ndarray, x2: np.ndarray, essential: np.ndarray, threshold: float) -> float:
-    return float(np.minimum(_sampson(x1, x2, essential), threshold**2).sum())
-
-
-def _refine(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray, threshold: float):
-    """Non-linear polish of an OpenCV RANSAC / MAGSAC pose (``poselib.refine_relative_pose`` on its inliers).
-
-    OpenCV returns its best minimal (five-point) sample, whose pose is off by about a degree at half a pixel of
-    noise; a Sampson refinement on the consensus set (robust Cauchy loss at the threshold) removes most of that.
-    The refined pose is kept only if it lowers the MSAC cost ``sum(min(d_sampson, threshold^2))``.
-    """
-    best = _msac_cost(x1, x2, essential_from_pose(R, t), threshold)
-    for _ in range(REFINE_ROUNDS):  # refine, re-select the consensus set, refine again
-        pose = poselib.CameraPose()
-        pose.R, pose.t = R, t
-        refined, _ = poselib.refine_relative_pose(
-            x1[inliers], x2[inliers], pose, _IDENTITY_CAMERA, _IDENTITY_CAMERA,
-            {"loss_type": "CAUCHY", "loss_scale": threshold, "max_iterations": 50})
-        R_new, t_new = np.asarray(refined.R, float), np.asarray(refined.t, float)
-        if not np.all(np.isfinite(t_new)) or np.linalg.norm(t_new) == 0:
-            break
-        t_new = t_new / np.linalg.norm(t_new)
-        essential = essential_from_pose(R_new, t_new)
-        cost = _msac_cost(x1, x2, essential, threshold)
-        if cost >= best:
-            break
-        R, t, best = R_new, t_new, cost
-        inliers = _sampson(x1, x2, essential) < threshold**2
-        if inliers.sum() < 5:
-            break
-    return R, t
-
-
-def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool = False, seed: int = 0):
-    # Identity-K cameras on normalized points: PoseLib's epipolar threshold is then in normalized units too.
-    # ``progressive``: PROSAC, sampling in the given row order (best matches first).
-    options = {"max_epipolar_error": threshold, "max_iterations": RANSAC_ITERATIONS, "success_prob": 0.9999,
-               "progressive_sampling": progressive, "seed": seed}
-    pose, info = poselib.estimate_relative_pose(x1, x2, _IDENTITY_CAMERA, _IDENTITY_CAMERA, options, {})
-    inliers = np.asarray(info["inliers"], dtype=bool)
-    if info["num_inliers"] < 5:
-        return None, None, None
-    R, t = np.asarray(pose.R, float), np.asarray(pose.t, float)
-    return R, t / np.linalg.norm(t), inliers
-
-
 def default_threshold(estimator: str, model_thresholds: dict | None = None) -> float:
     """The probability threshold an estimator runs at unless told otherwise.
 
@@ -335,7 +259,8 @@ def estimate_essential(
     if estimator in ("poselib", "poselib_prosac"):
         progressive = estimator == "poselib_prosac"
         order = np.argsort(-probability[inliers], kind="stable") if progressive else np.arange(len(inliers))
-        R, t, ordered_mask = _poselib(y1[order], y2[order], ransac_threshold, progressive, seed)
+        R, t, ordered_mask = estimate_relative_pose(y1[order], y2[order], ransac_threshold,
+                                                    iterations=RANSAC_ITERATIONS, progressive=progressive, seed=seed)
         if R is None:
             return failure("PoseLib found no relative pose with at least 5 inliers")
         mask = np.zeros(len(inliers), dtype=bool)
@@ -350,14 +275,15 @@ def estimate_essential(
             mask = np.ones(len(inliers), dtype=bool)
         else:
             method = cv2.USAC_MAGSAC if estimator == "magsac" else cv2.RANSAC
-            essential, mask = _opencv(y1, y2, method, ransac_threshold)
+            essential, mask = find_essential(y1, y2, method, ransac_threshold, confidence=RANSAC_CONFIDENCE,
+                                             iterations=RANSAC_ITERATIONS)
             if essential is None or mask.sum() < 5:
                 return failure(f"{estimator} found no essential matrix with at least 5 inliers")
         R, t = recover_pose(essential, y1, y2, mask=mask)
         if refine and estimator != "weighted8pt":
-            R, t = _refine(y1, y2, R, t, mask, ransac_threshold)
+            R, t = refine_pose(y1, y2, R, t, mask, ransac_threshold)
             essential = essential_from_pose(R, t)
-            mask = _sampson(y1, y2, essential) < ransac_threshold**2
+            mask = sampson_distances(y1, y2, essential[None])[0] < ransac_threshold**2
     essential = essential / np.linalg.norm(essential)
     return EssentialEstimate(essential, R, t, None, inliers, len(inliers), estimator, inliers[mask])
 

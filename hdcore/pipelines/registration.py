@@ -15,10 +15,17 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from hdcore.geometry.checks import positive as _positive
 from hdcore.geometry.checks import transform4 as _transform
+from hdcore.geometry.estimators.open3d_registration import (
+    MIN_POINTS_RANSAC,
+    RANSAC_SAMPLE,
+    fgr,
+    icp_point_to_plane,
+    ransac,
+    valid_rotation,
+)
 from hdcore.geometry.features import (
     NORMAL_MAX_NN,
     NORMAL_RADIUS,
@@ -26,7 +33,7 @@ from hdcore.geometry.features import (
     match_pointclouds,
     voxel_downsample,
 )
-from hdcore.geometry.rigid import robust_procrustes, weighted_procrustes
+from hdcore.geometry.rigid import degenerate_support, robust_procrustes
 from hdcore.inference import NetworkInput
 from hdcore.tasks import REGISTRATION_ESTIMATORS as ESTIMATORS
 
@@ -36,6 +43,7 @@ __all__ = [
     "Matches",
     "NetworkInput",
     "PointcloudRegistration",
+    "RANSAC_SAMPLE",
     "RegistrationEstimate",
     "Safeguard",
     "correspondence_input",
@@ -49,20 +57,14 @@ __all__ = [
 DISTANCE_VOXELS = 2.0  # voxel sizes: inlier distance of RANSAC / FGR / ICP (= the GT inlier threshold)
 RANSAC_ITERATIONS = 100_000  # hypotheses at most (Open3D stops earlier once `confidence` is reached)
 RANSAC_CONFIDENCE = 0.999  # Open3D's early-exit confidence
-RANSAC_SAMPLE = 3  # correspondences per hypothesis
-EDGE_SIMILARITY = 0.9  # Open3D edge-length checker: |d_src - d_tgt| < (1 - 0.9) max(d) for sampled pairs
-FGR_ITERATIONS = 64  # Open3D's default number of graduated non-convexity iterations
 ICP_ITERATIONS = 30  # point-to-plane ICP iterations at most
 ICP_TUKEY_VOXELS = 1.0  # voxel sizes: scale of ICP's Tukey kernel (residuals beyond it get no weight)
-MIN_POINTS_RANSAC = 3  # a rigid transform needs three non-collinear correspondences
 # The safeguard's RANSAC samples the 1000 most probable correspondences, at most 20k hypotheses. On the 200
 # synthetic test pairs at the calibrated threshold (safeguard on 34 % of them): all N and 100k (DGR's rule) 75.5 %
 # successful, estimator 272 ms per pair mean; top 1000 and 100k 75.5 %, 194 ms; top 1000 and 20k 75.5 %, 103 ms;
 # top 500 and 20k 74.0 %, 39 ms; all N and 20k 74.5 %, 188 ms (runs/est_exp.py, shared loaded machine).
 SAFEGUARD_TOP_K = 1000
 SAFEGUARD_ITERATIONS = 20_000
-REFIT_ROUNDS = 3  # least-squares refits of the RANSAC winner on its inliers
-DEGENERATE_RATIO = 1e-3  # second / first singular value of the support below this: collinear support
 
 
 @dataclass(frozen=True)
@@ -153,10 +155,6 @@ def _points(value, name: str) -> np.ndarray:
     return array
 
 
-def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
-    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points)))
-
-
 # --------------------------------------------------------------------------------------- network input
 
 
@@ -196,86 +194,6 @@ def correspondence_input(source, target, voxel_size: float) -> NetworkInput:
 
 
 # ------------------------------------------------------------------------------------------ estimators
-
-
-def _degenerate(points: np.ndarray, weights: np.ndarray) -> bool:
-    """True when the weighted points do not span a plane (the rotation is then not determined)."""
-    w = weights / weights.sum()
-    centred = (points - w @ points) * np.sqrt(w)[:, None]
-    singular = np.linalg.svd(centred, compute_uv=False)
-    return bool(singular[0] == 0.0 or singular[1] / singular[0] < DEGENERATE_RATIO)
-
-
-def _ransac(
-    source: np.ndarray, target: np.ndarray, distance: float, iterations: int, confidence: float
-) -> np.ndarray | None:
-    registration = o3d.pipelines.registration
-    pairs = np.repeat(np.arange(len(source), dtype=np.int32)[:, None], 2, axis=1)
-    result = registration.registration_ransac_based_on_correspondence(
-        _cloud(source),
-        _cloud(target),
-        o3d.utility.Vector2iVector(pairs),
-        distance,
-        registration.TransformationEstimationPointToPoint(False),
-        RANSAC_SAMPLE,
-        [
-            registration.CorrespondenceCheckerBasedOnEdgeLength(EDGE_SIMILARITY),
-            registration.CorrespondenceCheckerBasedOnDistance(distance),
-        ],
-        registration.RANSACConvergenceCriteria(int(iterations), float(confidence)),
-    )
-    if result.fitness == 0:  # no hypothesis passed the checkers: Open3D returns the identity
-        return None
-    T = _refit_on_inliers(source, target, np.asarray(result.transformation, dtype=np.float64), distance)
-    residual = np.linalg.norm(source @ T[:3, :3].T + T[:3, 3] - target, axis=1)
-    # Open3D samples with replacement, so a winner may rest on one or two distinct correspondences.
-    return T if np.count_nonzero(residual < distance) >= MIN_POINTS_RANSAC else None
-
-
-def _refit_on_inliers(source: np.ndarray, target: np.ndarray, T: np.ndarray, distance: float) -> np.ndarray:
-    """Least-squares refit of a RANSAC hypothesis on its inliers (the LO-RANSAC / SAC-IA final step).
-
-    Open3D returns the best 3-point hypothesis as is; refitting on every correspondence it explains
-    removes most of the sampling noise. A refit that explains fewer correspondences is discarded.
-    """
-
-    def inliers(transform):
-        residual = np.linalg.norm(source @ transform[:3, :3].T + transform[:3, 3] - target, axis=1)
-        return residual < distance
-
-    best, support = T, inliers(T)
-    for _ in range(REFIT_ROUNDS):
-        if support.sum() < MIN_POINTS_RANSAC or _degenerate(source[support], np.ones(int(support.sum()))):
-            break
-        candidate = weighted_procrustes(source[support], target[support])
-        candidate_support = inliers(candidate)
-        if candidate_support.sum() < support.sum():
-            break
-        best, support = candidate, candidate_support
-    return best
-
-
-def _fgr(source: np.ndarray, target: np.ndarray, distance: float) -> np.ndarray:
-    registration = o3d.pipelines.registration
-    pairs = np.repeat(np.arange(len(source), dtype=np.int32)[:, None], 2, axis=1)
-    # use_absolute_scale: the distance is in metres, not relative to the cloud's extent.
-    option = registration.FastGlobalRegistrationOption(
-        maximum_correspondence_distance=distance,
-        use_absolute_scale=True,
-        decrease_mu=True,
-        iteration_number=FGR_ITERATIONS,
-    )
-    result = registration.registration_fgr_based_on_correspondence(
-        _cloud(source), _cloud(target), o3d.utility.Vector2iVector(pairs), option
-    )
-    return np.asarray(result.transformation, dtype=np.float64)
-
-
-def _valid_rotation(T: np.ndarray) -> bool:
-    R = T[:3, :3]
-    return bool(
-        np.all(np.isfinite(T)) and np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
-    )
 
 
 def estimate_transform(
@@ -322,8 +240,9 @@ def estimate_transform(
         ransac_iterations: maximum RANSAC hypotheses, >= 1.
         ransac_confidence: Open3D's early-exit confidence in (0, 1].
         distance_threshold: inlier distance of RANSAC / FGR in metres; None means ``2 * voxel_size``.
-        seed: seeds Open3D's global random generator before RANSAC (runs stay nondeterministic across
-            threads); None leaves it alone.
+        seed: seeds Open3D's process-wide random generator right before its RANSAC / FGR call, under a lock
+            that serializes seeded calls (``geometry.estimators.open3d_registration``); None (the service's
+            path) never touches the generator.
 
     Returns:
         ``RegistrationEstimate``; ``transform`` is None with a ``reason`` when nothing could be estimated.
@@ -360,8 +279,6 @@ def estimate_transform(
         if distance_threshold is None
         else _positive(distance_threshold, "distance_threshold")
     )
-    if seed is not None:
-        o3d.utility.random.seed(int(seed))
 
     n = len(source)
     inliers = np.flatnonzero(probability >= threshold).astype(np.int64)
@@ -370,7 +287,7 @@ def estimate_transform(
     def result(transform, reason=None, used=estimator, trigger=None):
         if transform is None and reason is None:
             reason = f"{used} found no hypothesis consistent with {MIN_POINTS_RANSAC} correspondences"
-        if transform is not None and not _valid_rotation(transform):
+        if transform is not None and not valid_rotation(transform):
             transform, reason = None, f"{used} returned an invalid transform"
         return RegistrationEstimate(transform, reason, inliers, k, used, trigger is not None, n, trigger)
 
@@ -389,7 +306,7 @@ def estimate_transform(
         if trigger is None and (k < MIN_POINTS_RANSAC or weights.sum() <= 0):
             return result(None, f"{k} correspondences with probability >= {threshold} (need >= 3)")
         if trigger is None and (
-            _degenerate(source[inliers], weights) or _degenerate(target[inliers], weights)
+            degenerate_support(source[inliers], weights) or degenerate_support(target[inliers], weights)
         ):
             if safeguard is None:
                 return result(None, "inlier correspondences are collinear: rotation not determined")
@@ -408,16 +325,16 @@ def estimate_transform(
         pool = slice(None)
         if safeguard.top_k is not None and n > safeguard.top_k:
             pool = np.sort(np.argsort(-probability, kind="stable")[: max(int(safeguard.top_k), MIN_POINTS_RANSAC)])
-        T = _ransac(source[pool], target[pool], distance, safeguard.ransac_iterations, ransac_confidence)
+        T = ransac(source[pool], target[pool], distance, safeguard.ransac_iterations, ransac_confidence, seed=seed)
         return result(T, None, "ransac", trigger)
 
     if k < MIN_POINTS_RANSAC:
         return result(None, f"{k} correspondences with probability >= {threshold} (need >= 3)")
     if estimator == "ransac":
         return result(
-            _ransac(source[inliers], target[inliers], distance, ransac_iterations, ransac_confidence)
+            ransac(source[inliers], target[inliers], distance, ransac_iterations, ransac_confidence, seed=seed)
         )
-    return result(_fgr(source[inliers], target[inliers], distance))
+    return result(fgr(source[inliers], target[inliers], distance, seed=seed))
 
 
 # ------------------------------------------------------------------------------------------ refinement
@@ -472,32 +389,21 @@ def refine_icp(
     )
     if int(max_iterations) < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+    normals = None
     if target_normals is None:
         source = voxel_downsample(source, voxel)
         target = voxel_downsample(target, voxel)
-        target_cloud = _cloud(target)
-        target_cloud.estimate_normals(
-            o3d.geometry.KDTreeSearchParamHybrid(radius=NORMAL_RADIUS * voxel, max_nn=NORMAL_MAX_NN)
-        )
     else:
         normals = _points(target_normals, "target_normals")
         if len(normals) != len(target):
             raise ValueError(f"target_normals must have shape [{len(target)}, 3], got {normals.shape}")
-        target_cloud = _cloud(target)
-        target_cloud.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(normals))
-    registration = o3d.pipelines.registration
-    result = registration.registration_icp(
-        _cloud(source),
-        target_cloud,
-        distance,
-        T,
-        registration.TransformationEstimationPointToPlane(registration.TukeyLoss(k=ICP_TUKEY_VOXELS * voxel)),
-        registration.ICPConvergenceCriteria(max_iteration=int(max_iterations)),
+    refined, fitness, rmse = icp_point_to_plane(
+        source, target, T, distance, tukey_scale=ICP_TUKEY_VOXELS * voxel, max_iterations=int(max_iterations),
+        target_normals=normals, normal_radius=NORMAL_RADIUS * voxel, normal_max_nn=NORMAL_MAX_NN,
     )
-    refined = np.asarray(result.transformation, dtype=np.float64)
-    if result.fitness == 0 or not _valid_rotation(refined):
+    if fitness == 0 or not valid_rotation(refined):
         return IcpRefinement(T.copy(), 0.0, 0.0)
-    return IcpRefinement(refined, float(result.fitness), float(result.inlier_rmse))
+    return IcpRefinement(refined, fitness, rmse)
 
 
 # ------------------------------------------------------------------------------------------ end to end

@@ -1,0 +1,98 @@
+"""PoseLib's relative-pose LO-RANSAC (``estimate_relative_pose``) and its non-linear refinement, on normalized
+coordinates.
+
+Inputs are validated float64 [N, 2] normalized coordinates with identity-K cameras (:data:`IDENTITY_CAMERA`), so
+PoseLib's epipolar thresholds are in normalized units too; poses follow ``x_cam2 = R @ x_cam1 + t`` with unit
+``t``. PoseLib's RNG is per call (its ``seed`` option): no process-wide state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import poselib
+
+from hdcore.geometry.epipolar import essential_from_pose, sampson_distances
+
+__all__ = ["IDENTITY_CAMERA", "MIN_INLIERS", "REFINE_ITERATIONS", "REFINE_ROUNDS", "SUCCESS_PROBABILITY",
+           "estimate_relative_pose", "refine_pose"]
+
+# A pinhole camera with f = 1 and the principal point at 0: PoseLib then works on normalized coordinates.
+IDENTITY_CAMERA = {"model": "PINHOLE", "width": 2, "height": 2, "params": [1.0, 1.0, 0.0, 0.0]}
+MIN_INLIERS = 5  # a relative pose needs five matches (the five-point solver's minimal sample)
+SUCCESS_PROBABILITY = 0.9999  # PoseLib's early-exit confidence (its own default)
+REFINE_ROUNDS = 3  # Sampson refinements of an OpenCV pose, each on the re-selected consensus set
+REFINE_ITERATIONS = 50  # Levenberg-Marquardt iterations of one refinement
+
+
+def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
+    return sampson_distances(x1, x2, E[None])[0]
+
+
+def _msac_cost(x1: np.ndarray, x2: np.ndarray, essential: np.ndarray, threshold: float) -> float:
+    return float(np.minimum(_sampson(x1, x2, essential), threshold**2).sum())
+
+
+def refine_pose(
+    x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray, threshold: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Non-linear polish of an OpenCV RANSAC / MAGSAC pose (``poselib.refine_relative_pose`` on its inliers).
+
+    OpenCV returns its best minimal (five-point) sample, whose pose is off by about a degree at half a pixel of
+    noise; a Sampson refinement on the consensus set (robust Cauchy loss at the threshold) removes most of that.
+    The refined pose is kept only if it lowers the MSAC cost ``sum(min(d_sampson, threshold^2))``.
+
+    Args:
+        x1, x2: float64 [N, 2] normalized coordinates.
+        R, t: the pose to refine (float64 [3, 3], unit [3]).
+        inliers: bool [N], its consensus set.
+        threshold: Sampson-distance threshold in normalized units.
+
+    Returns:
+        ``(R, t)``, the input pose when no refinement lowered the cost.
+    """
+    best = _msac_cost(x1, x2, essential_from_pose(R, t), threshold)
+    for _ in range(REFINE_ROUNDS):  # refine, re-select the consensus set, refine again
+        pose = poselib.CameraPose()
+        pose.R, pose.t = R, t
+        refined, _ = poselib.refine_relative_pose(
+            x1[inliers], x2[inliers], pose, IDENTITY_CAMERA, IDENTITY_CAMERA,
+            {"loss_type": "CAUCHY", "loss_scale": threshold, "max_iterations": REFINE_ITERATIONS})
+        R_new, t_new = np.asarray(refined.R, float), np.asarray(refined.t, float)
+        if not np.all(np.isfinite(t_new)) or np.linalg.norm(t_new) == 0:
+            break
+        t_new = t_new / np.linalg.norm(t_new)
+        essential = essential_from_pose(R_new, t_new)
+        cost = _msac_cost(x1, x2, essential, threshold)
+        if cost >= best:
+            break
+        R, t, best = R_new, t_new, cost
+        inliers = _sampson(x1, x2, essential) < threshold**2
+        if inliers.sum() < MIN_INLIERS:
+            break
+    return R, t
+
+
+def estimate_relative_pose(
+    x1: np.ndarray, x2: np.ndarray, threshold: float, *, iterations: int, progressive: bool = False, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | tuple[None, None, None]:
+    """``poselib.estimate_relative_pose``: LO-RANSAC with non-linear refinement.
+
+    Args:
+        x1, x2: float64 [N, 2] normalized coordinates.
+        threshold: PoseLib's ``max_epipolar_error`` in normalized units.
+        iterations: hypotheses at most.
+        progressive: PROSAC, sampling in the given row order (best matches first).
+        seed: PoseLib's per-call RNG seed (0 is its default).
+
+    Returns:
+        ``(R, t, inliers)`` (float64 [3, 3], unit float64 [3], bool [N]), or ``(None, None, None)`` with fewer
+        than :data:`MIN_INLIERS` inliers.
+    """
+    options = {"max_epipolar_error": threshold, "max_iterations": iterations, "success_prob": SUCCESS_PROBABILITY,
+               "progressive_sampling": progressive, "seed": seed}
+    pose, info = poselib.estimate_relative_pose(x1, x2, IDENTITY_CAMERA, IDENTITY_CAMERA, options, {})
+    inliers = np.asarray(info["inliers"], dtype=bool)
+    if info["num_inliers"] < MIN_INLIERS:
+        return None, None, None
+    R, t = np.asarray(pose.R, float), np.asarray(pose.t, float)
+    return R, t / np.linalg.norm(t), inliers
