@@ -27,6 +27,18 @@ class NetworkInput:
     grid_points: np.ndarray
     features: np.ndarray
 
+    @classmethod
+    def trusted(cls, grid_points: np.ndarray, features: np.ndarray) -> NetworkInput:
+        """A NetworkInput of arrays the caller has already checked (finite float64 [N, D] and float32 [N, C]).
+
+        The pipelines build their inputs from checked arrays (the trusted internal path: each array is validated
+        once, at the boundary), so the checks of ``__post_init__`` do not run again here.
+        """
+        item = object.__new__(cls)
+        object.__setattr__(item, "grid_points", grid_points)
+        object.__setattr__(item, "features", features)
+        return item
+
     def __post_init__(self) -> None:
         g, f = np.asarray(self.grid_points), np.asarray(self.features)
         if g.ndim != 2:
@@ -90,14 +102,20 @@ class Predictor:
         self.grid_shifts, self.shift_span = grid_shifts, float(shift_span)
 
     @torch.inference_mode()
-    def predict(self, items: list[NetworkInput]) -> list[np.ndarray]:
+    def predict(self, items: list[NetworkInput], *, validated: bool = False) -> list[np.ndarray]:
         """Inlier probabilities float32 [N_i] for every item, in each item's row order.
 
         All items run as one batch (batch index = position in the list); items never influence each other, so
         the result for an item equals running it alone. Points sharing a voxel share its probability (in every
         grid of a shift ensemble, then the mean logit over the grids).
+
+        Args:
+            items: the inputs.
+            validated: every item already passed :meth:`validate` (the service checks each item once, when its
+                request arrives, and its batcher then passes True); False checks them here.
         """
-        return [torch.sigmoid(torch.from_numpy(logit)).numpy().astype(np.float32) for logit in self.point_logits(items)]
+        return [torch.sigmoid(torch.from_numpy(logit)).numpy().astype(np.float32)
+                for logit in self.point_logits(items, validated=validated)]
 
     def validate(self, item: NetworkInput) -> None:
         """Check that ``item`` can run, alone or in any batch, before it joins one.
@@ -117,9 +135,9 @@ class Predictor:
                                  f"sparse engine's range of {MAX_GRID_COORDINATE:.3g}: use a larger voxel size")
 
     @torch.inference_mode()
-    def point_logits(self, items: list[NetworkInput]) -> list[np.ndarray]:
+    def point_logits(self, items: list[NetworkInput], *, validated: bool = False) -> list[np.ndarray]:
         """Logits float64 [N_i] per point of every item: the mean over the predictor's grids (see predict)."""
-        for i, item in enumerate(items):
+        for i, item in enumerate(items if not validated else ()):
             try:
                 self.validate(item)
             except ValueError as exc:
@@ -129,7 +147,8 @@ class Predictor:
         total = [np.zeros(item.grid_points.shape[0]) for item in items]
         for shift in self.shifts:  # one grid at a time bounds memory to a single forward
             shifted = items if not shift.any() else [
-                NetworkInput(np.asarray(item.grid_points, dtype=np.float64) + shift, item.features) for item in items]
+                NetworkInput.trusted(np.asarray(item.grid_points, dtype=np.float64) + shift, item.features)
+                for item in items]
             x, voxels = prepare_batch(shifted, self.device)
             logits = self.model(x).double()
             for b, (logit, v) in enumerate(zip(split(x, logits), voxels, strict=False)):

@@ -25,14 +25,20 @@ from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
+from importlib.metadata import PackageNotFoundError, version
+
+import torch
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
+from hdcore.inference import NetworkInput
 from service.batcher import Admission, DynamicBatcher
 from service.errors import JsonResponse, install_error_handlers
 from service.guard import TIMEOUT_HEADER, InFlight, RequestGuard
 from service.observability import REQUEST_ID_HEADER, Metrics, RequestContextMiddleware
 from service.registry import ModelRegistry, StartupError
+from service.routers import essential, health, models, registration, subspace
+from service.routers import metrics as metrics_router
 from service.settings import Settings
 
 __all__ = ["create_app", "drain"]
@@ -66,8 +72,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.threads is not None:
-            import torch
-
             torch.set_num_threads(settings.threads)
         # One model thread: forwards of different models serialize rather than fight over the cores.
         model_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hdconv-model")
@@ -110,7 +114,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(
         title="hdconv",
-        version="1.0.0",
+        version=_package_version(),
         summary="High-dimensional convolutional networks for geometric pattern recognition",
         description=_DESCRIPTION,
         lifespan=lifespan,
@@ -138,9 +142,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     app.add_middleware(RequestContextMiddleware, metrics=metrics)
 
-    from service.routers import essential, health, models, registration, subspace
-    from service.routers import metrics as metrics_router
-
     for module in (health, models, metrics_router, registration, essential, subspace):
         app.include_router(module.router)
     if settings.api_key is None:
@@ -166,7 +167,15 @@ def _document_without_auth(app: FastAPI) -> None:
     app.openapi = openapi
 
 
-def _rows(item) -> int:
+def _package_version() -> str:
+    """The installed ``hdconv`` distribution's version (pyproject.toml), the API document's ``info.version``."""
+    try:
+        return version("hdconv")
+    except PackageNotFoundError:  # a checkout on PYTHONPATH, never installed: no metadata to read
+        return "0+unknown"
+
+
+def _rows(item: NetworkInput) -> int:
     return int(item.grid_points.shape[0])
 
 

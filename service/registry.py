@@ -12,19 +12,23 @@ Nothing here ever builds a model with random weights.
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from hdcore.checkpoints import CheckpointError, find_checkpoints, load_checkpoint
+from hdcore.inference import NetworkInput, Predictor
+from hdcore.tasks import TASKS
 from service.errors import InputError, Unavailable
 
-__all__ = ["TASKS", "ModelRegistry", "ServedModel", "StartupError"]
+__all__ = ["ModelRegistry", "ServedModel", "StartupError"]
 
 logger = logging.getLogger("hdconv.registry")
 
-TASKS = ("line", "plane", "registration", "essential")
 _WARMUP_POINTS = 64
 
 
@@ -47,8 +51,8 @@ class ServedModel:
     name: str
     task: str
     dimension: int
-    meta: dict[str, Any]
-    predictor: Any
+    meta: Mapping[str, Any]
+    predictor: Predictor
 
     def describe(self) -> dict[str, Any]:
         """The ``/v1/models`` entry: name, task, dimension, kernel, channels, parameter count, sha256, training
@@ -92,8 +96,6 @@ class ModelRegistry:
             StartupError: a checkpoint is missing its weights, corrupt, fails its sha256, has metadata this
                 service cannot serve (unknown task, no dimension), or two share a name.
         """
-        from hdcore.checkpoints import CheckpointError, find_checkpoints, load_checkpoint
-
         paths = find_checkpoints(self.checkpoint_dir)
         for path in paths:
             try:
@@ -120,13 +122,11 @@ class ModelRegistry:
         Raises:
             StartupError: a model's output is not a finite probability in [0, 1] per point.
         """
-        import torch
-
         rng = np.random.default_rng(seed)
         for model in self.models.values():
             predictor = model.predictor
             channels = int(getattr(predictor, "in_channels", 1))
-            item = _network_input(
+            item = NetworkInput(
                 grid_points=rng.uniform(-8.0, 8.0, size=(_WARMUP_POINTS, model.dimension)),
                 features=rng.standard_normal((_WARMUP_POINTS, channels)).astype(np.float32),
             )
@@ -192,8 +192,3 @@ class ModelRegistry:
             return matching[0]
         return candidates[0]
 
-
-def _network_input(grid_points: np.ndarray, features: np.ndarray) -> Any:
-    from hdcore.inference import NetworkInput
-
-    return NetworkInput(grid_points=grid_points, features=features)

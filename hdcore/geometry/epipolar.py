@@ -16,11 +16,13 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from hdcore.geometry import checks
 from hdcore.geometry.errors import rotation_error_deg, translation_angle_deg
 
 __all__ = [
     "GT_INLIER_THRESHOLD",
     "essential_from_pose",
+    "normalize_checked",
     "normalize_points",
     "pose_auc",
     "pose_errors",
@@ -29,69 +31,24 @@ __all__ = [
     "sampson_distance",
     "sampson_distances",
     "symmetric_epipolar_distance",
+    "validate_intrinsics",
     "weighted_eight_point",
 ]
+
+# The intrinsics check lives in hdcore.geometry.checks; this name is the public one users and the service know.
+validate_intrinsics = checks.intrinsics
 
 GT_INLIER_THRESHOLD = 1e-4  # squared symmetric epipolar distance (normalized units^2) of a ground-truth inlier
 
 # Undistortion iterates to convergence: OpenCV's default of 5 fixed iterations leaves pixel-level errors near the
 # corners for strong radial distortion such as the TUM fr1 camera (k3 = 1.16).
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
-_VALID_DIST_LENGTHS = (4, 5, 8, 12, 14)  # OpenCV distortion models
-
-
-def _as_matrix(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.shape != shape:
-        raise ValueError(f"{name} must have shape {list(shape)}, got {list(array.shape)}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite (no NaN or inf)")
-    return array
-
-
-def _as_points(value, name: str, dimension: int = 2) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.ndim != 2 or array.shape[1] != dimension:
-        raise ValueError(f"{name} must have shape [N, {dimension}], got {list(array.shape)}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite (no NaN or inf)")
-    return array
 
 
 def _as_point_pair(x1, x2) -> tuple[np.ndarray, np.ndarray]:
-    x1 = _as_points(x1, "x1")
-    x2 = _as_points(x2, "x2")
-    if len(x1) != len(x2):
-        raise ValueError(f"x1 and x2 must have the same length, got {len(x1)} and {len(x2)}")
+    x1, x2 = checks.array(x1, "x1", columns=2), checks.array(x2, "x2", columns=2)
+    checks.pair(x1, x2, "x1", "x2")
     return x1, x2
-
-
-def _as_rotation(value, name: str) -> np.ndarray:
-    rotation = _as_matrix(value, name, (3, 3))
-    if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6) or np.linalg.det(rotation) <= 0:
-        raise ValueError(f"{name} must be a rotation matrix (orthonormal, det +1)")
-    return rotation
-
-
-def validate_intrinsics(K, name: str = "K") -> np.ndarray:
-    """Checks a pinhole intrinsics matrix.
-
-    Args:
-        K: 3x3 camera matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` in pixels.
-        name: argument name used in error messages (``"K1"``, ``"K2"``).
-
-    Returns:
-        float64 [3, 3] copy of ``K``.
-
-    Raises:
-        ValueError: naming ``name`` if ``K`` is not 3x3, not finite, or singular.
-    """
-    matrix = _as_matrix(K, name, (3, 3))
-    # Relative to the scale of the matrix, so that both pixel (f ~ 500) and normalized (identity) K pass.
-    scale = np.abs(matrix).max()
-    if scale == 0 or abs(np.linalg.det(matrix)) <= 1e-12 * scale**3:
-        raise ValueError(f"{name} must be non-singular")
-    return matrix
 
 
 def _homogeneous(points: np.ndarray) -> np.ndarray:
@@ -113,8 +70,8 @@ def essential_from_pose(R, t) -> np.ndarray:
     Returns:
         float64 [3, 3] with ``u2^T E u1 = 0`` for normalized homogeneous coordinates of one 3D point.
     """
-    rotation = _as_rotation(R, "R")
-    translation = _as_matrix(t, "t", (3,))
+    rotation = checks.rotation(R, "R")
+    translation = checks.matrix(t, "t", (3,))
     return _skew(translation) @ rotation
 
 
@@ -135,7 +92,7 @@ def symmetric_epipolar_distance(x1, x2, E) -> np.ndarray:
         epipole) and the residual is nonzero, 0 where both vanish.
     """
     x1, x2 = _as_point_pair(x1, x2)
-    essential = _as_matrix(E, "E", (3, 3))
+    essential = checks.matrix(E, "E", (3, 3))
     u1, u2 = _homogeneous(x1), _homogeneous(x2)
     lines2 = u1 @ essential.T  # E u1: epipolar lines in image 2
     lines1 = u2 @ essential  # E^T u2: epipolar lines in image 1
@@ -163,7 +120,7 @@ def sampson_distance(x1, x2, E) -> np.ndarray:
         float64 [N], in normalized units squared; 0 where the residual vanishes.
     """
     x1, x2 = _as_point_pair(x1, x2)
-    return sampson_distances(x1, x2, _as_matrix(E, "E", (3, 3))[None])[0]
+    return sampson_distances(x1, x2, checks.matrix(E, "E", (3, 3))[None])[0]
 
 
 def sampson_distances(x1: np.ndarray, x2: np.ndarray, essentials: np.ndarray) -> np.ndarray:
@@ -198,22 +155,30 @@ def normalize_points(points_px, K, dist=None, *, name: str = "points_px", k_name
     Returns:
         float64 [N, 2] normalized coordinates (dimensionless, ``z = 1`` plane of the camera).
     """
-    points = _as_points(points_px, name)
-    matrix = validate_intrinsics(K, k_name)
+    points = checks.array(points_px, name, columns=2)
+    matrix = checks.intrinsics(K, k_name)
+    coefficients = None if dist is None else checks.distortion(dist, "dist" if k_name == "K" else f"dist{k_name[1:]}")
+    return normalize_checked(points, matrix, coefficients)
+
+
+def normalize_checked(points: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
+    """:func:`normalize_points` of arrays already checked (``checks.array``, ``checks.intrinsics``,
+    ``checks.distortion``): the trusted internal path, nothing is checked again.
+
+    Args:
+        points: float64 [N, 2] pixels.
+        K: float64 [3, 3] non-singular intrinsics.
+        dist: float64 [4 | 5 | 8 | 12 | 14] OpenCV distortion coefficients, or None.
+
+    Returns:
+        float64 [N, 2] normalized coordinates.
+    """
     if dist is not None:
-        coefficients = np.asarray(dist, dtype=np.float64).ravel()
-        dist_name = "dist" if k_name == "K" else f"dist{k_name[1:]}"
-        if coefficients.size not in _VALID_DIST_LENGTHS:
-            raise ValueError(f"{dist_name} must have 4, 5, 8, 12 or 14 coefficients, got {coefficients.size}")
-        if not np.all(np.isfinite(coefficients)):
-            raise ValueError(f"{dist_name} must be finite (no NaN or inf)")
         if len(points) == 0:
             return np.zeros((0, 2))
-        undistorted = cv2.undistortPoints(
-            points.reshape(-1, 1, 2), matrix, coefficients, criteria=_UNDISTORT_CRITERIA
-        )
+        undistorted = cv2.undistortPoints(points.reshape(-1, 1, 2), K, dist, criteria=_UNDISTORT_CRITERIA)
         return undistorted.reshape(-1, 2).astype(np.float64)
-    rays = _homogeneous(points) @ np.linalg.inv(matrix).T
+    rays = _homogeneous(points) @ np.linalg.inv(K).T
     return rays[:, :2] / rays[:, 2:3]
 
 
@@ -280,7 +245,7 @@ def recover_pose(E, x1, x2, mask=None) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         ``(R, t)``: float64 rotation [3, 3] and unit translation [3], ``x_cam2 = R @ x_cam1 + t`` (up to scale).
     """
-    essential = _as_matrix(E, "E", (3, 3))
+    essential = checks.matrix(E, "E", (3, 3))
     x1, x2 = _as_point_pair(x1, x2)
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)
@@ -305,10 +270,10 @@ def pose_errors(R, t, R_gt, t_gt) -> tuple[float, float]:
         ``(rotation_error_deg, translation_error_deg)``: ``acos((trace(R_gt^T R) - 1) / 2)`` and the sign-agnostic
         angle between ``t`` and ``t_gt`` (``hdcore.geometry.errors``).
     """
-    R = _as_matrix(R, "R", (3, 3))
-    R_gt = _as_matrix(R_gt, "R_gt", (3, 3))
-    t = _as_matrix(t, "t", (3,))
-    t_gt = _as_matrix(t_gt, "t_gt", (3,))
+    R = checks.matrix(R, "R", (3, 3))
+    R_gt = checks.matrix(R_gt, "R_gt", (3, 3))
+    t = checks.matrix(t, "t", (3,))
+    t_gt = checks.matrix(t_gt, "t_gt", (3,))
     return float(rotation_error_deg(R, R_gt)), float(translation_angle_deg(t, t_gt))
 
 

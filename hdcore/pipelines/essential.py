@@ -17,8 +17,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from hdcore.geometry import checks
 from hdcore.geometry.epipolar import (
     essential_from_pose,
+    normalize_checked,
     normalize_points,
     recover_pose,
     sampson_distances,
@@ -40,23 +42,32 @@ from hdcore.tasks import DEFAULT_ESSENTIAL_ESTIMATOR, DEFAULT_MATCHER, PROSAC_TH
 from hdcore.tasks import ESSENTIAL_ESTIMATORS as ESTIMATORS
 
 __all__ = [
+    "DEFAULT_CONTRAST_THRESHOLD",
     "DEFAULT_ESTIMATOR",
     "DEFAULT_IMAGE_FEATURES",
     "DEFAULT_MATCHER",
+    "DEFAULT_RATIO",
     "ESTIMATORS",
     "MATCHERS",
     "MAX_FEATURES_LIMIT",
+    "MIN_SAMPLE",
     "PREFERRED_MODELS",
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
+    "Cameras",
     "EssentialEstimate",
     "NetworkInput",
+    "NormalizedMatches",
+    "PixelMatches",
     "correspondence_input",
     "default_threshold",
     "estimate_essential",
+    "estimate_matches",
     "match_images",
+    "network_input",
     "normalize_matches",
+    "validate_intrinsics",
 ]
 
 DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
@@ -106,20 +117,91 @@ class EssentialEstimate:
     model_inliers: np.ndarray
 
 
-def _as_points(value, name: str) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.ndim != 2 or array.shape[1] != 2:
-        raise ValueError(f"{name} must have shape [N, 2], got {list(array.shape)}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite (no NaN or inf)")
-    return array
-
-
-def _as_pair(x1, x2, name1: str, name2: str) -> tuple[np.ndarray, np.ndarray]:
-    x1, x2 = _as_points(x1, name1), _as_points(x2, name2)
-    if len(x1) != len(x2):
-        raise ValueError(f"{name2} must have as many rows as {name1}, got {len(x2)} and {len(x1)}")
+def _as_pair(x1, x2, name1: str, name2: str, *, min_rows: int = 0,
+             max_rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    x1 = checks.array(x1, name1, columns=2, min_rows=min_rows, max_rows=max_rows)
+    x2 = checks.array(x2, name2, columns=2, min_rows=min_rows, max_rows=max_rows)
+    checks.pair(x1, x2, name1, name2)
     return x1, x2
+
+
+@dataclass(frozen=True, eq=False)
+class Cameras:
+    """Checked intrinsics and distortion of the two cameras (build with :meth:`checked`).
+
+    Attributes:
+        K1, K2: float64 [3, 3] non-singular intrinsics, pixels (``K2`` is ``K1`` when not given).
+        dist1, dist2: float64 [L] OpenCV distortion coefficients (L in 4, 5, 8, 12, 14), or None.
+    """
+
+    K1: np.ndarray
+    K2: np.ndarray
+    dist1: np.ndarray | None
+    dist2: np.ndarray | None
+
+    @classmethod
+    def checked(cls, K1, K2=None, dist1=None, dist2=None, *, prefix: str = "") -> Cameras:
+        """Check the cameras once; messages name ``prefix + "K1"`` etc. (the service's request fields).
+
+        Raises:
+            checks.CheckError: a matrix not 3x3, not finite or singular; distortion not a vector of 4, 5, 8, 12
+                or 14 finite coefficients.
+        """
+        first = checks.intrinsics(K1, f"{prefix}K1")
+        second = first if K2 is None else checks.intrinsics(K2, f"{prefix}K2")
+        distortions = [None if d is None else checks.distortion(checks.array(d, f"{prefix}{name}", ndim=1),
+                                                                  f"{prefix}{name}")
+                       for name, d in (("dist1", dist1), ("dist2", dist2))]
+        return cls(first, second, distortions[0], distortions[1])
+
+
+@dataclass(frozen=True, eq=False)
+class NormalizedMatches:
+    """N checked matches in normalized image coordinates: row i of ``x1`` matches row i of ``x2``.
+
+    Attributes:
+        x1, x2: float64 [N, 2], finite, ``K^-1 [x, y, 1]^T`` of each camera.
+    """
+
+    x1: np.ndarray
+    x2: np.ndarray
+
+    @classmethod
+    def checked(cls, x1, x2) -> NormalizedMatches:
+        """Check ``x1`` and ``x2`` ([N, 2], finite, the same N) and wrap them."""
+        return cls(*_as_pair(x1, x2, "x1", "x2"))
+
+
+@dataclass(frozen=True, eq=False)
+class PixelMatches:
+    """N checked pixel matches: row i of ``points1`` (image 1) matches row i of ``points2`` (image 2).
+
+    Attributes:
+        points1, points2: float64 [N, 2] pixels, finite (x right, y down, origin at the top-left pixel's centre).
+    """
+
+    points1: np.ndarray
+    points2: np.ndarray
+
+    @classmethod
+    def checked(cls, points1, points2, *, names: tuple[str, str] = ("points1", "points2"), min_rows: int = 0,
+                max_rows: int | None = None) -> PixelMatches:
+        """Check both arrays once ([N, 2], finite, the same N, ``min_rows <= N <= max_rows``); messages use
+        ``names`` (``checks.TooMany`` beyond ``max_rows``)."""
+        return cls(*_as_pair(points1, points2, names[0], names[1], min_rows=min_rows, max_rows=max_rows))
+
+    def normalized(self, cameras: Cameras) -> NormalizedMatches:
+        """:func:`normalize_matches` of checked matches and cameras (nothing is checked again)."""
+        return NormalizedMatches(normalize_checked(self.points1, cameras.K1, cameras.dist1),
+                                 normalize_checked(self.points2, cameras.K2, cameras.dist2))
+
+
+def network_input(matches: NormalizedMatches, ratios: np.ndarray | None = None) -> NetworkInput:
+    """:func:`correspondence_input` of checked matches; ``ratios`` float [N] in [0, 1], checked by the caller
+    (``checks.probabilities``), or None."""
+    coordinates = np.concatenate([matches.x1, matches.x2], axis=1)
+    features = coordinates if ratios is None else np.concatenate([coordinates, ratios[:, None]], axis=1)
+    return NetworkInput.trusted(coordinates / QUANTIZATION, features.astype(np.float32))
 
 
 def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> tuple[np.ndarray, np.ndarray]:
@@ -159,17 +241,8 @@ def correspondence_input(x1, x2, ratios=None) -> NetworkInput:
         normalized units and merges duplicates) and ``features`` float32 [N, 4] = ``(x1, x2)``, or [N, 5] =
         ``(x1, x2, ratio)``.
     """
-    x1, x2 = _as_pair(x1, x2, "x1", "x2")
-    coordinates = np.concatenate([x1, x2], axis=1)
-    features = coordinates
-    if ratios is not None:
-        ratios = np.asarray(ratios, dtype=np.float64)
-        if ratios.shape != (len(x1),):
-            raise ValueError(f"ratios must have shape [{len(x1)}], got {list(ratios.shape)}")
-        if not np.all(np.isfinite(ratios)) or np.any((ratios < 0) | (ratios > 1)):
-            raise ValueError("ratios must be finite and in [0, 1]")
-        features = np.concatenate([coordinates, ratios[:, None]], axis=1)
-    return NetworkInput(grid_points=coordinates / QUANTIZATION, features=features.astype(np.float32))
+    matches = NormalizedMatches.checked(x1, x2)
+    return network_input(matches, None if ratios is None else checks.probabilities(ratios, "ratios", len(matches.x1)))
 
 
 def default_threshold(estimator: str, model_thresholds: dict | None = None) -> float:
@@ -231,12 +304,29 @@ def estimate_essential(
         EssentialEstimate; ``essential`` is None (with a ``reason``) when too few predicted inliers remain or
         the estimator finds no model.
     """
-    x1, x2 = _as_pair(x1, x2, "x1", "x2")
-    probability = np.asarray(probability, dtype=np.float64)
-    if probability.shape != (len(x1),):
-        raise ValueError(f"probability must have shape [{len(x1)}], got {list(probability.shape)}")
-    if not np.all(np.isfinite(probability)) or np.any((probability < 0) | (probability > 1)):
-        raise ValueError("probability must be finite and in [0, 1]")
+    matches = NormalizedMatches.checked(x1, x2)
+    probability = checks.probabilities(probability, "probability", len(matches.x1))
+    return estimate_matches(matches, probability, estimator=estimator, threshold=threshold,
+                            ransac_threshold=ransac_threshold, refine=refine, seed=seed)
+
+
+def estimate_matches(
+    matches: NormalizedMatches,
+    probability: np.ndarray,
+    *,
+    estimator: str = DEFAULT_ESTIMATOR,
+    threshold: float | None = None,
+    ransac_threshold: float | None = None,
+    refine: bool = True,
+    seed: int = 0,
+) -> EssentialEstimate:
+    """:func:`estimate_essential` on checked matches: the trusted internal path.
+
+    The arrays are not checked again: ``matches`` was checked when it was built and ``probability`` is float [N]
+    in [0, 1] by contract (a ``Predictor``'s output for ``matches``). The scalar options are checked as in
+    :func:`estimate_essential`, which documents them.
+    """
+    x1, x2 = matches.x1, matches.x2
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {list(ESTIMATORS)}, got {estimator!r}")
     if threshold is None:

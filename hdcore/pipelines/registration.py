@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hdcore.geometry import checks
+from hdcore.geometry.checks import points3 as _points
 from hdcore.geometry.checks import positive as _positive
 from hdcore.geometry.checks import transform4 as _transform
 from hdcore.geometry.estimators.open3d_registration import (
@@ -39,6 +41,7 @@ from hdcore.tasks import REGISTRATION_ESTIMATORS as ESTIMATORS
 
 __all__ = [
     "ESTIMATORS",
+    "Correspondences",
     "IcpRefinement",
     "Matches",
     "NetworkInput",
@@ -48,8 +51,10 @@ __all__ = [
     "Safeguard",
     "correspondence_input",
     "default_threshold",
+    "estimate_correspondences",
     "estimate_transform",
     "match_pointclouds",
+    "network_input",
     "refine_icp",
     "register_pointclouds",
 ]
@@ -143,18 +148,6 @@ class IcpRefinement:
 # ----------------------------------------------------------------------------------------- validation
 
 
-def _points(value, name: str) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a numeric array of shape [N, 3]") from None
-    if array.ndim != 2 or array.shape[1] != 3:
-        raise ValueError(f"{name} must have shape [N, 3], got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} contains NaN or inf")
-    return array
-
-
 # --------------------------------------------------------------------------------------- network input
 
 
@@ -165,6 +158,51 @@ def default_threshold(meta: dict | None) -> float:
     calibration = (meta or {}).get("calibration") or {}
     return float(calibration.get("threshold", 0.5))
 
+
+
+@dataclass(frozen=True, eq=False)
+class Correspondences:
+    """N checked 3D-3D correspondences: ``source[i]`` (metres, source frame) pairs with ``target[i]`` (target frame).
+
+    Build it with :meth:`checked`, the one validation of the arrays; the pipeline's trusted functions
+    (:func:`network_input`, :func:`estimate_correspondences`) take it without checking them again.
+
+    Attributes:
+        source: float64 [N, 3], finite, C-contiguous.
+        target: float64 [N, 3], finite, C-contiguous.
+    """
+
+    source: np.ndarray
+    target: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    @classmethod
+    def checked(cls, source, target, *, names: tuple[str, str] = ("source", "target"), min_rows: int = 0,
+                max_rows: int | None = None) -> Correspondences:
+        """Check ``source`` and ``target`` (each [N, 3], finite, the same N) and wrap them.
+
+        Args:
+            source, target: float [N, 3], metres.
+            names: the names the messages use (the service passes its request fields, ``"items.0.source"``).
+            min_rows: fewest correspondences accepted.
+            max_rows: most correspondences accepted (``checks.TooMany`` beyond it), or None.
+
+        Raises:
+            checks.CheckError: (a ValueError) naming the array that fails, in the order source, target, lengths.
+        """
+        source = checks.array(source, names[0], columns=3, min_rows=min_rows, max_rows=max_rows)
+        target = checks.array(target, names[1], columns=3, min_rows=min_rows, max_rows=max_rows)
+        checks.pair(source, target, names[0], names[1])
+        return cls(source, target)
+
+
+def network_input(pairs: Correspondences, voxel_size: float) -> NetworkInput:
+    """:func:`correspondence_input` of checked correspondences (the arrays are not checked again)."""
+    voxel = _positive(voxel_size, "voxel_size")
+    grid = np.concatenate([pairs.source, pairs.target], axis=1) / voxel
+    return NetworkInput.trusted(grid, np.ones((len(pairs), 1), dtype=np.float32))
 
 
 def correspondence_input(source, target, voxel_size: float) -> NetworkInput:
@@ -184,13 +222,7 @@ def correspondence_input(source, target, voxel_size: float) -> NetworkInput:
     Raises:
         ValueError: on shape mismatch, NaN / inf or a non-positive ``voxel_size``.
     """
-    source = _points(source, "source")
-    target = _points(target, "target")
-    if len(source) != len(target):
-        raise ValueError(f"source and target must have the same length, got {len(source)} and {len(target)}")
-    voxel = _positive(voxel_size, "voxel_size")
-    grid = np.concatenate([source, target], axis=1) / voxel
-    return NetworkInput(grid_points=grid, features=np.ones((len(source), 1), dtype=np.float32))
+    return network_input(Correspondences.checked(source, target), voxel_size)
 
 
 # ------------------------------------------------------------------------------------------ estimators
@@ -250,17 +282,35 @@ def estimate_transform(
     Raises:
         ValueError: on malformed arguments (shapes, NaN / inf, out-of-range values, unknown estimator).
     """
-    source = _points(source, "source")
-    target = _points(target, "target")
-    if len(source) != len(target):
-        raise ValueError(f"source and target must have the same length, got {len(source)} and {len(target)}")
-    probability = np.asarray(probability, dtype=np.float64)
-    if probability.shape != (len(source),):
-        raise ValueError(f"probability must have shape [{len(source)}], got {probability.shape}")
-    if not np.all(np.isfinite(probability)):
-        raise ValueError("probability contains NaN or inf")
-    if np.any(probability < 0) or np.any(probability > 1):
-        raise ValueError("probability must lie in [0, 1]")
+    pairs = Correspondences.checked(source, target)
+    probability = checks.probabilities(probability, "probability", len(pairs))
+    return estimate_correspondences(
+        pairs, probability, voxel_size=voxel_size, estimator=estimator, threshold=threshold, safeguard=safeguard,
+        ransac_iterations=ransac_iterations, ransac_confidence=ransac_confidence,
+        distance_threshold=distance_threshold, seed=seed,
+    )
+
+
+def estimate_correspondences(
+    pairs: Correspondences,
+    probability: np.ndarray,
+    *,
+    voxel_size: float,
+    estimator: str = "procrustes",
+    threshold: float = 0.5,
+    safeguard: Safeguard | None = Safeguard(),
+    ransac_iterations: int = RANSAC_ITERATIONS,
+    ransac_confidence: float = RANSAC_CONFIDENCE,
+    distance_threshold: float | None = None,
+    seed: int | None = None,
+) -> RegistrationEstimate:
+    """:func:`estimate_transform` on checked correspondences: the trusted internal path.
+
+    The arrays are not checked again: ``pairs`` was checked when it was built (:meth:`Correspondences.checked`)
+    and ``probability`` is float [N] in [0, 1] by contract (a ``Predictor``'s output for ``pairs``). The scalar
+    options are checked as in :func:`estimate_transform`, which documents them.
+    """
+    source, target = pairs.source, pairs.target
     voxel = _positive(voxel_size, "voxel_size")
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
@@ -473,12 +523,13 @@ def register_pointclouds(
         timing["total"] = 1e3 * (time.perf_counter() - start)
         return PointcloudRegistration(None, matches, np.zeros(matches.num_correspondences), None, None, timing)
     began = time.perf_counter()
-    item = correspondence_input(matches.source_points, matches.target_points, voxel_size)
+    pairs = Correspondences(matches.source_points, matches.target_points)  # checked by match_pointclouds
+    item = network_input(pairs, voxel_size)
     probability = np.clip(np.asarray(predictor.predict([item])[0], dtype=np.float64), 0.0, 1.0)
     timing["network"] = 1e3 * (time.perf_counter() - began)
     began = time.perf_counter()
-    estimate = estimate_transform(matches.source_points, matches.target_points, probability,
-                                  voxel_size=voxel_size, estimator=estimator, threshold=threshold, seed=seed)
+    estimate = estimate_correspondences(pairs, probability, voxel_size=voxel_size, estimator=estimator,
+                                        threshold=threshold, seed=seed)
     timing["estimate"] = 1e3 * (time.perf_counter() - began)
     transform, icp = estimate.transform, None
     if transform is not None and refine:

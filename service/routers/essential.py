@@ -15,7 +15,6 @@ from fastapi.exceptions import RequestValidationError
 from PIL import Image
 from pydantic import ValidationError
 
-from hdcore.geometry.epipolar import validate_intrinsics
 from hdcore.pipelines.essential import (
     MIN_SAMPLE,
     PREFERRED_MODELS,
@@ -23,6 +22,7 @@ from hdcore.pipelines.essential import (
     estimate_essential,
     match_images,
     normalize_matches,
+    validate_intrinsics,
 )
 from service.arrays import check_array, encode_array
 from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, MultipartBodyDep, RegistryDep, SettingsDep

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
-from service.registry import TASKS
+from hdcore.tasks import TASKS
 from service.schemas.service import HealthResponse, ReadyResponse
 
 __all__ = ["router"]

@@ -6,7 +6,7 @@ from fastapi import APIRouter
 
 from service.deps import ApiKeyDep, RegistryDep
 from service.errors import ERROR_RESPONSES
-from service.registry import TASKS
+from hdcore.tasks import TASKS
 from service.schemas.service import ModelsResponse
 
 __all__ = ["router"]

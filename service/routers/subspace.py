@@ -6,7 +6,7 @@ import numpy as np
 from fastapi import APIRouter, Request
 
 from hdcore.pipelines.subspace import DOMAIN_TOLERANCE, check_domain, fit_subspace, subspace_input
-from hdcore.tasks import SUBSPACE_COUNTS
+from hdcore.tasks import SUBSPACE_COUNTS, SUBSPACE_RANK
 from service.arrays import check_array, encode_array
 from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, RegistryDep, SettingsDep
 from service.errors import ERROR_RESPONSES, InputError
@@ -20,14 +20,12 @@ from service.routers.common import (
 )
 from service.schemas.subspace import SubspaceDetectRequest, SubspaceDetectResponse
 
-__all__ = ["RANK", "router"]
+__all__ = ["router"]
 
 router = APIRouter(
     prefix="/v1/subspace", tags=["subspace"], dependencies=[ApiKeyDep], responses=ERROR_RESPONSES,
     route_class=JsonRoute,
 )
-
-RANK = {"line": 1, "plane": 2}  # k of the subspace
 
 
 def _domain_description() -> str:
@@ -55,7 +53,7 @@ async def detect(body: SubspaceDetectRequest, request: Request, registry: Regist
     """Probability that each of N points lies on a line (``kind="line"``) or plane, and the least-squares
     subspace through the points with probability >= threshold (``null`` when fewer than k + 1)."""
     timer = StageTimer(request)
-    k = RANK[body.kind]
+    k = SUBSPACE_RANK[body.kind]
     points = check_array(
         body.points, "points", min_rows=k + 1, max_rows=settings.max_points, max_columns=settings.max_dimension
     )

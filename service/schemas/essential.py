@@ -6,20 +6,18 @@ Conventions (DESIGN.md): ``x_cam2 = R x_cam1 + t``, ``E = [t]_x R``, ``u2^T E u1
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import Field, PrivateAttr, model_validator
 
-from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD, DEFAULT_RATIO
 from hdcore.pipelines.essential import (
-    DEFAULT_ESTIMATOR,
+    DEFAULT_CONTRAST_THRESHOLD,
     DEFAULT_IMAGE_FEATURES,
-    DEFAULT_MATCHER,
-    ESTIMATORS,
-    MATCHERS,
+    DEFAULT_RATIO,
     MAX_FEATURES_LIMIT,
     default_threshold,
 )
+from hdcore.tasks import DEFAULT_ESSENTIAL_ESTIMATOR, DEFAULT_MATCHER, ESSENTIAL_ESTIMATORS, MATCHERS
 from service.arrays import Array1D, Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
@@ -39,8 +37,14 @@ __all__ = [
     "EssentialImagesResponse",
 ]
 
-EssentialEstimator = Literal[ESTIMATORS]  # the pipeline's names, so the two cannot drift apart
-EssentialMatcher = Literal[MATCHERS]
+# The names of hdcore.tasks, so schema and pipeline cannot drift apart (a Literal of a tuple, which type checkers
+# cannot read: they see str).
+if TYPE_CHECKING:
+    EssentialEstimator = str
+    EssentialMatcher = str
+else:
+    EssentialEstimator = Literal[ESSENTIAL_ESTIMATORS]
+    EssentialMatcher = Literal[MATCHERS]
 _ESTIMATOR_HELP = (
     "weighted eight-point on the probabilities, MAGSAC++ on the inliers, RANSAC, PoseLib LO-RANSAC, or "
     "PoseLib with PROSAC sampling in order of decreasing probability (the default, the measured best; default "
@@ -62,7 +66,7 @@ _THRESHOLD_HELP = (
 class _Estimation(RequestModel):
     """Estimator options shared by both routes; a missing ``threshold`` becomes the estimator's default."""
 
-    estimator: EssentialEstimator = Field(default=DEFAULT_ESTIMATOR, description=_ESTIMATOR_HELP)
+    estimator: EssentialEstimator = Field(default=DEFAULT_ESSENTIAL_ESTIMATOR, description=_ESTIMATOR_HELP)
     threshold: Threshold | None = Field(default=None, description=_THRESHOLD_HELP)
 
     _threshold_given: bool = PrivateAttr(default=False)

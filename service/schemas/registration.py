@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import Field
 
+from hdcore.tasks import DEFAULT_REGISTRATION_ESTIMATOR, REGISTRATION_ESTIMATORS
 from service.arrays import Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
@@ -26,7 +27,11 @@ __all__ = [
     "RegistrationPointcloudsResponse",
 ]
 
-RegistrationEstimator = Literal["procrustes", "ransac", "fgr", "none"]
+# hdcore.tasks' names (a Literal of a tuple, which type checkers cannot read: they see str).
+if TYPE_CHECKING:
+    RegistrationEstimator = str
+else:
+    RegistrationEstimator = Literal[REGISTRATION_ESTIMATORS]
 THRESHOLD_DESCRIPTION = (
     "inlier probability threshold in [0, 1]; omitted: the model's calibrated F1-best threshold on validation "
     "(its metadata calibration.threshold, else 0.5)"
@@ -40,7 +45,7 @@ class RegistrationCorrespondencesRequest(RequestModel):
     target: Array2D = Field(description="float [N, 3], metres, target frame")
     voxel_size: PositiveLength = Field(description="quantization size of the 6D network input, metres, > 0")
     estimator: RegistrationEstimator = Field(
-        default="procrustes",
+        default=DEFAULT_REGISTRATION_ESTIMATOR,
         description="weighted Procrustes with a RANSAC safeguard (default), RANSAC, FGR, or none",
     )
     threshold: Threshold | None = Field(default=None, description=THRESHOLD_DESCRIPTION)
@@ -80,7 +85,7 @@ class RegistrationPointcloudsRequest(RequestModel):
     source: Array2D = Field(description="float [M, 3], metres, source frame")
     target: Array2D = Field(description="float [K, 3], metres, target frame")
     voxel_size: PositiveLength = Field(description="downsampling voxel, metres (normals at 2v, FPFH at 5v)")
-    estimator: RegistrationEstimator = "procrustes"
+    estimator: RegistrationEstimator = DEFAULT_REGISTRATION_ESTIMATOR
     refine: Literal["icp", "none"] = Field(
         default="icp", description="point-to-plane ICP from the estimate, on the downsampled clouds"
     )

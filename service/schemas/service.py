@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import Field
 
+from hdcore.tasks import TASKS
 from service.schemas.common import ResponseModel
 
 __all__ = ["HealthResponse", "ModelInfo", "ModelsResponse", "ReadyResponse", "TaskInfo"]
+
+# hdcore.tasks' task names (a Literal of a tuple, which type checkers cannot read: they see str).
+if TYPE_CHECKING:
+    TaskName = str
+else:
+    TaskName = Literal[TASKS]
 
 
 class HealthResponse(ResponseModel):
@@ -30,7 +37,7 @@ class ModelInfo(ResponseModel):
     """One served checkpoint, as its metadata describes it."""
 
     name: str
-    task: Literal["line", "plane", "registration", "essential"]
+    task: TaskName
     dimension: int
     kernel: Any = None
     channels: Any = None
@@ -47,7 +54,7 @@ class ModelInfo(ResponseModel):
 class TaskInfo(ResponseModel):
     """Whether a task's routes can answer."""
 
-    task: Literal["line", "plane", "registration", "essential"]
+    task: TaskName
     available: bool
     models: list[str]
     reason: str | None = Field(description="why the task is unavailable (its routes answer 503); null when available")

@@ -2,21 +2,28 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 
+from hdcore.tasks import SUBSPACE_TASKS
 from service.arrays import Array2D, ArrayOut
 from service.schemas.common import EncodingField, ModelName, RequestModel, ResponseModel, Threshold, TimingMs
 
 __all__ = ["SubspaceDetectRequest", "SubspaceDetectResponse", "SubspaceOut"]
+
+# hdcore.tasks' subspace kinds (a Literal of a tuple, which type checkers cannot read: they see str).
+if TYPE_CHECKING:
+    SubspaceKind = str
+else:
+    SubspaceKind = Literal[SUBSPACE_TASKS]
 
 
 class SubspaceDetectRequest(RequestModel):
     """Points in the cube [-1, 1]^D (DESIGN.md's synthetic spec; the network quantizes at 1/32)."""
 
     points: Array2D = Field(description="float [N, D]")
-    kind: Literal["line", "plane"]
+    kind: SubspaceKind
     threshold: Threshold = 0.5
     model: ModelName = None
     array_encoding: EncodingField = "list"

@@ -129,7 +129,7 @@ class TestSymmetricEpipolarDistance:
                                    rtol=1e-10, atol=1e-25)
 
     def test_rejects_mismatched_lengths(self):
-        with pytest.raises(ValueError, match="x1 and x2 must have the same length"):
+        with pytest.raises(ValueError, match="x2 must have as many rows as x1"):
             symmetric_epipolar_distance(np.zeros((3, 2)), np.zeros((4, 2)), np.eye(3))
         with pytest.raises(ValueError, match="E must have shape"):
             symmetric_epipolar_distance(np.zeros((3, 2)), np.zeros((3, 2)), np.eye(2))
@@ -168,7 +168,7 @@ class TestSampsonDistance:
     def test_errors_name_the_argument(self):
         with pytest.raises(ValueError, match="E must have shape"):
             sampson_distance(np.zeros((3, 2)), np.zeros((3, 2)), np.eye(2))
-        with pytest.raises(ValueError, match="x1 and x2 must have the same length"):
+        with pytest.raises(ValueError, match="x2 must have as many rows as x1"):
             sampson_distance(np.zeros((3, 2)), np.zeros((4, 2)), np.eye(3))
         with pytest.raises(ValueError, match="x2 must be finite"):
             sampson_distance(np.zeros((3, 2)), np.full((3, 2), np.nan), np.eye(3))

@@ -157,7 +157,7 @@ class TestEstimateEssential:
 
     @pytest.mark.parametrize("arguments, field", [
         ({"probability": np.ones(9)}, "probability must have shape"),
-        ({"probability": np.full(10, 1.5)}, "probability must be finite and in"),
+        ({"probability": np.full(10, 1.5)}, "probability must lie in"),
         ({"estimator": "lmeds"}, "estimator must be one of"),
         ({"threshold": 1.2}, "threshold must be in"),
         ({"ransac_threshold": 0.0}, "ransac_threshold must be > 0"),

@@ -62,7 +62,7 @@ class TestCorrespondenceInput:
     @pytest.mark.parametrize(
         ("source", "target", "voxel", "name"),
         [
-            (np.zeros((3, 3)), np.zeros((4, 3)), 0.1, "same length"),
+            (np.zeros((3, 3)), np.zeros((4, 3)), 0.1, "target must have as many rows as source"),
             (np.zeros((3, 2)), np.zeros((3, 3)), 0.1, "source"),
             (np.zeros((3, 3)), np.full((3, 3), np.inf), 0.1, "target"),
             (np.zeros((3, 3)), np.zeros((3, 3)), -1.0, "voxel_size"),
@@ -181,7 +181,7 @@ class TestEstimateTransform:
         ("kwargs", "name"),
         [
             ({"source": np.zeros((5, 2))}, "source"),
-            ({"target": np.zeros((4, 3))}, "same length"),
+            ({"target": np.zeros((4, 3))}, "target must have as many rows as source"),
             ({"probability": np.ones(4)}, "probability"),
             ({"probability": np.full(5, 1.5)}, "probability"),
             ({"probability": np.full(5, np.nan)}, "probability"),
