@@ -20,11 +20,11 @@ those still running then are ended with 503 and their queued work cancelled.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
-
 from importlib.metadata import PackageNotFoundError, version
 
 import torch
@@ -87,10 +87,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise
         batchers = {
             name: DynamicBatcher(
-                name, model.predictor.predict, model_executor,
+                # The routes check every item once, when its request arrives (routers.common.admit): the forward
+                # runs it unchecked.
+                name, functools.partial(model.predictor.predict, validated=True), model_executor,
                 max_batch=settings.max_batch, delay_s=settings.batch_delay_ms / 1e3,
-                max_queue=settings.max_queue, metrics=metrics,
-                validate=model.predictor.validate, size=_rows, max_batch_points=settings.max_batch_points,
+                max_queue=settings.max_queue, metrics=metrics, size=_rows, max_batch_points=settings.max_batch_points,
             )
             for name, model in registry.models.items()
         }

@@ -4,7 +4,8 @@ Request fields are typed with the ``Array*`` aliases below: pydantic hands the r
 :func:`parse_array`, which builds one numpy array without validating element by element (what makes base64 fast
 and lists tolerable), and the OpenAPI document still shows both accepted forms. Structure errors (ragged lists,
 strings, bad base64, shape not matching the data) are 422s naming the field; *values* (NaN, inf, the number of
-rows and columns) are checked by the route with :func:`check_array`, which raises 400 or 413 naming the field.
+rows and columns) are checked once by the route, with the pipelines' checks (:func:`check_array`, or a pipeline's
+validated input such as ``Correspondences.checked``), a 400 or 413 naming the field.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, Field, PlainValidator
 
-from service.errors import InputError, TooLarge
+from hdcore.pipelines import checks
+from service.errors import check_failure
 
 __all__ = [
     "Array1D",
@@ -114,7 +116,7 @@ ArrayOut = list[Any] | EncodedArray
 """Response field type: nested lists (``"array_encoding": "list"``) or an encoded array (``"base64"``)."""
 
 
-def encode_array(array: np.ndarray, encoding: ArrayEncoding, *, dtype: str = "float64") -> list[Any] | dict[str, Any]:
+def encode_array(array: np.ndarray, encoding: ArrayEncoding, *, dtype: str = "float64") -> ArrayOut:
     """Encode an array for a response.
 
     Args:
@@ -123,13 +125,14 @@ def encode_array(array: np.ndarray, encoding: ArrayEncoding, *, dtype: str = "fl
         dtype: ``"float32"`` or ``"float64"``, the dtype the values are sent in (both encodings).
 
     Returns:
-        A JSON-ready nested list or mapping.
+        Nested lists, or an :class:`EncodedArray` (built without validation: its fields are right by construction).
     """
     target = _DTYPES[dtype]
     values = np.ascontiguousarray(array, dtype=target)
     if encoding == "list":
         return values.tolist()
-    return {"dtype": dtype, "shape": list(values.shape), "data": base64.b64encode(values.tobytes()).decode("ascii")}
+    return EncodedArray.model_construct(dtype=dtype, shape=list(values.shape),
+                                        data=base64.b64encode(values.tobytes()).decode("ascii"))
 
 
 def check_array(
@@ -144,49 +147,28 @@ def check_array(
     max_columns: int | None = None,
     limit_name: str = "HDCONV_MAX_POINTS",
 ) -> np.ndarray:
-    """Check an array's shape and values, as the route's boundary validation.
+    """Check an array's shape and values at the route (``hdcore.pipelines.checks.array``), as HTTP errors.
 
     Args:
         array: the parsed request array.
         field: dotted request path used in messages (``"source"``, ``"items.0.K1"``).
-        columns: required size of the last axis (ndim 2), or None for any.
+        columns: required size of the last axis (ndim 2), or None for any (D >= 1).
         rows: required size of the first axis, or None for any.
         ndim: required number of axes (1 or 2).
         min_rows: fewest rows accepted (e.g. 3 for a rigid transform).
         max_rows: most rows accepted; more is a 413.
-        max_columns: most columns accepted (subspace dimension); more is a 413.
-        limit_name: the setting named in the 413 message.
+        max_columns: most columns accepted (subspace dimension); more is a 413 naming HDCONV_MAX_DIMENSION.
+        limit_name: the setting named in the 413 message for ``max_rows``.
 
     Returns:
-        float64 C-contiguous copy-free view when possible, of the same shape.
+        float64 C-contiguous array of the same shape (no copy when it already is one).
 
     Raises:
         InputError: wrong number of axes, rows or columns, too few rows, NaN or inf (400).
         TooLarge: more rows than ``max_rows`` or columns than ``max_columns`` (413).
     """
-    expected = "[N]" if ndim == 1 else f"[N, {columns if columns is not None else 'D'}]"
-    if rows is not None:
-        expected = f"[{rows}]" if ndim == 1 else f"[{rows}, {columns}]"
-    if array.ndim != ndim:
-        raise InputError(f"{field}: expected shape {expected}, got {list(array.shape)}", field=field)
-    if ndim == 2 and columns is not None and array.shape[1] != columns:
-        raise InputError(f"{field}: expected shape {expected}, got {list(array.shape)}", field=field)
-    count = array.shape[0]
-    if rows is not None and count != rows:
-        raise InputError(f"{field}: expected shape {expected}, got {list(array.shape)}", field=field)
-    if max_rows is not None and count > max_rows:
-        raise TooLarge(f"{field}: {count} rows exceed the limit {limit_name}={max_rows}", field=field)
-    if max_columns is not None and ndim == 2 and array.shape[1] > max_columns:
-        raise TooLarge(
-            f"{field}: dimension {array.shape[1]} exceeds the limit HDCONV_MAX_DIMENSION={max_columns}", field=field
-        )
-    if count < min_rows:
-        raise InputError(f"{field}: needs at least {min_rows} rows, got {count}", field=field)
-    if ndim == 2 and columns is None and array.shape[1] < 1:
-        raise InputError(f"{field}: expected shape {expected} with D >= 1, got {list(array.shape)}", field=field)
-    values = np.ascontiguousarray(array, dtype=np.float64)
-    finite = np.isfinite(values)
-    if not finite.all():
-        bad = np.argwhere(~finite)[0]
-        raise InputError(f"{field}: contains NaN or inf (at index {bad.tolist()})", field=field)
-    return values
+    try:
+        return checks.array(array, field, ndim=ndim, columns=columns, rows=rows, min_rows=min_rows,
+                            min_columns=1 if ndim == 2 else 0, max_rows=max_rows, max_columns=max_columns)
+    except checks.CheckError as exc:
+        raise check_failure(exc, rows_limit=limit_name) from None

@@ -26,10 +26,10 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from hdcore.inference import NetworkInput
 from service.errors import DeadlineExceeded, Unavailable
 from service.observability import Metrics
 
@@ -57,7 +57,7 @@ class BatchResult:
 
 @dataclass(eq=False)  # identity: queue.remove must never compare items (arrays)
 class _Pending:
-    item: Any
+    item: NetworkInput
     future: asyncio.Future
     enqueued: float  # loop.time(), seconds
     deadline: float  # loop.time(), seconds
@@ -84,15 +84,15 @@ class DynamicBatcher:
     def __init__(
         self,
         name: str,
-        predict: Callable[[list[Any]], Sequence[np.ndarray]],
+        predict: Callable[[list[NetworkInput]], Sequence[np.ndarray]],
         executor: Executor,
         *,
         max_batch: int,
         delay_s: float,
         max_queue: int,
         metrics: Metrics | None = None,
-        validate: Callable[[Any], None] | None = None,
-        size: Callable[[Any], int] | None = None,
+        validate: Callable[[NetworkInput], None] | None = None,
+        size: Callable[[NetworkInput], int] | None = None,
         max_batch_points: int | None = None,
         restart_delay_s: float = 0.1,
     ) -> None:
@@ -177,7 +177,7 @@ class DynamicBatcher:
         """Seconds after which the queue has likely drained: (depth / max_batch + 1) forwards."""
         return (self.depth / self.max_batch + 1) * self._forward_s
 
-    async def submit(self, item: Any, *, timeout_s: float) -> BatchResult:
+    async def submit(self, item: NetworkInput, *, timeout_s: float) -> BatchResult:
         """Queue one item and wait for its probabilities.
 
         Args:

@@ -32,6 +32,8 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from hdcore.pipelines.checks import CheckError, TooMany
+
 __all__ = [
     "ERROR_RESPONSES",
     "DeadlineExceeded",
@@ -43,6 +45,7 @@ __all__ = [
     "Unauthorized",
     "Unavailable",
     "UnsupportedMediaType",
+    "check_failure",
     "install_error_handlers",
 ]
 
@@ -121,6 +124,23 @@ class DeadlineExceeded(ServiceError):
     abandoned (queued jobs cancelled)."""
 
     status_code = 504
+
+
+def check_failure(exc: CheckError, *, rows_limit: str = "HDCONV_MAX_POINTS") -> ServiceError:
+    """The HTTP answer to an input check that failed (``hdcore.pipelines.checks``): the one mapping of the service.
+
+    Args:
+        exc: the check's error; its ``name`` is the request field (``"items.0.source"``), its message reads
+            ``"<field> must ..., got ..."``.
+        rows_limit: the setting that bounds the rows of this field (named in a 413).
+
+    Returns:
+        :class:`TooLarge` (413) naming the setting for a size bound (``TooMany``), else :class:`InputError` (400).
+    """
+    if isinstance(exc, TooMany):
+        setting = rows_limit if exc.axis == "rows" else "HDCONV_MAX_DIMENSION"
+        return TooLarge(f"{exc}: over the limit {setting}={exc.limit}", field=exc.name)
+    return InputError(str(exc), field=exc.name)
 
 
 class JsonResponse(JSONResponse):

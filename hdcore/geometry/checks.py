@@ -45,7 +45,16 @@ class CheckError(ValueError):
 
 
 class TooMany(CheckError):
-    """An array has more rows or columns than a caller's bound (the service's limits: 413)."""
+    """An array has more rows or columns than a caller's bound (the service's limits: 413).
+
+    Attributes:
+        axis: ``"rows"`` or ``"columns"``, the bound that was exceeded.
+        limit: the bound.
+    """
+
+    def __init__(self, name: str, message: str, *, axis: str, limit: int) -> None:
+        super().__init__(name, message)
+        self.axis, self.limit = axis, limit
 
 
 def _shape_text(shape: Sequence[int]) -> str:
@@ -100,9 +109,10 @@ def array(
         raise CheckError(name, f"{name} must have shape {expected}, got {_shape_text(shape)}")
     count = shape[0]
     if max_rows is not None and count > max_rows:
-        raise TooMany(name, f"{name} must hold at most {max_rows} rows, got {count}")
+        raise TooMany(name, f"{name} must hold at most {max_rows} rows, got {count}", axis="rows", limit=max_rows)
     if max_columns is not None and ndim == 2 and shape[1] > max_columns:
-        raise TooMany(name, f"{name} must have at most {max_columns} columns, got {shape[1]}")
+        raise TooMany(name, f"{name} must have at most {max_columns} columns, got {shape[1]}", axis="columns",
+                      limit=max_columns)
     if count < min_rows:
         raise CheckError(name, f"{name} must hold at least {min_rows} rows, got {count}")
     if ndim == 2 and shape[1] < min_columns:

@@ -8,21 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from hdcore.geometry import checks
+
 __all__ = ["distance_to_subspace", "fit_subspace_pca"]
 
 _ORTHONORMAL_TOLERANCE = 1e-4  # |B B^T - I| allowed in a caller's basis (float32 round trips pass)
-
-
-def _check_points(points: np.ndarray, name: str = "points") -> np.ndarray:
-    points = np.asarray(points)
-    if points.ndim != 2 or points.shape[1] < 1:
-        raise ValueError(f"{name} must be a 2D array [M, D], got shape {points.shape}")
-    if not np.issubdtype(points.dtype, np.number) or np.issubdtype(points.dtype, np.complexfloating):
-        raise ValueError(f"{name} must be real numbers, got dtype {points.dtype}")
-    points = points.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(points)):
-        raise ValueError(f"{name} must be finite (no NaN or inf)")
-    return points
 
 
 def fit_subspace_pca(
@@ -47,7 +37,7 @@ def fit_subspace_pca(
     Raises:
         ValueError: bad shapes, non-finite values, k out of range, too few (positively weighted) points.
     """
-    points = _check_points(points)
+    points = checks.points(points, "points")
     count, dimension = points.shape
     if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 1 <= k <= dimension:
         raise ValueError(f"k must be an integer in [1, D={dimension}], got {k!r}")
@@ -89,7 +79,7 @@ def distance_to_subspace(points: np.ndarray, origin: np.ndarray, basis: np.ndarr
     Raises:
         ValueError: mismatched shapes, non-finite values, or a basis whose rows are not orthonormal.
     """
-    points = _check_points(points)
+    points = checks.points(points, "points")
     dimension = points.shape[1]
     origin = np.asarray(origin, dtype=np.float64)
     basis = np.asarray(basis, dtype=np.float64)

@@ -20,12 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from hdcore.geometry import checks
 from hdcore.geometry.subspace import fit_subspace_pca
 from hdcore.inference import NetworkInput
 from hdcore.tasks import SUBSPACE_RANK
 
-__all__ = ["DOMAIN_TOLERANCE", "GRID_SCALE", "VOXEL_SIZE", "Detection", "Subspace", "check_domain", "detect",
-           "fit_subspace", "neighbour_counts", "subspace_input"]
+__all__ = ["DOMAIN_TOLERANCE", "GRID_SCALE", "VOXEL_SIZE", "Detection", "Subspace", "SubspacePoints", "check_domain",
+           "detect", "fit_points", "fit_subspace", "network_input", "neighbour_counts", "subspace_input"]
 
 VOXEL_SIZE = 1.0 / 32.0  # quantization size in domain units (DESIGN.md)
 GRID_SCALE = 32.0  # 1 / VOXEL_SIZE: grid_points = points * GRID_SCALE
@@ -70,15 +71,23 @@ class Subspace:
         return int(self.basis.shape[0])
 
 
-def _check_points(points: np.ndarray) -> np.ndarray:
-    points = np.asarray(points)
-    if points.ndim != 2 or points.shape[0] < 1 or points.shape[1] < 2:
-        raise ValueError(f"points must be [N, D] with N >= 1 and D >= 2, got shape {points.shape}")
-    if not np.issubdtype(points.dtype, np.number) or np.issubdtype(points.dtype, np.complexfloating):
-        raise ValueError(f"points must be real numbers, got dtype {points.dtype}")
-    if not np.all(np.isfinite(points)):
-        raise ValueError("points must be finite (no NaN or inf)")
-    return points
+@dataclass(frozen=True, eq=False)
+class SubspacePoints:
+    """N checked D-dimensional points (build with :meth:`checked`; the trusted functions take it unchecked).
+
+    Attributes:
+        values: float64 [N, D], finite, N >= 1, D >= 2, domain units.
+    """
+
+    values: np.ndarray
+
+    @classmethod
+    def checked(cls, points, *, name: str = "points", min_rows: int = 1, max_rows: int | None = None,
+                max_columns: int | None = None) -> SubspacePoints:
+        """Check ``points`` once: [N, D] real and finite, ``N >= max(1, min_rows)``, ``D >= 2``, and at most
+        ``max_rows`` / ``max_columns`` (``checks.TooMany`` beyond them); messages name ``name``."""
+        return cls(checks.array(points, name, min_rows=max(1, min_rows), min_columns=2, max_rows=max_rows,
+                                max_columns=max_columns))
 
 
 def neighbour_counts(points: np.ndarray, radii, *, block: int = 2048) -> np.ndarray:
@@ -151,8 +160,13 @@ def subspace_input(points: np.ndarray, in_channels: int = 1, *, features: dict |
         ValueError: points not [N, D] (N >= 1, D >= 2) or not finite; in_channels not 1, 2 or 1 + D (or not
         1 + R with neighbour radii); unknown ``features``.
     """
-    points = _check_points(points).astype(np.float64, copy=False)
-    n, d = points.shape
+    return network_input(SubspacePoints.checked(points), in_channels, features=features)
+
+
+def network_input(points: SubspacePoints, in_channels: int = 1, *, features: dict | None = None) -> NetworkInput:
+    """:func:`subspace_input` of checked points (the array is not checked again; the options are)."""
+    values = points.values
+    n, d = values.shape
     ones = np.ones((n, 1), dtype=np.float32)
     if features is not None:
         if set(features) != {"neighbour_radii"}:
@@ -160,20 +174,20 @@ def subspace_input(points: np.ndarray, in_channels: int = 1, *, features: dict |
         radii = list(features["neighbour_radii"])
         if in_channels != 1 + len(radii):
             raise ValueError(f"in_channels must be 1 + {len(radii)} for {len(radii)} neighbour radii, got {in_channels}")
-        counts = neighbour_counts(points, radii)
-        return NetworkInput(grid_points=points * GRID_SCALE,
-                            features=np.concatenate([ones, np.log1p(counts)], axis=1).astype(np.float32))
+        counts = neighbour_counts(values, radii)
+        return NetworkInput.trusted(values * GRID_SCALE,
+                                    np.concatenate([ones, np.log1p(counts)], axis=1).astype(np.float32))
     if in_channels == 1:
         features = ones
     elif in_channels == 2:
-        radial = 3.0 * np.einsum("nd,nd->n", points, points) / d
+        radial = 3.0 * np.einsum("nd,nd->n", values, values) / d
         features = np.concatenate([ones, radial[:, None].astype(np.float32)], axis=1)
     elif in_channels == 1 + d:
-        features = np.concatenate([ones, points.astype(np.float32)], axis=1)
+        features = np.concatenate([ones, values.astype(np.float32)], axis=1)
     else:
         raise ValueError(f"in_channels must be 1 (ones), 2 (ones, radial) or 1 + D = {1 + d} (ones, coordinates), "
                          f"got {in_channels!r}")
-    return NetworkInput(grid_points=points * GRID_SCALE, features=features)
+    return NetworkInput.trusted(values * GRID_SCALE, features)
 
 
 def fit_subspace(
@@ -195,19 +209,20 @@ def fit_subspace(
         ValueError: naming ``points``, ``probability``, ``k`` or ``threshold`` when one is malformed
         (wrong shape, NaN or inf, out of range).
     """
-    points = _check_points(points)
-    probability = np.asarray(probability)
-    if probability.shape != (points.shape[0],):
-        raise ValueError(f"probability must have shape [N] = ({points.shape[0]},), got {probability.shape}")
-    if not np.issubdtype(probability.dtype, np.number) or not np.all(np.isfinite(probability)):
-        raise ValueError("probability must be finite real numbers (no NaN or inf)")
-    if np.any((probability < 0) | (probability > 1)):
-        raise ValueError("probability must lie in [0, 1]")
+    checked = SubspacePoints.checked(points)
+    return fit_points(checked, checks.probabilities(probability, "probability", len(checked.values)), k=k,
+                      threshold=threshold)
+
+
+def fit_points(points: SubspacePoints, probability: np.ndarray, *, k: int, threshold: float = 0.5) -> Subspace | None:
+    """:func:`fit_subspace` of checked points and a probability float [N] in [0, 1] by contract (a Predictor's
+    output for them): the arrays are not checked again, ``k`` and ``threshold`` are."""
+    values = points.values
     ranks = sorted(set(SUBSPACE_RANK.values()))
     if isinstance(k, bool) or not isinstance(k, int | np.integer) or k not in ranks:
         raise ValueError(f"k must be one of {ranks} (line, plane), got {k!r}")
-    if k >= points.shape[1]:
-        raise ValueError(f"k must be smaller than the dimension D = {points.shape[1]}, got {k}")
+    if k >= values.shape[1]:
+        raise ValueError(f"k must be smaller than the dimension D = {values.shape[1]}, got {k}")
     if (
         isinstance(threshold, bool)
         or not isinstance(threshold, int | float | np.number)
@@ -217,7 +232,7 @@ def fit_subspace(
     inliers = probability >= threshold
     if np.count_nonzero(inliers) < k + 1:
         return None
-    origin, basis = fit_subspace_pca(points[inliers], int(k))
+    origin, basis = fit_subspace_pca(values[inliers], int(k))
     return Subspace(origin=origin, basis=basis)
 
 
@@ -241,6 +256,7 @@ def detect(points: np.ndarray, kind: str, predictor, *, threshold: float = 0.5) 
     """
     if kind not in SUBSPACE_RANK:
         raise ValueError(f"kind must be one of {sorted(SUBSPACE_RANK)}, got {kind!r}")
-    item = subspace_input(points, predictor.in_channels, features=getattr(predictor, "input_features", None))
+    checked = SubspacePoints.checked(points)
+    item = network_input(checked, predictor.in_channels, features=getattr(predictor, "input_features", None))
     probability = predictor.predict([item])[0]
-    return Detection(probability, fit_subspace(points, probability, k=SUBSPACE_RANK[kind], threshold=threshold))
+    return Detection(probability, fit_points(checked, probability, k=SUBSPACE_RANK[kind], threshold=threshold))

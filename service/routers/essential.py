@@ -6,31 +6,37 @@ import functools
 import io
 import warnings
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated
 
 import cv2
 import numpy as np
 from fastapi import APIRouter, File, Form, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
 from PIL import Image
 from pydantic import ValidationError
 
+from hdcore.inference import NetworkInput
+from hdcore.pipelines import checks
 from hdcore.pipelines.essential import (
     MIN_SAMPLE,
     PREFERRED_MODELS,
-    correspondence_input,
-    estimate_essential,
+    Cameras,
+    EssentialEstimate,
+    NormalizedMatches,
+    PixelMatches,
+    estimate_matches,
     match_images,
-    normalize_matches,
-    validate_intrinsics,
+    network_input,
 )
-from service.arrays import check_array, encode_array
+from service.arrays import ArrayEncoding, encode_array
 from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, MultipartBodyDep, RegistryDep, SettingsDep
 from service.errors import ERROR_RESPONSES, InputError, TooLarge
 from service.registry import ModelRegistry, ServedModel
 from service.routers.common import (
     JsonRoute,
     StageTimer,
+    admit,
     json_response,
     pipeline_errors,
     run_batch_route,
@@ -56,54 +62,25 @@ router = APIRouter(
 
 TASK = "essential"
 MIN_MATCHES = MIN_SAMPLE  # fewest matches each estimator can use (its minimal sample)
-_DIST_LENGTHS = (4, 5, 8, 12, 14)  # the OpenCV distortion models
 _IMAGE_FORMATS = ("PNG", "JPEG", "MPO")  # MPO: a multi-picture JPEG (phones, stereo cameras); its first picture
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Prepared:
     body: EssentialCorrespondencesRequest
-    x1: np.ndarray
-    x2: np.ndarray
+    matches: NormalizedMatches
     model: ServedModel
-    item: Any  # NetworkInput
+    item: NetworkInput
     prefix: str
-
-
-def _check_cameras(body, prefix: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """K1, K2 (default K1), dist1, dist2 checked: 3x3 finite non-singular, 4/5/8/12/14 finite coefficients."""
-    matrices = []
-    for name, value in (("K1", body.K1), ("K2", body.K2 if body.K2 is not None else body.K1)):
-        field = f"{prefix}{name}"
-        matrix = check_array(value, field, rows=3, columns=3, min_rows=3)
-        with pipeline_errors(field, prefix=prefix):  # the message names the matrix: "K1 must be non-singular"
-            matrices.append(validate_intrinsics(matrix, name))
-    distortions = []
-    for name, value in (("dist1", body.dist1), ("dist2", body.dist2)):
-        if value is None:
-            distortions.append(None)
-            continue
-        field = f"{prefix}{name}"
-        coefficients = check_array(value, field, ndim=1, min_rows=0)
-        if coefficients.size not in _DIST_LENGTHS:
-            raise InputError(
-                f"{field}: expected 4, 5, 8, 12 or 14 coefficients, got {coefficients.size}", field=field
-            )
-        distortions.append(coefficients)
-    return matrices[0], matrices[1], distortions[0], distortions[1]
 
 
 def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, settings: Settings,
              prefix: str = "") -> _Prepared:
-    least = MIN_MATCHES[body.estimator]
-    points1 = check_array(body.points1, f"{prefix}points1", columns=2, min_rows=least, max_rows=settings.max_points)
-    points2 = check_array(body.points2, f"{prefix}points2", columns=2, min_rows=least, max_rows=settings.max_points)
-    if len(points1) != len(points2):
-        raise InputError(
-            f"{prefix}points2: points1 and points2 must have the same number of rows, got {len(points1)} and "
-            f"{len(points2)}", field=f"{prefix}points2",
-        )
-    K1, K2, dist1, dist2 = _check_cameras(body, prefix)
+    """Boundary validation of one match set, the only one (400 / 413 naming ``prefix + field``)."""
+    with pipeline_errors(f"{prefix}points1"):
+        pixels = PixelMatches.checked(body.points1, body.points2, names=(f"{prefix}points1", f"{prefix}points2"),
+                                      min_rows=MIN_MATCHES[body.estimator], max_rows=settings.max_points)
+        cameras = Cameras.checked(body.K1, body.K2, body.dist1, body.dist2, prefix=prefix)
     model = registry.select(TASK, name=body.model, field=f"{prefix}model")
     ratios = None
     if _takes_ratios(model):
@@ -111,39 +88,41 @@ def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, set
         if body.ratios is None:
             raise InputError(f"{field}: model {model.name!r} takes each match's SIFT ratio as a feature; send "
                              f"ratios [N] in [0, 1]", field=field)
-        ratios = check_array(body.ratios, field, ndim=1, rows=len(points1), min_rows=0)
+        with pipeline_errors(field):
+            ratios = checks.probabilities(body.ratios, field, len(pixels.points1))
     with pipeline_errors(f"{prefix}points1"):
-        x1, x2 = normalize_matches(points1, points2, K1, K2, dist1, dist2)
-    with pipeline_errors(f"{prefix}ratios"):
-        item = correspondence_input(x1, x2, ratios)
-    return _Prepared(body, x1, x2, model, item, prefix)
+        matches = pixels.normalized(cameras)
+    return _Prepared(body, matches, model, admit(model, network_input(matches, ratios)), prefix)
 
 
 def _takes_ratios(model: ServedModel) -> bool:
     """Whether the model's input has the SIFT ratio beside the 4 coordinates (5 channels)."""
-    return int(getattr(model.predictor, "in_channels", 4)) == 5
+    return int(model.predictor.in_channels) == 5
 
 
-async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> dict[str, Any]:
+async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> EssentialCorrespondencesResponse:
     body = prepared.body
     threshold = body.threshold_for(prepared.model.meta)
     result = await run_network(request, prepared.model, prepared.item, timer)
     with pipeline_errors(f"{prepared.prefix}points1"):
         estimate = await run_in_worker(
-            request, estimate_essential, prepared.x1, prepared.x2, result.probability,
+            request, estimate_matches, prepared.matches, result.probability,
             estimator=body.estimator, threshold=threshold,
         )
     timer.mark("estimate")
-    request.app.state.metrics.points.labels("/v1/essential/correspondences").inc(len(prepared.x1))
-    return _response(prepared.model, result.probability, threshold, estimate, body.array_encoding, timer)
+    request.app.state.metrics.points.labels("/v1/essential/correspondences").inc(len(prepared.matches.x1))
+    return EssentialCorrespondencesResponse.model_construct(
+        **_estimate_fields(prepared.model, result.probability, threshold, estimate, body.array_encoding),
+        timing_ms=timer.done())
 
 
-def _response(model: ServedModel, probability: np.ndarray, threshold: float, estimate: Any, encoding: str,
-              timer: StageTimer) -> dict[str, Any]:
+def _estimate_fields(model: ServedModel, probability: np.ndarray, threshold: float,
+                     estimate: EssentialEstimate | None, encoding: ArrayEncoding) -> dict[str, object]:
+    """The fields both essential responses share, but ``timing_ms``."""
     inliers = np.flatnonzero(probability >= threshold)
-    essential = getattr(estimate, "essential", None)
-    rotation = getattr(estimate, "rotation", None)
-    translation = getattr(estimate, "translation", None)
+    essential = None if estimate is None else estimate.essential
+    rotation = None if estimate is None else estimate.rotation
+    translation = None if estimate is None else estimate.translation
     return {
         "model": model.name,
         "inlier_probability": encode_array(probability, encoding, dtype="float32"),
@@ -152,21 +131,17 @@ def _response(model: ServedModel, probability: np.ndarray, threshold: float, est
         "essential": None if essential is None else encode_array(essential, encoding),
         "rotation": None if rotation is None else encode_array(rotation, encoding),
         "translation": None if translation is None else encode_array(np.ravel(translation), encoding),
-        "reason": getattr(estimate, "reason", None),
-        "estimator": getattr(estimate, "estimator", None),
+        "reason": None if estimate is None else estimate.reason,
+        "estimator": None if estimate is None else estimate.estimator,
         "model_inliers": [] if estimate is None else np.asarray(estimate.model_inliers).tolist(),
-        "timing_ms": timer.done(),
     }
 
 
-@router.post(
-    "/correspondences",
-    response_model=EssentialCorrespondencesResponse,
-    dependencies=[JsonBodyDep, AdmissionDep],
-)
+@router.post("/correspondences", response_model=EssentialCorrespondencesResponse,
+             dependencies=[JsonBodyDep, AdmissionDep])
 async def correspondences(
     body: EssentialCorrespondencesRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-):
+) -> JSONResponse:
     """Filter N pixel matches with the 4D network and estimate E, R and t from the inliers."""
     timer = StageTimer(request)
     prepared = _prepare(body, registry, settings)
@@ -174,17 +149,15 @@ async def correspondences(
     return json_response(await _complete(request, prepared, timer))
 
 
-@router.post(
-    "/correspondences/batch",
-    response_model=EssentialBatchResponse,
-    dependencies=[JsonBodyDep, AdmissionDep],
-)
+@router.post("/correspondences/batch", response_model=EssentialBatchResponse,
+             dependencies=[JsonBodyDep, AdmissionDep])
 async def correspondences_batch(
     body: EssentialBatchRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-):
+) -> JSONResponse:
     """Many image pairs' matches in one call; their forwards share batches. Results are in item order."""
-    return await run_batch_route(request, body.items, settings, StageTimer(request),
-                                 functools.partial(_prepare, registry=registry, settings=settings), _complete)
+    results = await run_batch_route(request, body.items, settings, StageTimer(request),
+                                    functools.partial(_prepare, registry=registry, settings=settings), _complete)
+    return json_response(EssentialBatchResponse.model_construct(results=results))
 
 
 def decode_image(data: bytes, field: str, max_pixels: int) -> np.ndarray:
@@ -287,7 +260,7 @@ async def images(
     request: Request,
     registry: RegistryDep,
     settings: SettingsDep,
-):
+) -> JSONResponse:
     """Two images and their intrinsics: SIFT, matching (``matcher``), network filtering, then E, R, t.
 
     Fewer matches than the estimator's minimal sample (5, or 8 for weighted8pt) is an answer, not an error: 200
@@ -295,7 +268,8 @@ async def images(
     """
     timer = StageTimer(request)
     options = _parse_params(params)
-    K1, K2, dist1, dist2 = _check_cameras(options, "params.")
+    with pipeline_errors("params.K1"):
+        cameras = Cameras.checked(options.K1, options.K2, options.dist1, options.dist2, prefix="params.")
     name = options.model
     if name is None and PREFERRED_MODELS.get(options.matcher) in registry.models:
         name = PREFERRED_MODELS[options.matcher]  # the net trained for this regime's matches
@@ -313,32 +287,33 @@ async def images(
             matcher=options.matcher, contrast_threshold=options.contrast_threshold, return_ratios=True,
         )
     timer.mark("matching")
-    points1 = _to_full_size(np.asarray(points1, dtype=np.float64).reshape(-1, 2), scale1)
-    points2 = _to_full_size(np.asarray(points2, dtype=np.float64).reshape(-1, 2), scale2)
+    pixels = PixelMatches(_to_full_size(np.asarray(points1, dtype=np.float64).reshape(-1, 2), scale1),
+                          _to_full_size(np.asarray(points2, dtype=np.float64).reshape(-1, 2), scale2))  # SIFT's own
     encoding = options.array_encoding
     least = MIN_MATCHES[options.estimator]
-    if len(points1) < least:
+    if len(pixels.points1) < least:
         timer.mark("estimate")
-        response = _response(model, np.zeros(len(points1), np.float32), threshold, None, encoding, timer)
-        response["reason"] = (f"{len(points1)} SIFT matches with matcher {options.matcher!r} (the "
-                              f"{options.estimator} estimator needs >= {least})")
+        fields = _estimate_fields(model, np.zeros(len(pixels.points1), np.float32), threshold, None, encoding)
+        fields["reason"] = (f"{len(pixels.points1)} SIFT matches with matcher {options.matcher!r} (the "
+                            f"{options.estimator} estimator needs >= {least})")
     else:
         with pipeline_errors("params"):
-            x1, x2 = normalize_matches(points1, points2, K1, K2, dist1, dist2)
-            item = correspondence_input(x1, x2, np.clip(ratios, 0, 1) if _takes_ratios(model) else None)
-        result = await run_network(request, model, item, timer)
+            matches = pixels.normalized(cameras)
+            item = network_input(matches, np.clip(ratios, 0, 1) if _takes_ratios(model) else None)
+        result = await run_network(request, model, admit(model, item), timer)
         with pipeline_errors("params"):
             estimate = await run_in_worker(
-                request, estimate_essential, x1, x2, result.probability,
+                request, estimate_matches, matches, result.probability,
                 estimator=options.estimator, threshold=threshold,
             )
         timer.mark("estimate")
-        response = _response(model, result.probability, threshold, estimate, encoding, timer)
-    request.app.state.metrics.points.labels("/v1/essential/images").inc(len(points1))
-    response.update({
-        "num_correspondences": len(points1),
-        "points1": encode_array(points1, encoding),
-        "points2": encode_array(points2, encoding),
-        "image_scale": [scale1, scale2],
-    })
-    return json_response(response)
+        fields = _estimate_fields(model, result.probability, threshold, estimate, encoding)
+    request.app.state.metrics.points.labels("/v1/essential/images").inc(len(pixels.points1))
+    return json_response(EssentialImagesResponse.model_construct(
+        **fields,
+        timing_ms=timer.done(),
+        num_correspondences=len(pixels.points1),
+        points1=encode_array(pixels.points1, encoding),
+        points2=encode_array(pixels.points2, encoding),
+        image_scale=[scale1, scale2],
+    ))

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
+from hdcore.tasks import TASKS
 from service.deps import ApiKeyDep, RegistryDep
 from service.errors import ERROR_RESPONSES
-from hdcore.tasks import TASKS
 from service.schemas.service import ModelsResponse
 
 __all__ = ["router"]

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
 
+from hdcore.inference import NetworkInput
 from hdcore.pipelines.registration import (
-    correspondence_input,
+    Correspondences,
     default_threshold,
-    estimate_transform,
+    estimate_correspondences,
     match_pointclouds,
+    network_input,
     refine_icp,
 )
 from service.arrays import check_array, encode_array
@@ -23,6 +25,7 @@ from service.registry import ModelRegistry, ServedModel
 from service.routers.common import (
     JsonRoute,
     StageTimer,
+    admit,
     json_response,
     pipeline_errors,
     run_batch_route,
@@ -30,6 +33,7 @@ from service.routers.common import (
     run_network,
 )
 from service.schemas.registration import (
+    IcpResult,
     RegistrationBatchRequest,
     RegistrationBatchResponse,
     RegistrationCorrespondencesRequest,
@@ -90,70 +94,58 @@ def _check_downsampled(cloud: np.ndarray, name: str, voxel_size: float, limit: i
         )
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Prepared:
     body: RegistrationCorrespondencesRequest
-    source: np.ndarray
-    target: np.ndarray
+    pairs: Correspondences
     model: ServedModel
-    item: Any  # NetworkInput
+    item: NetworkInput
     prefix: str  # "" or "items.<i>." for messages
 
 
 def _prepare(body: RegistrationCorrespondencesRequest, registry: ModelRegistry, settings: Settings,
              prefix: str = "") -> _Prepared:
-    """Boundary validation of one correspondence set (400 / 413 naming ``prefix + field``)."""
-    source = check_array(body.source, f"{prefix}source", columns=3, min_rows=MIN_CORRESPONDENCES,
-                         max_rows=settings.max_points)
-    target = check_array(body.target, f"{prefix}target", columns=3, min_rows=MIN_CORRESPONDENCES,
-                         max_rows=settings.max_points)
-    if len(source) != len(target):
-        raise InputError(
-            f"{prefix}target: source and target must have the same number of rows, got {len(source)} and "
-            f"{len(target)}", field=f"{prefix}target",
-        )
+    """Boundary validation of one correspondence set, the only one (400 / 413 naming ``prefix + field``)."""
+    with pipeline_errors(f"{prefix}source"):
+        pairs = Correspondences.checked(body.source, body.target, names=(f"{prefix}source", f"{prefix}target"),
+                                        min_rows=MIN_CORRESPONDENCES, max_rows=settings.max_points)
     model = registry.select(TASK, name=body.model, field=f"{prefix}model")
     with pipeline_errors(f"{prefix}source"):
-        item = correspondence_input(source, target, body.voxel_size)
+        item = network_input(pairs, body.voxel_size)
     # Checked here, per item, so that an item the network cannot take never joins (and spoils) a batch.
-    with pipeline_errors(f"{prefix}voxel_size", prefix=f"{prefix}voxel_size: "):
-        model.predictor.validate(item)
-    return _Prepared(body, source, target, model, item, prefix)
+    return _Prepared(body, pairs, model, admit(model, item, field=f"{prefix}voxel_size"), prefix)
 
 
-async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> dict[str, Any]:
+async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> RegistrationCorrespondencesResponse:
     body = prepared.body
     result = await run_network(request, prepared.model, prepared.item, timer, field=f"{prepared.prefix}voxel_size")
     threshold = default_threshold(prepared.model.meta) if body.threshold is None else body.threshold
     with pipeline_errors(f"{prepared.prefix}source"):
         estimate = await run_in_worker(
-            request, estimate_transform, prepared.source, prepared.target, result.probability,
+            request, estimate_correspondences, prepared.pairs, result.probability,
             voxel_size=body.voxel_size, estimator=body.estimator, threshold=threshold,
         )
     timer.mark("estimate")
-    request.app.state.metrics.points.labels("/v1/registration/correspondences").inc(len(prepared.source))
+    request.app.state.metrics.points.labels("/v1/registration/correspondences").inc(len(prepared.pairs))
     encoding = body.array_encoding
-    return {
-        "model": prepared.model.name,
-        "inlier_probability": encode_array(result.probability, encoding, dtype="float32"),
-        "inliers": np.asarray(estimate.inliers).tolist(),
-        "num_inliers": int(estimate.num_inliers),
-        "transform": None if estimate.transform is None else encode_array(estimate.transform, encoding),
-        "reason": estimate.reason,
-        "estimator": estimate.estimator,
-        "safeguard_triggered": bool(estimate.safeguard_triggered),
-        "timing_ms": timer.done(),
-    }
+    return RegistrationCorrespondencesResponse.model_construct(
+        model=prepared.model.name,
+        inlier_probability=encode_array(result.probability, encoding, dtype="float32"),
+        inliers=np.asarray(estimate.inliers).tolist(),
+        num_inliers=int(estimate.num_inliers),
+        transform=None if estimate.transform is None else encode_array(estimate.transform, encoding),
+        reason=estimate.reason,
+        estimator=estimate.estimator,
+        safeguard_triggered=bool(estimate.safeguard_triggered),
+        timing_ms=timer.done(),
+    )
 
 
-@router.post(
-    "/correspondences",
-    response_model=RegistrationCorrespondencesResponse,
-    dependencies=[JsonBodyDep, AdmissionDep],
-)
+@router.post("/correspondences", response_model=RegistrationCorrespondencesResponse,
+             dependencies=[JsonBodyDep, AdmissionDep])
 async def correspondences(
     body: RegistrationCorrespondencesRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-):
+) -> JSONResponse:
     """Filter N paired 3D points with the 6D network and estimate ``T_target_source`` from the inliers."""
     timer = StageTimer(request)
     prepared = _prepare(body, registry, settings)
@@ -161,23 +153,21 @@ async def correspondences(
     return json_response(await _complete(request, prepared, timer))
 
 
-@router.post(
-    "/correspondences/batch",
-    response_model=RegistrationBatchResponse,
-    dependencies=[JsonBodyDep, AdmissionDep],
-)
+@router.post("/correspondences/batch", response_model=RegistrationBatchResponse,
+             dependencies=[JsonBodyDep, AdmissionDep])
 async def correspondences_batch(
     body: RegistrationBatchRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-):
+) -> JSONResponse:
     """Many correspondence sets in one call; their forwards share batches. Results are in item order."""
-    return await run_batch_route(request, body.items, settings, StageTimer(request),
-                                 functools.partial(_prepare, registry=registry, settings=settings), _complete)
+    results = await run_batch_route(request, body.items, settings, StageTimer(request),
+                                    functools.partial(_prepare, registry=registry, settings=settings), _complete)
+    return json_response(RegistrationBatchResponse.model_construct(results=results))
 
 
 @router.post("/pointclouds", response_model=RegistrationPointcloudsResponse, dependencies=[JsonBodyDep, AdmissionDep])
 async def pointclouds(
     body: RegistrationPointcloudsRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-):
+) -> JSONResponse:
     """Register two raw clouds: voxel downsample, FPFH, nearest-neighbour matches, network filtering,
     estimation, then ICP (``refine="icp"``). Returns ``T_target_source`` and the matches used."""
     timer = StageTimer(request)
@@ -193,32 +183,24 @@ async def pointclouds(
     timer.mark("matching")
     pairs = np.stack([matches.source_index, matches.target_index], axis=1).astype(np.int64)
     encoding = body.array_encoding
-    response: dict[str, Any] = {
-        "model": model.name,
-        "transform": None,
-        "reason": None,
-        "estimator": None,
-        "safeguard_triggered": False,
-        "num_correspondences": matches.num_correspondences,
-        "num_inliers": 0,
-        "correspondences": pairs.tolist(),
-        "inlier_probability": encode_array(np.zeros(0), encoding, dtype="float32"),
-        "inliers": [],
-        "icp": None,
-    }
+    response = RegistrationPointcloudsResponse.model_construct(
+        model=model.name, transform=None, reason=None, estimator=None, safeguard_triggered=False,
+        num_correspondences=matches.num_correspondences, num_inliers=0, correspondences=pairs.tolist(),
+        inlier_probability=encode_array(np.zeros(0), encoding, dtype="float32"), inliers=[], icp=None,
+    )
     if matches.num_correspondences < MIN_CORRESPONDENCES:
-        response["reason"] = f"{matches.num_correspondences} FPFH matches (need >= {MIN_CORRESPONDENCES})"
+        response.reason = f"{matches.num_correspondences} FPFH matches (need >= {MIN_CORRESPONDENCES})"
         request.app.state.metrics.points.labels("/v1/registration/pointclouds").inc(len(source) + len(target))
-        return json_response({**response, "timing_ms": timer.done()})
+        response.timing_ms = timer.done()
+        return json_response(response)
+    found = Correspondences(matches.source_points, matches.target_points)  # checked by match_pointclouds
     with pipeline_errors("source"):
-        item = correspondence_input(matches.source_points, matches.target_points, body.voxel_size)
-    with pipeline_errors("voxel_size", prefix="voxel_size: "):
-        model.predictor.validate(item)
-    result = await run_network(request, model, item, timer, field="voxel_size")
+        item = network_input(found, body.voxel_size)
+    result = await run_network(request, model, admit(model, item, field="voxel_size"), timer, field="voxel_size")
     threshold = default_threshold(model.meta) if body.threshold is None else body.threshold
     with pipeline_errors("source"):
         estimate = await run_in_worker(
-            request, estimate_transform, matches.source_points, matches.target_points, result.probability,
+            request, estimate_correspondences, found, result.probability,
             voxel_size=body.voxel_size, estimator=body.estimator, threshold=threshold,
         )
     timer.mark("estimate")
@@ -229,17 +211,15 @@ async def pointclouds(
             refined = await run_in_worker(request, refine_icp, matches.source_downsampled, matches.target_downsampled,
                                           transform, body.voxel_size, target_normals=matches.target_normals)
         transform = refined.transform
-        response["icp"] = {"fitness": refined.fitness, "inlier_rmse": refined.inlier_rmse}
+        response.icp = IcpResult.model_construct(fitness=refined.fitness, inlier_rmse=refined.inlier_rmse)
         timer.mark("refine")
     request.app.state.metrics.points.labels("/v1/registration/pointclouds").inc(len(source) + len(target))
-    response.update({
-        "transform": None if transform is None else encode_array(transform, encoding),
-        "reason": estimate.reason,
-        "estimator": estimate.estimator,
-        "safeguard_triggered": bool(estimate.safeguard_triggered),
-        "num_inliers": int(estimate.num_inliers),
-        "inlier_probability": encode_array(result.probability, encoding, dtype="float32"),
-        "inliers": np.asarray(estimate.inliers).tolist(),
-        "timing_ms": timer.done(),
-    })
+    response.transform = None if transform is None else encode_array(transform, encoding)
+    response.reason = estimate.reason
+    response.estimator = estimate.estimator
+    response.safeguard_triggered = bool(estimate.safeguard_triggered)
+    response.num_inliers = int(estimate.num_inliers)
+    response.inlier_probability = encode_array(result.probability, encoding, dtype="float32")
+    response.inliers = np.asarray(estimate.inliers).tolist()
+    response.timing_ms = timer.done()
     return json_response(response)

@@ -4,21 +4,29 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
 
-from hdcore.pipelines.subspace import DOMAIN_TOLERANCE, check_domain, fit_subspace, subspace_input
+from hdcore.pipelines.subspace import (
+    DOMAIN_TOLERANCE,
+    SubspacePoints,
+    check_domain,
+    fit_points,
+    network_input,
+)
 from hdcore.tasks import SUBSPACE_COUNTS, SUBSPACE_RANK
-from service.arrays import check_array, encode_array
+from service.arrays import encode_array
 from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, RegistryDep, SettingsDep
 from service.errors import ERROR_RESPONSES, InputError
 from service.routers.common import (
     JsonRoute,
     StageTimer,
+    admit,
     json_response,
     pipeline_errors,
     run_in_worker,
     run_network,
 )
-from service.schemas.subspace import SubspaceDetectRequest, SubspaceDetectResponse
+from service.schemas.subspace import SubspaceDetectRequest, SubspaceDetectResponse, SubspaceOut
 
 __all__ = ["router"]
 
@@ -49,41 +57,38 @@ def _domain_description() -> str:
 
 @router.post("/detect", response_model=SubspaceDetectResponse, dependencies=[JsonBodyDep, AdmissionDep],
              description=_domain_description())
-async def detect(body: SubspaceDetectRequest, request: Request, registry: RegistryDep, settings: SettingsDep):
+async def detect(body: SubspaceDetectRequest, request: Request, registry: RegistryDep,
+                 settings: SettingsDep) -> JSONResponse:
     """Probability that each of N points lies on a line (``kind="line"``) or plane, and the least-squares
     subspace through the points with probability >= threshold (``null`` when fewer than k + 1)."""
     timer = StageTimer(request)
     k = SUBSPACE_RANK[body.kind]
-    points = check_array(
-        body.points, "points", min_rows=k + 1, max_rows=settings.max_points, max_columns=settings.max_dimension
-    )
-    if points.shape[1] <= k:
-        raise InputError(f"points: a {body.kind} needs dimension D >= {k + 1}, got D={points.shape[1]}", field="points")
     with pipeline_errors("points"):
-        check_domain(points)
-    model = registry.select(body.kind, name=body.model, dimension=points.shape[1])
+        points = SubspacePoints.checked(body.points, min_rows=k + 1, max_rows=settings.max_points,
+                                        max_columns=settings.max_dimension)
+    dimension = points.values.shape[1]
+    if dimension <= k:
+        raise InputError(f"points: a {body.kind} needs dimension D >= {k + 1}, got D={dimension}", field="points")
     with pipeline_errors("points"):
-        item = subspace_input(points, model.predictor.in_channels,
-                              features=getattr(model.predictor, "input_features", None))
+        check_domain(points.values)
+    model = registry.select(body.kind, name=body.model, dimension=dimension)
+    with pipeline_errors("points"):
+        item = network_input(points, model.predictor.in_channels, features=model.predictor.input_features)
     timer.mark("prepare")
-    result = await run_network(request, model, item, timer)
+    result = await run_network(request, model, admit(model, item), timer)
     with pipeline_errors("points"):
-        subspace = await run_in_worker(
-            request, fit_subspace, points, result.probability, k=k, threshold=body.threshold
-        )
+        subspace = await run_in_worker(request, fit_points, points, result.probability, k=k, threshold=body.threshold)
     timer.mark("estimate")
-    request.app.state.metrics.points.labels("/v1/subspace/detect").inc(len(points))
+    request.app.state.metrics.points.labels("/v1/subspace/detect").inc(len(points.values))
     inliers = np.flatnonzero(result.probability >= body.threshold)
     encoding = body.array_encoding
-    return json_response({
-        "model": model.name,
-        "inlier_probability": encode_array(result.probability, encoding, dtype="float32"),
-        "inliers": inliers.tolist(),
-        "num_inliers": len(inliers),
-        "subspace": None if subspace is None else {
-            "origin": encode_array(subspace.origin, encoding),
-            "basis": encode_array(subspace.basis, encoding),
-        },
-        "reason": None if subspace is not None else f"fewer than {k + 1} points with probability >= {body.threshold}",
-        "timing_ms": timer.done(),
-    })
+    return json_response(SubspaceDetectResponse.model_construct(
+        model=model.name,
+        inlier_probability=encode_array(result.probability, encoding, dtype="float32"),
+        inliers=inliers.tolist(),
+        num_inliers=len(inliers),
+        subspace=None if subspace is None else SubspaceOut.model_construct(
+            origin=encode_array(subspace.origin, encoding), basis=encode_array(subspace.basis, encoding)),
+        reason=None if subspace is not None else f"fewer than {k + 1} points with probability >= {body.threshold}",
+        timing_ms=timer.done(),
+    ))

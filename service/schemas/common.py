@@ -26,7 +26,9 @@ class RequestModel(BaseModel):
 
 
 class ResponseModel(BaseModel):
-    """Base of response bodies (documentation and schema conformance; routes build plain dicts)."""
+    """Base of response bodies: the routes build them with ``model_construct`` from values already right (no second
+    validation) and ``routers.common.json_response`` serializes them with pydantic-core; each is its route's
+    ``response_model``, so the OpenAPI document describes exactly what is sent."""
 
     model_config = ConfigDict(protected_namespaces=())
 

@@ -62,12 +62,12 @@ class TestEncodeArray:
     def test_base64_encoding_decodes_to_the_values(self, dtype):
         values = np.random.default_rng(1).standard_normal((4, 4))
         encoded = encode_array(values, "base64", dtype=dtype)
-        assert encoded["dtype"] == dtype and encoded["shape"] == [4, 4]
-        np.testing.assert_array_equal(decode(encoded), values.astype(dtype))
+        assert encoded.dtype == dtype and encoded.shape == [4, 4]
+        np.testing.assert_array_equal(decode(encoded.model_dump()), values.astype(dtype))
 
     def test_parse_inverts_encode(self):
         values = np.random.default_rng(2).standard_normal((5, 6))
-        np.testing.assert_array_equal(parse_array(encode_array(values, "base64")), values)
+        np.testing.assert_array_equal(parse_array(encode_array(values, "base64").model_dump()), values)
 
 
 class TestCheckArray:
@@ -78,10 +78,10 @@ class TestCheckArray:
     @pytest.mark.parametrize(
         "shape, kwargs, message",
         [
-            ((10,), {"columns": 3}, r"source: expected shape \[N, 3\], got \[10\]"),
-            ((10, 2), {"columns": 3}, r"source: expected shape \[N, 3\], got \[10, 2\]"),
-            ((2, 3), {"columns": 3, "min_rows": 3}, "source: needs at least 3 rows, got 2"),
-            ((3, 2), {"columns": 3, "rows": 3}, r"source: expected shape \[3, 3\]"),
+            ((10,), {"columns": 3}, r"source must have shape \[N, 3\], got \[10\]"),
+            ((10, 2), {"columns": 3}, r"source must have shape \[N, 3\], got \[10, 2\]"),
+            ((2, 3), {"columns": 3, "min_rows": 3}, "source must hold at least 3 rows, got 2"),
+            ((3, 2), {"columns": 3, "rows": 3}, r"source must have shape \[3, 3\]"),
             ((4, 0), {}, "D >= 1"),
         ],
     )
@@ -94,7 +94,7 @@ class TestCheckArray:
     def test_non_finite_values_are_input_errors_with_their_index(self, bad):
         values = np.zeros((5, 3))
         values[3, 1] = bad
-        with pytest.raises(InputError, match=r"items.0.target: contains NaN or inf \(at index \[3, 1\]\)"):
+        with pytest.raises(InputError, match=r"items.0.target must be finite, got NaN or inf at index \[3, 1\]"):
             check_array(values, "items.0.target", columns=3)
 
     def test_too_many_rows_is_too_large(self):

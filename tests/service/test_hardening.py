@@ -305,13 +305,13 @@ class TestAbandonedWork:
         import service.routers.registration as route
 
         calls = []
-        original = route.estimate_transform
+        original = route.estimate_correspondences
 
         def counting(*args, **kwargs):
             calls.append(1)
             return original(*args, **kwargs)
 
-        monkeypatch.setattr(route, "estimate_transform", counting)
+        monkeypatch.setattr(route, "estimate_correspondences", counting)
         executor = in_process.app.state.estimator_executor
         release = threading.Event()
         blocker = executor.submit(release.wait, 120)
