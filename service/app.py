@@ -165,7 +165,7 @@ def _document_without_auth(app: FastAPI) -> None:
             app.openapi_schema = schema
         return app.openapi_schema
 
-    app.openapi = openapi
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to customize the document
 
 
 def _package_version() -> str:

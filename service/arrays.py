@@ -32,7 +32,7 @@ __all__ = [
     "parse_array",
 ]
 
-_DTYPES = {"float32": np.dtype("<f4"), "float64": np.dtype("<f8")}
+_DTYPES: dict[str, np.dtype] = {"float32": np.dtype("<f4"), "float64": np.dtype("<f8")}
 _MAX_NDIM = 8  # more than any contract field needs; bounds the work of a hostile shape
 
 

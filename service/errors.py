@@ -221,7 +221,8 @@ async def _unexpected_error_handler(request: Request, exc: Exception) -> JSONRes
 
 def install_error_handlers(app: FastAPI) -> None:
     """Register the handlers above on ``app``."""
-    app.add_exception_handler(ServiceError, _service_error_handler)
-    app.add_exception_handler(StarletteHTTPException, _http_error_handler)
-    app.add_exception_handler(RequestValidationError, _validation_error_handler)
+    # Starlette types a handler as taking any Exception; each of these gets only its own class.
+    app.add_exception_handler(ServiceError, _service_error_handler)  # type: ignore[arg-type]
+    app.add_exception_handler(StarletteHTTPException, _http_error_handler)  # type: ignore[arg-type]
+    app.add_exception_handler(RequestValidationError, _validation_error_handler)  # type: ignore[arg-type]
     app.add_exception_handler(Exception, _unexpected_error_handler)

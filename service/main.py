@@ -52,7 +52,8 @@ def serve(settings: Settings | None = None) -> None:
         # drain() has already waited for the requests; this only bounds closing what is left (idle connections).
         timeout_graceful_shutdown=5,
         limit_concurrency=settings.limit_concurrency,
-        timeout_keep_alive=settings.keepalive_timeout_s,
+        # uvicorn annotates int but schedules the timeout with loop.call_later, which takes the float as it is.
+        timeout_keep_alive=settings.keepalive_timeout_s,  # type: ignore[arg-type]
         server_header=False,
     )
     server = _DrainingServer(config, app, settings.shutdown_grace_s)

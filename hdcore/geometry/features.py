@@ -31,6 +31,7 @@ import open3d as o3d
 import torch
 from scipy.spatial import cKDTree
 
+from . import checks
 from .checks import points3 as _points
 from .checks import positive
 from .estimators.open3d_registration import point_cloud as _cloud
@@ -290,13 +291,9 @@ def match_pointclouds(
         ValueError: if a cloud is not [N, 3], is empty or not finite, or ``voxel_size`` is not positive or too
             small for the clouds' extent.
     """
-    source_cloud = _points(source_cloud, "source_cloud")
-    target_cloud = _points(target_cloud, "target_cloud")
+    source_cloud = checks.array(source_cloud, "source_cloud", columns=3, min_rows=1)
+    target_cloud = checks.array(target_cloud, "target_cloud", columns=3, min_rows=1)
     voxel = positive(voxel_size, "voxel_size")
-    if len(source_cloud) == 0:
-        raise ValueError("source_cloud must hold at least one point")
-    if len(target_cloud) == 0:
-        raise ValueError("target_cloud must hold at least one point")
     start = time.perf_counter()
     source_down, source_rep = voxel_downsample(source_cloud, voxel, return_index=True)
     target_down, target_rep = voxel_downsample(target_cloud, voxel, return_index=True)

@@ -310,16 +310,9 @@ def estimate_essential(
                             ransac_threshold=ransac_threshold, refine=refine, seed=seed)
 
 
-def estimate_matches(
-    matches: NormalizedMatches,
-    probability: np.ndarray,
-    *,
-    estimator: str = DEFAULT_ESTIMATOR,
-    threshold: float | None = None,
-    ransac_threshold: float | None = None,
-    refine: bool = True,
-    seed: int = 0,
-) -> EssentialEstimate:
+def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, estimator: str = DEFAULT_ESTIMATOR,
+                     threshold: float | None = None, ransac_threshold: float | None = None, refine: bool = True,
+                     seed: int = 0) -> EssentialEstimate:
     """:func:`estimate_essential` on checked matches: the trusted internal path.
 
     The arrays are not checked again: ``matches`` was checked when it was built and ``probability`` is float [N]
@@ -378,17 +371,10 @@ def estimate_matches(
     return EssentialEstimate(essential, R, t, None, inliers, len(inliers), estimator, inliers[mask])
 
 
-def match_images(
-    image1,
-    image2,
-    max_features: int = DEFAULT_MAX_FEATURES,
-    *,
-    ratio: float = DEFAULT_RATIO,
-    mutual: bool = False,
-    matcher: str | None = None,
-    contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
-    return_ratios: bool = False,
-) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
+def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ratio: float = DEFAULT_RATIO,
+                 mutual: bool = False, matcher: str | None = None,
+                 contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD, return_ratios: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SIFT keypoints and nearest-neighbour matches between two images.
 
     Args:

@@ -12,7 +12,9 @@ merely cannot be registered: the estimate then carries ``transform=None`` and a 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -151,7 +153,7 @@ class IcpRefinement:
 # --------------------------------------------------------------------------------------- network input
 
 
-def default_threshold(meta: dict | None) -> float:
+def default_threshold(meta: Mapping[str, Any] | None) -> float:
     """The inlier threshold a registration checkpoint is served at: the F1-best value on validation recorded by
     its calibration (metadata ``calibration.threshold``, ``hdconv train registration --calibrate-only``), else 0.5.
     """
@@ -291,19 +293,11 @@ def estimate_transform(
     )
 
 
-def estimate_correspondences(
-    pairs: Correspondences,
-    probability: np.ndarray,
-    *,
-    voxel_size: float,
-    estimator: str = "procrustes",
-    threshold: float = 0.5,
-    safeguard: Safeguard | None = Safeguard(),
-    ransac_iterations: int = RANSAC_ITERATIONS,
-    ransac_confidence: float = RANSAC_CONFIDENCE,
-    distance_threshold: float | None = None,
-    seed: int | None = None,
-) -> RegistrationEstimate:
+def estimate_correspondences(pairs: Correspondences, probability: np.ndarray, *, voxel_size: float,
+                             estimator: str = "procrustes", threshold: float = 0.5,
+                             safeguard: Safeguard | None = Safeguard(), ransac_iterations: int = RANSAC_ITERATIONS,
+                             ransac_confidence: float = RANSAC_CONFIDENCE, distance_threshold: float | None = None,
+                             seed: int | None = None) -> RegistrationEstimate:
     """:func:`estimate_transform` on checked correspondences: the trusted internal path.
 
     The arrays are not checked again: ``pairs`` was checked when it was built (:meth:`Correspondences.checked`)
@@ -424,14 +418,10 @@ def refine_icp(
     Raises:
         ValueError: on malformed arguments (including a ``voxel_size`` too small for the clouds' extent).
     """
-    source = _points(source, "source")
-    target = _points(target, "target")
+    source = checks.array(source, "source", columns=3, min_rows=1)
+    target = checks.array(target, "target", columns=3, min_rows=1)
     T = _transform(T, "T")
     voxel = _positive(voxel_size, "voxel_size")
-    if len(source) == 0:
-        raise ValueError("source must hold at least one point")
-    if len(target) == 0:
-        raise ValueError("target must hold at least one point")
     distance = (
         DISTANCE_VOXELS * voxel
         if max_correspondence_distance is None

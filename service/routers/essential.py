@@ -6,7 +6,7 @@ import functools
 import io
 import warnings
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any, cast
 
 import cv2
 import numpy as np
@@ -117,7 +117,7 @@ async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) ->
 
 
 def _estimate_fields(model: ServedModel, probability: np.ndarray, threshold: float,
-                     estimate: EssentialEstimate | None, encoding: ArrayEncoding) -> dict[str, object]:
+                     estimate: EssentialEstimate | None, encoding: ArrayEncoding) -> dict[str, Any]:
     """The fields both essential responses share, but ``timing_ms``."""
     inliers = np.flatnonzero(probability >= threshold)
     essential = None if estimate is None else estimate.essential
@@ -282,10 +282,11 @@ async def images(
     gray2, scale2 = await run_in_worker(request, downscale_for_sift, gray2, settings.max_sift_pixels)
     timer.mark("decode")
     with pipeline_errors("image1"):
-        points1, points2, ratios = await run_in_worker(
+        matched = await run_in_worker(
             request, match_images, gray1, gray2, options.max_features, ratio=options.ratio,
             matcher=options.matcher, contrast_threshold=options.contrast_threshold, return_ratios=True,
         )
+    points1, points2, ratios = cast(tuple[np.ndarray, np.ndarray, np.ndarray], matched)  # return_ratios=True
     timer.mark("matching")
     pixels = PixelMatches(_to_full_size(np.asarray(points1, dtype=np.float64).reshape(-1, 2), scale1),
                           _to_full_size(np.asarray(points2, dtype=np.float64).reshape(-1, 2), scale2))  # SIFT's own

@@ -6,7 +6,8 @@ Conventions (DESIGN.md): ``x_cam2 = R x_cam1 + t``, ``E = [t]_x R``, ``u2^T E u1
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated, Literal
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import Field, PrivateAttr, model_validator
 
@@ -78,10 +79,10 @@ class _Estimation(RequestModel):
             self.threshold = default_threshold(self.estimator)
         return self
 
-    def threshold_for(self, model_meta: dict) -> float:
+    def threshold_for(self, model_meta: Mapping[str, Any]) -> float:
         """The threshold to run at: the request's, else the served model's measured default for the estimator
         (its ``estimator_thresholds`` metadata), else the estimator's (``default_threshold``)."""
-        if self._threshold_given:
+        if self._threshold_given and self.threshold is not None:
             return float(self.threshold)
         return default_threshold(self.estimator, model_meta.get("estimator_thresholds"))
 
