@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import contextvars
 import functools
+import inspect
 import json
 import logging
 import sys
@@ -25,7 +26,7 @@ from collections.abc import Awaitable, Callable, Coroutine, Iterator, Sequence
 from typing import Any, TypeVar
 
 import pydantic_core
-from fastapi import Request, Response
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from pydantic import BaseModel
@@ -33,12 +34,14 @@ from pydantic import BaseModel
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.checks import CheckError
 from service.batcher import BatchResult
+from service.deps import AdmissionDep, JsonBodyDep, RegistryDep, SettingsDep
 from service.errors import DeadlineExceeded, InputError, JsonResponse, ServiceError, TooLarge, check_failure
-from service.registry import ServedModel
+from service.registry import ModelRegistry, ServedModel
 from service.schemas.common import ResponseModel
 from service.settings import Settings
 
-__all__ = ["FastJsonResponse", "JsonRoute", "StageTimer", "admit", "json_response", "pipeline_errors",
+__all__ = ["FastJsonResponse", "JsonRoute", "StageTimer", "add_correspondence_routes", "admit", "json_response",
+           "pipeline_errors",
            "run_batch_route", "run_in_worker", "run_network"]
 
 T = TypeVar("T")
@@ -202,6 +205,59 @@ async def run_batch_route(request: Request, items: Sequence[BaseModel], settings
         part = prepared[start:start + chunk]
         results.extend(await asyncio.gather(*(complete(request, p, timer.fork()) for p in part)))
     return results
+
+
+def add_correspondence_routes(
+    router: APIRouter,
+    *,
+    request_model: type[BaseModel],
+    batch_request_model: type[BaseModel],
+    response_model: type[ResponseModel],
+    batch_response_model: type[ResponseModel],
+    prepare: Callable[..., P],
+    complete: Callable[[Request, P, StageTimer], Awaitable[ResponseModel]],
+    summaries: tuple[str, str],
+) -> None:
+    """Add a task's ``POST /correspondences`` and ``POST /correspondences/batch`` to ``router``.
+
+    Both routes are ``prepare(body, registry, settings, prefix=...)`` (the boundary validation, on the event loop)
+    then ``complete(request, prepared, timer)`` (network, estimator, response model); the batch route runs every
+    item's ``prepare`` before any ``complete`` (:func:`run_batch_route`) and answers ``{"results": [...]}``.
+
+    Args:
+        router: the task's router (prefix ``/v1/<task>``).
+        request_model, batch_request_model: the bodies (the batch one has ``items: list[request_model]``).
+        response_model, batch_response_model: what the routes answer (the batch one has ``results``).
+        prepare, complete: the task's two steps.
+        summaries: the two routes' docstrings (OpenAPI descriptions), single first.
+    """
+
+    async def correspondences(body: Any, request: Request, registry: ModelRegistry, settings: Settings) -> JSONResponse:
+        timer = StageTimer(request)
+        prepared = prepare(body, registry, settings)
+        timer.mark("prepare")
+        return json_response(await complete(request, prepared, timer))
+
+    async def correspondences_batch(body: Any, request: Request, registry: ModelRegistry,
+                                    settings: Settings) -> JSONResponse:
+        results = await run_batch_route(request, body.items, settings, StageTimer(request),
+                                        functools.partial(prepare, registry=registry, settings=settings), complete)
+        return json_response(batch_response_model.model_construct(results=results))
+
+    # FastAPI reads the body model and the dependencies from the signature: give each endpoint its own.
+    for endpoint, body_model, summary in ((correspondences, request_model, summaries[0]),
+                                          (correspondences_batch, batch_request_model, summaries[1])):
+        endpoint.__doc__ = summary
+        endpoint.__signature__ = inspect.Signature([  # type: ignore[attr-defined]
+            inspect.Parameter("body", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=body_model),
+            inspect.Parameter("request", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=Request),
+            inspect.Parameter("registry", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=RegistryDep),
+            inspect.Parameter("settings", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=SettingsDep),
+        ], return_annotation=JSONResponse)
+    router.post("/correspondences", response_model=response_model,
+                dependencies=[JsonBodyDep, AdmissionDep])(correspondences)
+    router.post("/correspondences/batch", response_model=batch_response_model,
+                dependencies=[JsonBodyDep, AdmissionDep])(correspondences_batch)
 
 
 def json_response(content: ResponseModel | dict[str, Any]) -> JSONResponse:

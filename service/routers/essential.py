@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import io
 import warnings
 from dataclasses import dataclass
@@ -30,16 +29,16 @@ from hdcore.pipelines.essential import (
     network_input,
 )
 from service.arrays import ArrayEncoding, encode_array
-from service.deps import AdmissionDep, ApiKeyDep, JsonBodyDep, MultipartBodyDep, RegistryDep, SettingsDep
+from service.deps import AdmissionDep, ApiKeyDep, MultipartBodyDep, RegistryDep, SettingsDep
 from service.errors import ERROR_RESPONSES, InputError, TooLarge
 from service.registry import ModelRegistry, ServedModel
 from service.routers.common import (
     JsonRoute,
     StageTimer,
+    add_correspondence_routes,
     admit,
     json_response,
     pipeline_errors,
-    run_batch_route,
     run_in_worker,
     run_network,
 )
@@ -137,27 +136,15 @@ def _estimate_fields(model: ServedModel, probability: np.ndarray, threshold: flo
     }
 
 
-@router.post("/correspondences", response_model=EssentialCorrespondencesResponse,
-             dependencies=[JsonBodyDep, AdmissionDep])
-async def correspondences(
-    body: EssentialCorrespondencesRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-) -> JSONResponse:
-    """Filter N pixel matches with the 4D network and estimate E, R and t from the inliers."""
-    timer = StageTimer(request)
-    prepared = _prepare(body, registry, settings)
-    timer.mark("prepare")
-    return json_response(await _complete(request, prepared, timer))
-
-
-@router.post("/correspondences/batch", response_model=EssentialBatchResponse,
-             dependencies=[JsonBodyDep, AdmissionDep])
-async def correspondences_batch(
-    body: EssentialBatchRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-) -> JSONResponse:
-    """Many image pairs' matches in one call; their forwards share batches. Results are in item order."""
-    results = await run_batch_route(request, body.items, settings, StageTimer(request),
-                                    functools.partial(_prepare, registry=registry, settings=settings), _complete)
-    return json_response(EssentialBatchResponse.model_construct(results=results))
+add_correspondence_routes(
+    router, request_model=EssentialCorrespondencesRequest, batch_request_model=EssentialBatchRequest,
+    response_model=EssentialCorrespondencesResponse, batch_response_model=EssentialBatchResponse,
+    prepare=_prepare, complete=_complete,
+    summaries=(
+        'Filter N pixel matches with the 4D network and estimate E, R and t from the inliers.',
+        "Many image pairs' matches in one call; their forwards share batches. Results are in item order.",
+    ),
+)
 
 
 def decode_image(data: bytes, field: str, max_pixels: int) -> np.ndarray:

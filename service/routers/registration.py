@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,10 +24,10 @@ from service.registry import ModelRegistry, ServedModel
 from service.routers.common import (
     JsonRoute,
     StageTimer,
+    add_correspondence_routes,
     admit,
     json_response,
     pipeline_errors,
-    run_batch_route,
     run_in_worker,
     run_network,
 )
@@ -141,27 +140,15 @@ async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) ->
     )
 
 
-@router.post("/correspondences", response_model=RegistrationCorrespondencesResponse,
-             dependencies=[JsonBodyDep, AdmissionDep])
-async def correspondences(
-    body: RegistrationCorrespondencesRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-) -> JSONResponse:
-    """Filter N paired 3D points with the 6D network and estimate ``T_target_source`` from the inliers."""
-    timer = StageTimer(request)
-    prepared = _prepare(body, registry, settings)
-    timer.mark("prepare")
-    return json_response(await _complete(request, prepared, timer))
-
-
-@router.post("/correspondences/batch", response_model=RegistrationBatchResponse,
-             dependencies=[JsonBodyDep, AdmissionDep])
-async def correspondences_batch(
-    body: RegistrationBatchRequest, request: Request, registry: RegistryDep, settings: SettingsDep
-) -> JSONResponse:
-    """Many correspondence sets in one call; their forwards share batches. Results are in item order."""
-    results = await run_batch_route(request, body.items, settings, StageTimer(request),
-                                    functools.partial(_prepare, registry=registry, settings=settings), _complete)
-    return json_response(RegistrationBatchResponse.model_construct(results=results))
+add_correspondence_routes(
+    router, request_model=RegistrationCorrespondencesRequest, batch_request_model=RegistrationBatchRequest,
+    response_model=RegistrationCorrespondencesResponse, batch_response_model=RegistrationBatchResponse,
+    prepare=_prepare, complete=_complete,
+    summaries=(
+        'Filter N paired 3D points with the 6D network and estimate ``T_target_source`` from the inliers.',
+        'Many correspondence sets in one call; their forwards share batches. Results are in item order.',
+    ),
+)
 
 
 @router.post("/pointclouds", response_model=RegistrationPointcloudsResponse, dependencies=[JsonBodyDep, AdmissionDep])

@@ -6,10 +6,11 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.arrays import ArrayEncoding
+from service.arrays import ArrayEncoding, ArrayOut
 
 __all__ = [
     "EncodingField",
+    "InferenceResponse",
     "ModelName",
     "PositiveLength",
     "RequestModel",
@@ -48,3 +49,12 @@ EncodingField = Annotated[
 TimingMs = Annotated[
     dict[str, float], Field(description="milliseconds per stage (parse, prepare, queue, network, estimate, ...) and total")
 ]
+
+
+class InferenceResponse(ResponseModel):
+    """What every inference response starts with: the model that ran and its per-row inlier probabilities."""
+
+    model: str = Field(description="the checkpoint that ran (see /v1/models)")
+    inlier_probability: ArrayOut = Field(description="float32 [N], the input's row order")
+    inliers: list[int] = Field(description="rows with probability >= threshold, ascending")
+    num_inliers: int

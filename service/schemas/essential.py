@@ -22,6 +22,7 @@ from hdcore.tasks import DEFAULT_ESSENTIAL_ESTIMATOR, DEFAULT_MATCHER, ESSENTIAL
 from service.arrays import Array1D, Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
+    InferenceResponse,
     ModelName,
     RequestModel,
     ResponseModel,
@@ -107,13 +108,9 @@ class EssentialCorrespondencesRequest(_Cameras):
     array_encoding: EncodingField = "list"
 
 
-class EssentialCorrespondencesResponse(ResponseModel):
+class EssentialCorrespondencesResponse(InferenceResponse):
     """The network's inlier probabilities and the two-view geometry estimated from them."""
 
-    model: str
-    inlier_probability: ArrayOut = Field(description="float32 [N], the input's row order")
-    inliers: list[int]
-    num_inliers: int
     essential: ArrayOut | None = Field(description="E = [t]_x R, float [3, 3], or null")
     rotation: ArrayOut | None = Field(description="R float [3, 3] (x_cam2 = R x_cam1 + t), or null")
     translation: ArrayOut | None = Field(description="t float [3], unit norm, or null")

@@ -10,6 +10,7 @@ from hdcore.tasks import DEFAULT_REGISTRATION_ESTIMATOR, REGISTRATION_ESTIMATORS
 from service.arrays import Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
+    InferenceResponse,
     ModelName,
     PositiveLength,
     RequestModel,
@@ -53,13 +54,9 @@ class RegistrationCorrespondencesRequest(RequestModel):
     array_encoding: EncodingField = "list"
 
 
-class RegistrationCorrespondencesResponse(ResponseModel):
+class RegistrationCorrespondencesResponse(InferenceResponse):
     """The network's inlier probabilities and the transform estimated from them."""
 
-    model: str
-    inlier_probability: ArrayOut = Field(description="float32 [N], the input's row order")
-    inliers: list[int] = Field(description="rows with probability >= threshold, ascending")
-    num_inliers: int
     transform: ArrayOut | None = Field(description="T_target_source float [4, 4] (x_target = R x_source + t), or null")
     reason: str | None = Field(description="why transform is null; null otherwise")
     estimator: str = Field(description="the estimator that ran (ransac when the Procrustes safeguard fell back)")

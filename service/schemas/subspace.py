@@ -8,7 +8,15 @@ from pydantic import Field
 
 from hdcore.tasks import SUBSPACE_TASKS
 from service.arrays import Array2D, ArrayOut
-from service.schemas.common import EncodingField, ModelName, RequestModel, ResponseModel, Threshold, TimingMs
+from service.schemas.common import (
+    EncodingField,
+    InferenceResponse,
+    ModelName,
+    RequestModel,
+    ResponseModel,
+    Threshold,
+    TimingMs,
+)
 
 __all__ = ["SubspaceDetectRequest", "SubspaceDetectResponse", "SubspaceOut"]
 
@@ -36,13 +44,9 @@ class SubspaceOut(ResponseModel):
     basis: ArrayOut = Field(description="float [k, D], orthonormal rows; k = 1 line, 2 plane")
 
 
-class SubspaceDetectResponse(ResponseModel):
+class SubspaceDetectResponse(InferenceResponse):
     """Per-point probabilities and the least-squares subspace through the inliers."""
 
-    model: str
-    inlier_probability: ArrayOut = Field(description="float32 [N], the input's row order")
-    inliers: list[int]
-    num_inliers: int
     subspace: SubspaceOut | None = Field(description="null when fewer than k + 1 inliers were found")
     reason: str | None
     timing_ms: TimingMs
