@@ -135,18 +135,9 @@ def encode_array(array: np.ndarray, encoding: ArrayEncoding, *, dtype: str = "fl
                                         data=base64.b64encode(values.tobytes()).decode("ascii"))
 
 
-def check_array(
-    array: np.ndarray,
-    field: str,
-    *,
-    columns: int | None = None,
-    rows: int | None = None,
-    ndim: int = 2,
-    min_rows: int = 1,
-    max_rows: int | None = None,
-    max_columns: int | None = None,
-    limit_name: str = "HDCONV_MAX_POINTS",
-) -> np.ndarray:
+def check_array(array: np.ndarray, field: str, *, columns: int | None = None, rows: int | None = None, ndim: int = 2,
+                min_rows: int = 1, max_rows: int | None = None, max_columns: int | None = None,
+                limit_name: str = "HDCONV_MAX_POINTS") -> np.ndarray:
     """Check an array's shape and values at the route (``hdcore.pipelines.checks.array``), as HTTP errors.
 
     Args:

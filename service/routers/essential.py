@@ -136,15 +136,11 @@ def _estimate_fields(model: ServedModel, probability: np.ndarray, threshold: flo
     }
 
 
-add_correspondence_routes(
-    router, request_model=EssentialCorrespondencesRequest, batch_request_model=EssentialBatchRequest,
-    response_model=EssentialCorrespondencesResponse, batch_response_model=EssentialBatchResponse,
-    prepare=_prepare, complete=_complete,
-    summaries=(
-        'Filter N pixel matches with the 4D network and estimate E, R and t from the inliers.',
-        "Many image pairs' matches in one call; their forwards share batches. Results are in item order.",
-    ),
-)
+_SUMMARIES = ("Filter N pixel matches with the 4D network and estimate E, R and t from the inliers.",
+              "Many image pairs' matches in one call; their forwards share batches. Results are in item order.")
+add_correspondence_routes(router, request_model=EssentialCorrespondencesRequest, response_model=EssentialCorrespondencesResponse,
+                          batch_request_model=EssentialBatchRequest, batch_response_model=EssentialBatchResponse,
+                          prepare=_prepare, complete=_complete, summaries=_SUMMARIES)
 
 
 def decode_image(data: bytes, field: str, max_pixels: int) -> np.ndarray:

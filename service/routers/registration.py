@@ -140,15 +140,12 @@ async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) ->
     )
 
 
-add_correspondence_routes(
-    router, request_model=RegistrationCorrespondencesRequest, batch_request_model=RegistrationBatchRequest,
-    response_model=RegistrationCorrespondencesResponse, batch_response_model=RegistrationBatchResponse,
-    prepare=_prepare, complete=_complete,
-    summaries=(
-        'Filter N paired 3D points with the 6D network and estimate ``T_target_source`` from the inliers.',
-        'Many correspondence sets in one call; their forwards share batches. Results are in item order.',
-    ),
-)
+_SUMMARIES = ("Filter N paired 3D points with the 6D network and estimate ``T_target_source`` from the inliers.",
+              "Many correspondence sets in one call; their forwards share batches. Results are in item order.")
+add_correspondence_routes(router, request_model=RegistrationCorrespondencesRequest,
+                          response_model=RegistrationCorrespondencesResponse, prepare=_prepare, complete=_complete,
+                          batch_request_model=RegistrationBatchRequest, batch_response_model=RegistrationBatchResponse,
+                          summaries=_SUMMARIES)
 
 
 @router.post("/pointclouds", response_model=RegistrationPointcloudsResponse, dependencies=[JsonBodyDep, AdmissionDep])
