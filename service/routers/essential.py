@@ -32,16 +32,7 @@ from service.arrays import ArrayEncoding, encode_array
 from service.deps import AdmissionDep, ApiKeyDep, MultipartBodyDep, RegistryDep, SettingsDep
 from service.errors import ERROR_RESPONSES, InputError, TooLarge
 from service.registry import ModelRegistry, ServedModel
-from service.routers.common import (
-    JsonRoute,
-    StageTimer,
-    add_correspondence_routes,
-    admit,
-    json_response,
-    pipeline_errors,
-    run_in_worker,
-    run_network,
-)
+from service.routers import common
 from service.schemas.essential import (
     EssentialBatchRequest,
     EssentialBatchResponse,
@@ -56,7 +47,7 @@ __all__ = ["MIN_MATCHES", "decode_image", "router"]
 
 router = APIRouter(
     prefix="/v1/essential", tags=["essential"], dependencies=[ApiKeyDep], responses=ERROR_RESPONSES,
-    route_class=JsonRoute,
+    route_class=common.JsonRoute,
 )
 
 TASK = "essential"
@@ -76,7 +67,7 @@ class _Prepared:
 def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, settings: Settings,
              prefix: str = "") -> _Prepared:
     """Boundary validation of one match set, the only one (400 / 413 naming ``prefix + field``)."""
-    with pipeline_errors(f"{prefix}points1"):
+    with common.pipeline_errors(f"{prefix}points1"):
         pixels = PixelMatches.checked(body.points1, body.points2, names=(f"{prefix}points1", f"{prefix}points2"),
                                       min_rows=MIN_MATCHES[body.estimator], max_rows=settings.max_points)
         cameras = Cameras.checked(body.K1, body.K2, body.dist1, body.dist2, prefix=prefix)
@@ -87,11 +78,11 @@ def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, set
         if body.ratios is None:
             raise InputError(f"{field}: model {model.name!r} takes each match's SIFT ratio as a feature; send "
                              f"ratios [N] in [0, 1]", field=field)
-        with pipeline_errors(field):
+        with common.pipeline_errors(field):
             ratios = checks.probabilities(body.ratios, field, len(pixels.points1))
-    with pipeline_errors(f"{prefix}points1"):
+    with common.pipeline_errors(f"{prefix}points1"):
         matches = pixels.normalized(cameras)
-    return _Prepared(body, matches, model, admit(model, network_input(matches, ratios)), prefix)
+    return _Prepared(body, matches, model, common.admit(model, network_input(matches, ratios)), prefix)
 
 
 def _takes_ratios(model: ServedModel) -> bool:
@@ -99,12 +90,12 @@ def _takes_ratios(model: ServedModel) -> bool:
     return int(model.predictor.in_channels) == 5
 
 
-async def _complete(request: Request, prepared: _Prepared, timer: StageTimer) -> EssentialCorrespondencesResponse:
+async def _complete(request: Request, prepared: _Prepared, timer: common.StageTimer) -> EssentialCorrespondencesResponse:
     body = prepared.body
     threshold = body.threshold_for(prepared.model.meta)
-    result = await run_network(request, prepared.model, prepared.item, timer)
-    with pipeline_errors(f"{prepared.prefix}points1"):
-        estimate = await run_in_worker(
+    result = await common.run_network(request, prepared.model, prepared.item, timer)
+    with common.pipeline_errors(f"{prepared.prefix}points1"):
+        estimate = await common.run_in_worker(
             request, estimate_matches, prepared.matches, result.probability,
             estimator=body.estimator, threshold=threshold,
         )
@@ -138,7 +129,7 @@ def _estimate_fields(model: ServedModel, probability: np.ndarray, threshold: flo
 
 _SUMMARIES = ("Filter N pixel matches with the 4D network and estimate E, R and t from the inliers.",
               "Many image pairs' matches in one call; their forwards share batches. Results are in item order.")
-add_correspondence_routes(router, request_model=EssentialCorrespondencesRequest, response_model=EssentialCorrespondencesResponse,
+common.add_correspondence_routes(router, request_model=EssentialCorrespondencesRequest, response_model=EssentialCorrespondencesResponse,
                           batch_request_model=EssentialBatchRequest, batch_response_model=EssentialBatchResponse,
                           prepare=_prepare, complete=_complete, summaries=_SUMMARIES)
 
@@ -249,9 +240,9 @@ async def images(
     Fewer matches than the estimator's minimal sample (5, or 8 for weighted8pt) is an answer, not an error: 200
     with ``essential: null`` and a ``reason``.
     """
-    timer = StageTimer(request)
+    timer = common.StageTimer(request)
     options = _parse_params(params)
-    with pipeline_errors("params.K1"):
+    with common.pipeline_errors("params.K1"):
         cameras = Cameras.checked(options.K1, options.K2, options.dist1, options.dist2, prefix="params.")
     name = options.model
     if name is None and PREFERRED_MODELS.get(options.matcher) in registry.models:
@@ -259,13 +250,13 @@ async def images(
     model = registry.select(TASK, name=name, field="params.model")
     threshold = options.threshold_for(model.meta)
     data1, data2 = await image1.read(), await image2.read()
-    gray1 = await run_in_worker(request, decode_image, data1, "image1", settings.max_image_pixels)
-    gray2 = await run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)
-    gray1, scale1 = await run_in_worker(request, downscale_for_sift, gray1, settings.max_sift_pixels)
-    gray2, scale2 = await run_in_worker(request, downscale_for_sift, gray2, settings.max_sift_pixels)
+    gray1 = await common.run_in_worker(request, decode_image, data1, "image1", settings.max_image_pixels)
+    gray2 = await common.run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)
+    gray1, scale1 = await common.run_in_worker(request, downscale_for_sift, gray1, settings.max_sift_pixels)
+    gray2, scale2 = await common.run_in_worker(request, downscale_for_sift, gray2, settings.max_sift_pixels)
     timer.mark("decode")
-    with pipeline_errors("image1"):
-        matched = await run_in_worker(
+    with common.pipeline_errors("image1"):
+        matched = await common.run_in_worker(
             request, match_images, gray1, gray2, options.max_features, ratio=options.ratio,
             matcher=options.matcher, contrast_threshold=options.contrast_threshold, return_ratios=True,
         )
@@ -281,19 +272,19 @@ async def images(
         fields["reason"] = (f"{len(pixels.points1)} SIFT matches with matcher {options.matcher!r} (the "
                             f"{options.estimator} estimator needs >= {least})")
     else:
-        with pipeline_errors("params"):
+        with common.pipeline_errors("params"):
             matches = pixels.normalized(cameras)
             item = network_input(matches, np.clip(ratios, 0, 1) if _takes_ratios(model) else None)
-        result = await run_network(request, model, admit(model, item), timer)
-        with pipeline_errors("params"):
-            estimate = await run_in_worker(
+        result = await common.run_network(request, model, common.admit(model, item), timer)
+        with common.pipeline_errors("params"):
+            estimate = await common.run_in_worker(
                 request, estimate_matches, matches, result.probability,
                 estimator=options.estimator, threshold=threshold,
             )
         timer.mark("estimate")
         fields = _estimate_fields(model, result.probability, threshold, estimate, encoding)
     request.app.state.metrics.points.labels("/v1/essential/images").inc(len(pixels.points1))
-    return json_response(EssentialImagesResponse.model_construct(
+    return common.json_response(EssentialImagesResponse.model_construct(
         **fields,
         timing_ms=timer.done(),
         num_correspondences=len(pixels.points1),

@@ -19,6 +19,7 @@ from hdcore.pipelines.registration import (
     refine_icp,
     register_pointclouds,
 )
+from tests.geometry.test_features import _bumpy_surface
 
 VOXEL = 0.05
 
@@ -39,16 +40,6 @@ def _within(estimate, T, degrees=1.0, metres=VOXEL) -> bool:
         rotation_error_deg(estimate.transform[:3, :3], T[:3, :3]) < degrees
         and translation_error(estimate.transform[:3, 3], T[:3, 3]) < metres
     )
-
-
-def _bumpy_surface(seed: int, count: int = 20_000) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    xy = rng.uniform(-1, 1, (count, 2))
-    z = np.zeros(count)
-    for _ in range(25):
-        centre, width, height = rng.uniform(-1, 1, 2), rng.uniform(0.05, 0.3), rng.uniform(-0.3, 0.3)
-        z += height * np.exp(-np.sum((xy - centre) ** 2, axis=1) / (2 * width**2))
-    return np.c_[xy, z]
 
 
 class TestCorrespondenceInput:
