@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 from typing import Annotated, Literal
 
+import torch
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
@@ -100,8 +101,6 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _device_available(self) -> Settings:
         if self.device == "cuda":
-            import torch  # only needed to check the device; keeps plain imports of this module light
-
             if not torch.cuda.is_available():
                 raise ValueError("HDCONV_DEVICE is 'cuda' but torch reports no CUDA device")
         return self
