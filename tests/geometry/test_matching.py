@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hdcore.geometry.matching import detect_sift, match_descriptors, match_sift
+from hdcore.geometry.matching import MATCHERS, detect_sift, match_descriptors, match_sift, matcher_options
 
 HOMOGRAPHY = np.array([[0.95, 0.08, 12.0], [-0.06, 1.02, -8.0], [2e-5, -1e-5, 1.0]])
 
@@ -112,7 +112,6 @@ class TestMatchDescriptors:
 
 class TestMatchers:
     def test_regimes_nest_as_documented(self):
-        from hdcore.geometry.matching import MATCHERS, matcher_options
 
         image1, image2 = warped_pair(seed=6)
         found = {m: match_sift(image1, image2, max_features=600, **matcher_options(m)) for m in MATCHERS}
@@ -143,7 +142,6 @@ class TestMatchers:
         assert len(mutual1) == sum(back[order[i, 0]] == i for i in range(40))
 
     def test_bad_matcher_ratio_and_neighbours_are_rejected_naming_them(self):
-        from hdcore.geometry.matching import matcher_options
 
         with pytest.raises(ValueError, match="matcher"):
             matcher_options("lmeds")

@@ -2,12 +2,24 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+from scipy.spatial.distance import cdist
 
+from hdcore.checkpoints import load_checkpoint
 from hdcore.data.subspace import generate_sample
 from hdcore.inference import NetworkInput
-from hdcore.pipelines.subspace import Subspace, fit_subspace, subspace_input
+from hdcore.pipelines.subspace import (
+    DOMAIN_TOLERANCE,
+    Subspace,
+    check_domain,
+    detect,
+    fit_subspace,
+    neighbour_counts,
+    subspace_input,
+)
 
 
 class TestSubspaceInput:
@@ -110,11 +122,7 @@ class TestFitSubspace:
 
 class TestDetect:
     def test_bundled_line_checkpoint_finds_the_line(self):
-        from pathlib import Path
 
-        from hdcore.checkpoints import load_checkpoint
-        from hdcore.data.subspace import generate_sample
-        from hdcore.pipelines.subspace import detect
 
         path = Path(__file__).resolve().parents[2] / "checkpoints" / "line8d.json"
         predictor = load_checkpoint(path).predictor
@@ -128,7 +136,6 @@ class TestDetect:
         assert abs(float(result.subspace.basis[0] @ sample.basis[0])) > 0.999
 
     def test_bad_kind(self):
-        from hdcore.pipelines.subspace import detect
 
         with pytest.raises(ValueError, match="kind"):
             detect(np.zeros((3, 4)), "circle", predictor=None)
@@ -136,9 +143,7 @@ class TestDetect:
 
 class TestNeighbourFeatures:
     def test_counts_match_brute_force_distances(self):
-        from scipy.spatial.distance import cdist
 
-        from hdcore.pipelines.subspace import neighbour_counts
 
         points = np.random.default_rng(0).uniform(-1, 1, (700, 6))
         radii = [0.3, 0.6, 0.9]
@@ -168,7 +173,6 @@ class TestNeighbourFeatures:
 
 
 def test_check_domain_names_points_beyond_the_tolerance():
-    from hdcore.pipelines.subspace import DOMAIN_TOLERANCE, check_domain
 
     check_domain(np.full((3, 4), 1.0 + DOMAIN_TOLERANCE))
     with pytest.raises(ValueError, match="points must lie in the cube"):

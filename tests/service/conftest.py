@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import asyncio
 import http.client
+import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -22,6 +24,10 @@ from pathlib import Path
 
 import httpx
 import pytest
+import torch
+
+from hdcore.checkpoints import save_checkpoint
+from hdcore.models import build_model
 
 REPO = Path(__file__).resolve().parents[2]
 API_KEY = "test-key-5f0c2a9e7d"
@@ -39,10 +45,7 @@ TEST_MODELS = {
 
 def write_checkpoints(directory: Path, models: dict[str, tuple[str, int, int]] = TEST_MODELS) -> Path:
     """Save small untrained U-Nets (cross kernel, channels [4, 8]) as checkpoints in ``directory``."""
-    import torch
 
-    from hdcore.checkpoints import save_checkpoint
-    from hdcore.models import build_model
 
     torch.manual_seed(0)
     for name, (task, dimension, channels) in models.items():
@@ -184,8 +187,6 @@ def quiet_server(tmp_path_factory, checkpoint_dir) -> Iterator[Server]:
     """A server only test_metrics, test_models and the slow-body test use, so request counts are exact (and only
     their small bodies face its 3 s HDCONV_BODY_TIMEOUT_S); its ``line-d3-test`` metadata records non-finite
     metrics (``NaN``, ``Infinity``: Python's json module writes and reads them)."""
-    import json
-    import shutil
 
     directory = tmp_path_factory.mktemp("checkpoints")
     shutil.copytree(checkpoint_dir, directory, dirs_exist_ok=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -115,7 +116,6 @@ def shape_cloud(seed: int, n: int = 4000) -> np.ndarray:
 
 def textured_image(seed: int, size: tuple[int, int] = (240, 320)) -> np.ndarray:
     """uint8 [H, W] gray image: smooth noise plus 40 filled discs, rich in SIFT features."""
-    import cv2
 
     rng = np.random.default_rng(seed)
     noise = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8), size[::-1],

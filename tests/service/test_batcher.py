@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 import torch
 
+from hdcore.inference import NetworkInput, Predictor
+from hdcore.models import build_model
 from service.batcher import Admission, DynamicBatcher
 from service.errors import DeadlineExceeded, Unavailable
 
@@ -87,8 +89,6 @@ class TestDynamicBatcherSubmit:
         assert predict.threads and all(name.startswith("test-model") for name in predict.threads)
 
     def test_batched_results_equal_unbatched_with_a_real_predictor(self):
-        from hdcore.inference import NetworkInput, Predictor
-        from hdcore.models import build_model
 
         torch.manual_seed(0)
         model = build_model({"type": "unet", "dimension": 6, "in_channels": 1, "channels": [4, 8], "region": "cross"})

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from tests.service.conftest import API_KEY
@@ -49,7 +51,6 @@ class TestRequireApiKey:
 class TestRequireJson:
     @pytest.mark.parametrize("content_type", ["application/json; charset=utf-8", "application/vnd.hdconv+json"])
     def test_json_media_types_are_accepted(self, client, content_type):
-        import json
 
         response = client.post("/v1/registration/correspondences", content=json.dumps(BODY).encode(),
                                headers={"content-type": content_type})

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import cv2
 import numpy as np
 import pytest
+from PIL import Image
 
 from tests.service.conftest import require_task
 from tests.service.scenes import (
@@ -145,9 +147,7 @@ class TestImages:
         assert response.status_code == 200, response.text
 
     def test_multi_picture_jpeg_is_accepted(self, client):
-        import io
 
-        from PIL import Image
 
         first, second = (Image.fromarray(textured_image(seed)) for seed in (1, 3))
         buffer = io.BytesIO()

@@ -10,6 +10,7 @@ import pytest
 
 from hdcore.geometry.matching import MATCHERS
 from hdcore.pipelines.essential import MAX_FEATURES_LIMIT
+from tests.service.conftest import start, write_checkpoints
 from tests.service.scenes import textured_image
 from tests.service.test_essential import ROUTE, body, essential_scene
 
@@ -117,7 +118,6 @@ def test_the_openapi_description_lists_the_fields(client):
 @pytest.fixture(scope="module")
 def ratio_server(tmp_path_factory):
     """A server whose only essential model takes the SIFT ratio as a fifth input channel."""
-    from tests.service.conftest import start, write_checkpoints
 
     directory = write_checkpoints(tmp_path_factory.mktemp("ratio-checkpoints"),
                                   {"essential-ratio-test": ("essential", 4, 5)})

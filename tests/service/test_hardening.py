@@ -18,8 +18,12 @@ import time
 import httpx
 import numpy as np
 import pytest
+import uvicorn
 
-from tests.service.conftest import API_KEY, BATCH, RawConnection, concurrently, forwards
+import service.routers.registration as route
+from service.app import create_app
+from service.settings import Settings
+from tests.service.conftest import API_KEY, BATCH, RawConnection, concurrently, forwards, free_port
 from tests.service.scenes import encode, registration_scene
 
 REG = "/v1/registration/correspondences"
@@ -204,11 +208,7 @@ class InProcessServer:
     (add a failing route, break a batcher) while talking HTTP to it."""
 
     def __init__(self, checkpoint_dir) -> None:
-        import uvicorn
 
-        from service.app import create_app
-        from service.settings import Settings
-        from tests.service.conftest import free_port
 
         self.port = free_port()
         self.app = create_app(Settings(checkpoint_dir=checkpoint_dir, port=self.port, estimator_threads=1,
@@ -302,7 +302,6 @@ class TestAbandonedWork:
     def test_an_estimator_job_still_queued_when_the_budget_runs_out_never_runs(self, in_process, monkeypatch):
         # The only estimator thread is held by a blocker, so the request's estimate job waits in the queue;
         # the 504 at its 10 s budget must take the job out, so it never runs once the thread is free.
-        import service.routers.registration as route
 
         calls = []
         original = route.estimate_correspondences

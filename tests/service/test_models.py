@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from service.routers.common import json_response
 from tests.service.conftest import TEST_MODELS
 
 
@@ -39,7 +40,6 @@ class TestStrictJson:
 
     def test_route_responses_write_null_for_non_finite_floats(self):
         # What every inference route returns (and the error handlers): no NaN / Infinity token.
-        from service.routers.common import json_response
 
         body = json_response({"a": float("nan"), "b": [float("inf"), -float("inf"), 1.5]}).body
         assert json.loads(body, parse_constant=_refuse_constant) == {"a": None, "b": [None, None, 1.5]}

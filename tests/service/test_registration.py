@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tests.service.conftest import BATCH, concurrently, forwards
+from hdcore.data.registration import generate_scan_pair
+from tests.service.conftest import BATCH, concurrently, forwards, require_task
 from tests.service.scenes import decode, encode, registration_scene, rotation_error_deg, shape_cloud
 
 ROUTE = "/v1/registration/correspondences"
@@ -140,7 +141,6 @@ class TestPointclouds:
 
 class TestWithBundledModel:
     def test_correspondences_with_a_known_transform_at_50_percent_outliers_are_registered(self, bundled_server):
-        from tests.service.conftest import require_task
 
         # Room scale as in training (voxel 5 cm); inlier noise a fifth of a voxel. Default estimator
         # (Procrustes on the network's inliers, RANSAC safeguard) and threshold.
@@ -152,8 +152,6 @@ class TestWithBundledModel:
         assert_recovers(response.json()["transform"], scene.T, VOXEL)
 
     def test_raw_scans_of_a_fresh_synthetic_room_are_registered(self, bundled_server):
-        from hdcore.data.registration import generate_scan_pair
-        from tests.service.conftest import require_task
 
         pair = generate_scan_pair(900_003)  # outside the train (0 ...) and test (10,000,000 ...) seed ranges
         assert pair.overlap > 0.7  # precondition: a well-overlapping pair, so one voxel is a fair bar

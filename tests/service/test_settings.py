@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import os
+
 import pydantic
 import pytest
 
+import service.main
 from service.settings import BUNDLED_CHECKPOINT_DIR, Settings
 
 
 @pytest.fixture
 def clean_env(monkeypatch):
-    import os
 
     for key in list(os.environ):
         if key.startswith("HDCONV_"):
@@ -71,7 +73,6 @@ class TestSettings:
         assert (settings.max_cloud_points, settings.max_sift_pixels, settings.max_batch_points) == (1234, 5000, 777)
 
     def test_uvicorn_runs_with_the_concurrency_limit_and_keep_alive_timeout(self, clean_env, monkeypatch):
-        import service.main
 
         seen = {}
         monkeypatch.setattr(service.main, "configure_logging", lambda level: None)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hdcore.data.subspace import generate_sample
+from tests.service.conftest import require_task
 from tests.service.scenes import decode, encode
 
 ROUTE = "/v1/subspace/detect"
@@ -67,7 +68,6 @@ class TestDetect:
 class TestDetectWithBundledModel:
     @pytest.mark.parametrize("kind", ["line", "plane"])
     def test_trained_model_finds_the_subspace_of_a_fresh_design_sample(self, bundled_server, kind):
-        from tests.service.conftest import require_task
 
         with bundled_server.client() as client:
             model = min(require_task(client, kind), key=lambda m: m["dimension"])

@@ -11,6 +11,7 @@ import pytest
 
 from hdcore.data.subspace import SUBSPACE_COUNTS, generate_sample
 from hdcore.pipelines.subspace import DOMAIN_TOLERANCE
+from tests.service.conftest import require_task
 
 ROUTE = "/v1/subspace/detect"
 CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"
@@ -51,7 +52,6 @@ def test_bundled_checkpoints_record_their_domain(name):
 def test_bundled_32d_line_net_finds_a_line_through_a_corner(bundled_server):
     # The spec's nets learnt that inliers lie near the centre; a line through a corner region tests the detector
     # itself. Seed 4321 is in no training, validation or test stream (those use [seed, i] sequences).
-    from tests.service.conftest import require_task
 
     with bundled_server.client(timeout=120) as client:
         models = [m for m in require_task(client, "line") if m["dimension"] == 32]
