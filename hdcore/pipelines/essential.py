@@ -21,10 +21,8 @@ from hdcore.geometry import checks
 from hdcore.geometry.epipolar import (
     essential_from_pose,
     normalize_checked,
-    normalize_points,
     recover_pose,
     sampson_distances,
-    validate_intrinsics,
     weighted_eight_point,
 )
 from hdcore.geometry.estimators.opencv_essential import find_essential
@@ -67,7 +65,6 @@ __all__ = [
     "match_images",
     "network_input",
     "normalize_matches",
-    "validate_intrinsics",
 ]
 
 DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
@@ -221,11 +218,11 @@ def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> 
         ValueError: naming ``points1``, ``points2``, ``K1``, ``K2``, ``dist1`` or ``dist2``.
     """
     points1, points2 = _as_pair(points1, points2, "points1", "points2")
-    K1 = validate_intrinsics(K1, "K1")
-    K2 = K1 if K2 is None else validate_intrinsics(K2, "K2")
-    x1 = normalize_points(points1, K1, dist1, name="points1", k_name="K1")
-    x2 = normalize_points(points2, K2, dist2, name="points2", k_name="K2")
-    return x1, x2
+    K1 = checks.intrinsics(K1, "K1")
+    K2 = K1 if K2 is None else checks.intrinsics(K2, "K2")
+    dist1 = None if dist1 is None else checks.distortion(dist1, "dist1")
+    dist2 = None if dist2 is None else checks.distortion(dist2, "dist2")
+    return normalize_checked(points1, K1, dist1), normalize_checked(points2, K2, dist2)
 
 
 def correspondence_input(x1, x2, ratios=None) -> NetworkInput:
