@@ -44,6 +44,7 @@ __all__ = [
     "Matches",
     "compute_fpfh",
     "match_pointclouds",
+    "match_checked",
     "match_features",
     "nearest_neighbours",
     "voxel_downsample",
@@ -80,8 +81,11 @@ def voxel_downsample(points, voxel_size: float, *, return_index: bool = False):
         ValueError: if ``points`` is not [N, 3] or not finite, or ``voxel_size`` is not positive or so small
             that the cloud's extent spans more than 2^31 - 1 voxels (Open3D's grid limit).
     """
-    points = _points(points, "points")
-    voxel = _voxel_size(voxel_size)
+    return _voxel_downsample(_points(points, "points"), _voxel_size(voxel_size), return_index)
+
+
+def _voxel_downsample(points: np.ndarray, voxel: float, return_index: bool):
+    """:func:`voxel_downsample` of checked points (float64 [N, 3], finite) and a checked voxel size."""
     if len(points) == 0:
         empty = np.zeros((0, 3))
         return (empty, np.zeros(0, dtype=np.int64)) if return_index else empty
@@ -124,6 +128,11 @@ def compute_fpfh(points, voxel_size: float, *, orient: str = "centroid", return_
     voxel = _voxel_size(voxel_size)
     if orient not in ("centroid", "none"):
         raise ValueError(f"orient must be 'centroid' or 'none', got {orient!r}")
+    return _fpfh(points, voxel, orient, return_normals)
+
+
+def _fpfh(points: np.ndarray, voxel: float, orient: str, return_normals: bool):
+    """:func:`compute_fpfh` of checked points (float64 [N, 3], finite) and checked options."""
     if len(points) == 0:
         empty = np.zeros((0, 33), dtype=np.float32)
         return (empty, np.zeros((0, 3))) if return_normals else empty
@@ -293,13 +302,20 @@ def match_pointclouds(
     """
     source_cloud = checks.array(source_cloud, "source_cloud", columns=3, min_rows=1)
     target_cloud = checks.array(target_cloud, "target_cloud", columns=3, min_rows=1)
+    return match_checked(source_cloud, target_cloud, voxel_size, mutual, device=device)
+
+
+def match_checked(source_cloud: np.ndarray, target_cloud: np.ndarray, voxel_size: float, mutual: bool = False, *,
+                  device: str | None = None) -> Matches:
+    """:func:`match_pointclouds` of clouds already checked (float64 [N, 3], finite, N >= 1: e.g. by the service's
+    route): the trusted internal path, the clouds are not checked again (``voxel_size`` is)."""
     voxel = positive(voxel_size, "voxel_size")
     start = time.perf_counter()
-    source_down, source_rep = voxel_downsample(source_cloud, voxel, return_index=True)
-    target_down, target_rep = voxel_downsample(target_cloud, voxel, return_index=True)
+    source_down, source_rep = _voxel_downsample(source_cloud, voxel, True)
+    target_down, target_rep = _voxel_downsample(target_cloud, voxel, True)
     downsampled = time.perf_counter()
-    source_features, source_normals = compute_fpfh(source_down, voxel, return_normals=True)
-    target_features, target_normals = compute_fpfh(target_down, voxel, return_normals=True)
+    source_features, source_normals = _fpfh(source_down, voxel, "centroid", True)
+    target_features, target_normals = _fpfh(target_down, voxel, "centroid", True)
     described = time.perf_counter()
     pairs = match_features(source_features, target_features, mutual=mutual, device=device)
     matched = time.perf_counter()

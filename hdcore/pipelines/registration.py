@@ -34,6 +34,7 @@ from hdcore.geometry.features import (
     NORMAL_MAX_NN,
     NORMAL_RADIUS,
     Matches,
+    match_checked,
     match_pointclouds,
     voxel_downsample,
 )
@@ -55,6 +56,7 @@ __all__ = [
     "default_threshold",
     "estimate_correspondences",
     "estimate_transform",
+    "match_checked",
     "match_pointclouds",
     "network_input",
     "refine_icp",

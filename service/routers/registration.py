@@ -13,7 +13,7 @@ from hdcore.pipelines.registration import (
     Correspondences,
     default_threshold,
     estimate_correspondences,
-    match_pointclouds,
+    match_checked,
     network_input,
     refine_icp,
 )
@@ -163,7 +163,8 @@ async def pointclouds(
         await run_in_worker(request, _check_downsampled, cloud, name, body.voxel_size, settings.max_cloud_points)
     timer.mark("prepare")
     with pipeline_errors("source"):
-        matches = await run_in_worker(request, match_pointclouds, source, target, body.voxel_size, body.mutual)
+        # The clouds were checked above (check_array): the trusted path does not check them again.
+        matches = await run_in_worker(request, match_checked, source, target, body.voxel_size, body.mutual)
     timer.mark("matching")
     pairs = np.stack([matches.source_index, matches.target_index], axis=1).astype(np.int64)
     encoding = body.array_encoding
