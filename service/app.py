@@ -20,19 +20,25 @@ those still running then are ended with 503 and their queued work cancelled.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
+from importlib.metadata import PackageNotFoundError, version
 
+import torch
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
+from hdcore.inference import NetworkInput
 from service.batcher import Admission, DynamicBatcher
 from service.errors import JsonResponse, install_error_handlers
 from service.guard import TIMEOUT_HEADER, InFlight, RequestGuard
 from service.observability import REQUEST_ID_HEADER, Metrics, RequestContextMiddleware
 from service.registry import ModelRegistry, StartupError
+from service.routers import essential, health, models, registration, subspace
+from service.routers import metrics as metrics_router
 from service.settings import Settings
 
 __all__ = ["create_app", "drain"]
@@ -66,8 +72,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.threads is not None:
-            import torch
-
             torch.set_num_threads(settings.threads)
         # One model thread: forwards of different models serialize rather than fight over the cores.
         model_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hdconv-model")
@@ -83,10 +87,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise
         batchers = {
             name: DynamicBatcher(
-                name, model.predictor.predict, model_executor,
+                # The routes check every item once, when its request arrives (routers.common.admit): the forward
+                # runs it unchecked.
+                name, functools.partial(model.predictor.predict, validated=True), model_executor,
                 max_batch=settings.max_batch, delay_s=settings.batch_delay_ms / 1e3,
-                max_queue=settings.max_queue, metrics=metrics,
-                validate=model.predictor.validate, size=_rows, max_batch_points=settings.max_batch_points,
+                max_queue=settings.max_queue, metrics=metrics, size=_rows, max_batch_points=settings.max_batch_points,
             )
             for name, model in registry.models.items()
         }
@@ -110,7 +115,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(
         title="hdconv",
-        version="1.0.0",
+        version=_package_version(),
         summary="High-dimensional convolutional networks for geometric pattern recognition",
         description=_DESCRIPTION,
         lifespan=lifespan,
@@ -138,9 +143,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     app.add_middleware(RequestContextMiddleware, metrics=metrics)
 
-    from service.routers import essential, health, models, registration, subspace
-    from service.routers import metrics as metrics_router
-
     for module in (health, models, metrics_router, registration, essential, subspace):
         app.include_router(module.router)
     if settings.api_key is None:
@@ -163,10 +165,18 @@ def _document_without_auth(app: FastAPI) -> None:
             app.openapi_schema = schema
         return app.openapi_schema
 
-    app.openapi = openapi
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to customize the document
 
 
-def _rows(item) -> int:
+def _package_version() -> str:
+    """The installed ``hdconv`` distribution's version (pyproject.toml), the API document's ``info.version``."""
+    try:
+        return version("hdconv")
+    except PackageNotFoundError:  # a checkout on PYTHONPATH, never installed: no metadata to read
+        return "0+unknown"
+
+
+def _rows(item: NetworkInput) -> int:
     return int(item.grid_points.shape[0])
 
 

@@ -16,16 +16,17 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import poselib
 
+from hdcore.geometry import checks
 from hdcore.geometry.epipolar import (
     essential_from_pose,
-    normalize_points,
+    normalize_checked,
     recover_pose,
     sampson_distances,
-    validate_intrinsics,
     weighted_eight_point,
 )
+from hdcore.geometry.estimators.opencv_essential import find_essential
+from hdcore.geometry.estimators.poselib_essential import estimate_relative_pose, refine_pose
 from hdcore.geometry.matching import (
     DEFAULT_CONTRAST_THRESHOLD,
     DEFAULT_MAX_FEATURES,
@@ -39,22 +40,30 @@ from hdcore.tasks import DEFAULT_ESSENTIAL_ESTIMATOR, DEFAULT_MATCHER, PROSAC_TH
 from hdcore.tasks import ESSENTIAL_ESTIMATORS as ESTIMATORS
 
 __all__ = [
+    "DEFAULT_CONTRAST_THRESHOLD",
     "DEFAULT_ESTIMATOR",
     "DEFAULT_IMAGE_FEATURES",
     "DEFAULT_MATCHER",
+    "DEFAULT_RATIO",
     "ESTIMATORS",
     "MATCHERS",
     "MAX_FEATURES_LIMIT",
+    "MIN_SAMPLE",
     "PREFERRED_MODELS",
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
+    "Cameras",
     "EssentialEstimate",
     "NetworkInput",
+    "NormalizedMatches",
+    "PixelMatches",
     "correspondence_input",
     "default_threshold",
     "estimate_essential",
+    "estimate_matches",
     "match_images",
+    "network_input",
     "normalize_matches",
 ]
 
@@ -76,8 +85,6 @@ QUANTIZATION = 0.01  # normalized-coordinate voxel of the 4D network (seed paper
 RANSAC_THRESHOLDS = {"magsac": 5e-4, "ransac": 2e-3, "poselib": 2e-3, "poselib_prosac": 2e-3}
 RANSAC_CONFIDENCE = 0.999  # OpenCV's early-exit confidence
 RANSAC_ITERATIONS = 10_000  # hypotheses at most (OpenCV, PoseLib)
-OPENCV_ATTEMPTS = 3  # calls of cv2.findEssentialMat before giving up when its five-point solver asserts
-REFINE_ROUNDS = 3  # Sampson refinements of an OpenCV pose, each on the re-selected consensus set
 
 
 @dataclass(frozen=True)
@@ -107,20 +114,91 @@ class EssentialEstimate:
     model_inliers: np.ndarray
 
 
-def _as_points(value, name: str) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.ndim != 2 or array.shape[1] != 2:
-        raise ValueError(f"{name} must have shape [N, 2], got {list(array.shape)}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite (no NaN or inf)")
-    return array
-
-
-def _as_pair(x1, x2, name1: str, name2: str) -> tuple[np.ndarray, np.ndarray]:
-    x1, x2 = _as_points(x1, name1), _as_points(x2, name2)
-    if len(x1) != len(x2):
-        raise ValueError(f"{name2} must have as many rows as {name1}, got {len(x2)} and {len(x1)}")
+def _as_pair(x1, x2, name1: str, name2: str, *, min_rows: int = 0,
+             max_rows: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    x1 = checks.array(x1, name1, columns=2, min_rows=min_rows, max_rows=max_rows)
+    x2 = checks.array(x2, name2, columns=2, min_rows=min_rows, max_rows=max_rows)
+    checks.pair(x1, x2, name1, name2)
     return x1, x2
+
+
+@dataclass(frozen=True, eq=False)
+class Cameras:
+    """Checked intrinsics and distortion of the two cameras (build with :meth:`checked`).
+
+    Attributes:
+        K1, K2: float64 [3, 3] non-singular intrinsics, pixels (``K2`` is ``K1`` when not given).
+        dist1, dist2: float64 [L] OpenCV distortion coefficients (L in 4, 5, 8, 12, 14), or None.
+    """
+
+    K1: np.ndarray
+    K2: np.ndarray
+    dist1: np.ndarray | None
+    dist2: np.ndarray | None
+
+    @classmethod
+    def checked(cls, K1, K2=None, dist1=None, dist2=None, *, prefix: str = "") -> Cameras:
+        """Check the cameras once; messages name ``prefix + "K1"`` etc. (the service's request fields).
+
+        Raises:
+            checks.CheckError: a matrix not 3x3, not finite or singular; distortion not a vector of 4, 5, 8, 12
+                or 14 finite coefficients.
+        """
+        first = checks.intrinsics(K1, f"{prefix}K1")
+        second = first if K2 is None else checks.intrinsics(K2, f"{prefix}K2")
+        distortions = [None if d is None else checks.distortion(checks.array(d, f"{prefix}{name}", ndim=1),
+                                                                  f"{prefix}{name}")
+                       for name, d in (("dist1", dist1), ("dist2", dist2))]
+        return cls(first, second, distortions[0], distortions[1])
+
+
+@dataclass(frozen=True, eq=False)
+class NormalizedMatches:
+    """N checked matches in normalized image coordinates: row i of ``x1`` matches row i of ``x2``.
+
+    Attributes:
+        x1, x2: float64 [N, 2], finite, ``K^-1 [x, y, 1]^T`` of each camera.
+    """
+
+    x1: np.ndarray
+    x2: np.ndarray
+
+    @classmethod
+    def checked(cls, x1, x2) -> NormalizedMatches:
+        """Check ``x1`` and ``x2`` ([N, 2], finite, the same N) and wrap them."""
+        return cls(*_as_pair(x1, x2, "x1", "x2"))
+
+
+@dataclass(frozen=True, eq=False)
+class PixelMatches:
+    """N checked pixel matches: row i of ``points1`` (image 1) matches row i of ``points2`` (image 2).
+
+    Attributes:
+        points1, points2: float64 [N, 2] pixels, finite (x right, y down, origin at the top-left pixel's centre).
+    """
+
+    points1: np.ndarray
+    points2: np.ndarray
+
+    @classmethod
+    def checked(cls, points1, points2, *, names: tuple[str, str] = ("points1", "points2"), min_rows: int = 0,
+                max_rows: int | None = None) -> PixelMatches:
+        """Check both arrays once ([N, 2], finite, the same N, ``min_rows <= N <= max_rows``); messages use
+        ``names`` (``checks.TooMany`` beyond ``max_rows``)."""
+        return cls(*_as_pair(points1, points2, names[0], names[1], min_rows=min_rows, max_rows=max_rows))
+
+    def normalized(self, cameras: Cameras) -> NormalizedMatches:
+        """:func:`normalize_matches` of checked matches and cameras (nothing is checked again)."""
+        return NormalizedMatches(normalize_checked(self.points1, cameras.K1, cameras.dist1),
+                                 normalize_checked(self.points2, cameras.K2, cameras.dist2))
+
+
+def network_input(matches: NormalizedMatches, ratios: np.ndarray | None = None) -> NetworkInput:
+    """:func:`correspondence_input` of checked matches; ``ratios`` float [N] in [0, 1], checked by the caller
+    (``checks.probabilities``), or None."""
+    coordinates = np.concatenate([matches.x1, matches.x2], axis=1)
+    features = coordinates if ratios is None else np.concatenate([coordinates, ratios[:, None]], axis=1)
+    return NetworkInput.trusted(coordinates / QUANTIZATION, features.astype(np.float32))
 
 
 def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> tuple[np.ndarray, np.ndarray]:
@@ -140,11 +218,11 @@ def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> 
         ValueError: naming ``points1``, ``points2``, ``K1``, ``K2``, ``dist1`` or ``dist2``.
     """
     points1, points2 = _as_pair(points1, points2, "points1", "points2")
-    K1 = validate_intrinsics(K1, "K1")
-    K2 = K1 if K2 is None else validate_intrinsics(K2, "K2")
-    x1 = normalize_points(points1, K1, dist1, name="points1", k_name="K1")
-    x2 = normalize_points(points2, K2, dist2, name="points2", k_name="K2")
-    return x1, x2
+    K1 = checks.intrinsics(K1, "K1")
+    K2 = K1 if K2 is None else checks.intrinsics(K2, "K2")
+    dist1 = None if dist1 is None else checks.distortion(dist1, "dist1")
+    dist2 = None if dist2 is None else checks.distortion(dist2, "dist2")
+    return normalize_checked(points1, K1, dist1), normalize_checked(points2, K2, dist2)
 
 
 def correspondence_input(x1, x2, ratios=None) -> NetworkInput:
@@ -160,92 +238,8 @@ def correspondence_input(x1, x2, ratios=None) -> NetworkInput:
         normalized units and merges duplicates) and ``features`` float32 [N, 4] = ``(x1, x2)``, or [N, 5] =
         ``(x1, x2, ratio)``.
     """
-    x1, x2 = _as_pair(x1, x2, "x1", "x2")
-    coordinates = np.concatenate([x1, x2], axis=1)
-    features = coordinates
-    if ratios is not None:
-        ratios = np.asarray(ratios, dtype=np.float64)
-        if ratios.shape != (len(x1),):
-            raise ValueError(f"ratios must have shape [{len(x1)}], got {list(ratios.shape)}")
-        if not np.all(np.isfinite(ratios)) or np.any((ratios < 0) | (ratios > 1)):
-            raise ValueError("ratios must be finite and in [0, 1]")
-        features = np.concatenate([coordinates, ratios[:, None]], axis=1)
-    return NetworkInput(grid_points=coordinates / QUANTIZATION, features=features.astype(np.float32))
-
-
-def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
-    return sampson_distances(x1, x2, E[None])[0]
-
-
-def _opencv(x1: np.ndarray, x2: np.ndarray, method: int, threshold: float):
-    E = mask = None
-    # OpenCV 5.1's classic RANSAC five-point solver asserts (solvePoly) on some samples, and on every call for
-    # pure sideways stereo motion: after OPENCV_ATTEMPTS tries, use the same RANSAC in OpenCV's USAC framework.
-    for attempt_method in [method] * OPENCV_ATTEMPTS + ([cv2.USAC_DEFAULT] if method == cv2.RANSAC else []):
-        try:
-            E, mask = cv2.findEssentialMat(x1, x2, np.eye(3), method=attempt_method, prob=RANSAC_CONFIDENCE,
-                                           threshold=threshold, maxIters=RANSAC_ITERATIONS)
-            break
-        except cv2.error:
-            continue
-    if E is None or E.size == 0 or mask is None:
-        return None, None
-    # OpenCV stacks several solutions [3k, 3] when its minimal solver returns more than one: keep the one with
-    # the largest Sampson consensus.
-    candidates = E.reshape(-1, 3, 3)
-    scores = [np.sum(_sampson(x1, x2, c) < threshold**2) for c in candidates]
-    best = candidates[int(np.argmax(scores))]
-    inliers = _sampson(x1, x2, best) < threshold**2 if len(candidates) > 1 else mask.ravel().astype(bool)
-    return best, inliers
-
-
-_IDENTITY_CAMERA = {"model": "PINHOLE", "width": 2, "height": 2, "params": [1.0, 1.0, 0.0, 0.0]}
-
-
-def _msac_cost(x1: np.ndarray, x2: np.ndarray, essential: np.ndarray, threshold: float) -> float:
-    return float(np.minimum(_sampson(x1, x2, essential), threshold**2).sum())
-
-
-def _refine(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray, threshold: float):
-    """Non-linear polish of an OpenCV RANSAC / MAGSAC pose (``poselib.refine_relative_pose`` on its inliers).
-
-    OpenCV returns its best minimal (five-point) sample, whose pose is off by about a degree at half a pixel of
-    noise; a Sampson refinement on the consensus set (robust Cauchy loss at the threshold) removes most of that.
-    The refined pose is kept only if it lowers the MSAC cost ``sum(min(d_sampson, threshold^2))``.
-    """
-    best = _msac_cost(x1, x2, essential_from_pose(R, t), threshold)
-    for _ in range(REFINE_ROUNDS):  # refine, re-select the consensus set, refine again
-        pose = poselib.CameraPose()
-        pose.R, pose.t = R, t
-        refined, _ = poselib.refine_relative_pose(
-            x1[inliers], x2[inliers], pose, _IDENTITY_CAMERA, _IDENTITY_CAMERA,
-            {"loss_type": "CAUCHY", "loss_scale": threshold, "max_iterations": 50})
-        R_new, t_new = np.asarray(refined.R, float), np.asarray(refined.t, float)
-        if not np.all(np.isfinite(t_new)) or np.linalg.norm(t_new) == 0:
-            break
-        t_new = t_new / np.linalg.norm(t_new)
-        essential = essential_from_pose(R_new, t_new)
-        cost = _msac_cost(x1, x2, essential, threshold)
-        if cost >= best:
-            break
-        R, t, best = R_new, t_new, cost
-        inliers = _sampson(x1, x2, essential) < threshold**2
-        if inliers.sum() < 5:
-            break
-    return R, t
-
-
-def _poselib(x1: np.ndarray, x2: np.ndarray, threshold: float, progressive: bool = False, seed: int = 0):
-    # Identity-K cameras on normalized points: PoseLib's epipolar threshold is then in normalized units too.
-    # ``progressive``: PROSAC, sampling in the given row order (best matches first).
-    options = {"max_epipolar_error": threshold, "max_iterations": RANSAC_ITERATIONS, "success_prob": 0.9999,
-               "progressive_sampling": progressive, "seed": seed}
-    pose, info = poselib.estimate_relative_pose(x1, x2, _IDENTITY_CAMERA, _IDENTITY_CAMERA, options, {})
-    inliers = np.asarray(info["inliers"], dtype=bool)
-    if info["num_inliers"] < 5:
-        return None, None, None
-    R, t = np.asarray(pose.R, float), np.asarray(pose.t, float)
-    return R, t / np.linalg.norm(t), inliers
+    matches = NormalizedMatches.checked(x1, x2)
+    return network_input(matches, None if ratios is None else checks.probabilities(ratios, "ratios", len(matches.x1)))
 
 
 def default_threshold(estimator: str, model_thresholds: dict | None = None) -> float:
@@ -307,12 +301,22 @@ def estimate_essential(
         EssentialEstimate; ``essential`` is None (with a ``reason``) when too few predicted inliers remain or
         the estimator finds no model.
     """
-    x1, x2 = _as_pair(x1, x2, "x1", "x2")
-    probability = np.asarray(probability, dtype=np.float64)
-    if probability.shape != (len(x1),):
-        raise ValueError(f"probability must have shape [{len(x1)}], got {list(probability.shape)}")
-    if not np.all(np.isfinite(probability)) or np.any((probability < 0) | (probability > 1)):
-        raise ValueError("probability must be finite and in [0, 1]")
+    matches = NormalizedMatches.checked(x1, x2)
+    probability = checks.probabilities(probability, "probability", len(matches.x1))
+    return estimate_matches(matches, probability, estimator=estimator, threshold=threshold,
+                            ransac_threshold=ransac_threshold, refine=refine, seed=seed)
+
+
+def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, estimator: str = DEFAULT_ESTIMATOR,
+                     threshold: float | None = None, ransac_threshold: float | None = None, refine: bool = True,
+                     seed: int = 0) -> EssentialEstimate:
+    """:func:`estimate_essential` on checked matches: the trusted internal path.
+
+    The arrays are not checked again: ``matches`` was checked when it was built and ``probability`` is float [N]
+    in [0, 1] by contract (a ``Predictor``'s output for ``matches``). The scalar options are checked as in
+    :func:`estimate_essential`, which documents them.
+    """
+    x1, x2 = matches.x1, matches.x2
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {list(ESTIMATORS)}, got {estimator!r}")
     if threshold is None:
@@ -335,7 +339,8 @@ def estimate_essential(
     if estimator in ("poselib", "poselib_prosac"):
         progressive = estimator == "poselib_prosac"
         order = np.argsort(-probability[inliers], kind="stable") if progressive else np.arange(len(inliers))
-        R, t, ordered_mask = _poselib(y1[order], y2[order], ransac_threshold, progressive, seed)
+        R, t, ordered_mask = estimate_relative_pose(y1[order], y2[order], ransac_threshold,
+                                                    iterations=RANSAC_ITERATIONS, progressive=progressive, seed=seed)
         if R is None:
             return failure("PoseLib found no relative pose with at least 5 inliers")
         mask = np.zeros(len(inliers), dtype=bool)
@@ -350,29 +355,23 @@ def estimate_essential(
             mask = np.ones(len(inliers), dtype=bool)
         else:
             method = cv2.USAC_MAGSAC if estimator == "magsac" else cv2.RANSAC
-            essential, mask = _opencv(y1, y2, method, ransac_threshold)
+            essential, mask = find_essential(y1, y2, method, ransac_threshold, confidence=RANSAC_CONFIDENCE,
+                                             iterations=RANSAC_ITERATIONS)
             if essential is None or mask.sum() < 5:
                 return failure(f"{estimator} found no essential matrix with at least 5 inliers")
         R, t = recover_pose(essential, y1, y2, mask=mask)
         if refine and estimator != "weighted8pt":
-            R, t = _refine(y1, y2, R, t, mask, ransac_threshold)
+            R, t = refine_pose(y1, y2, R, t, mask, ransac_threshold)
             essential = essential_from_pose(R, t)
-            mask = _sampson(y1, y2, essential) < ransac_threshold**2
+            mask = sampson_distances(y1, y2, essential[None])[0] < ransac_threshold**2
     essential = essential / np.linalg.norm(essential)
     return EssentialEstimate(essential, R, t, None, inliers, len(inliers), estimator, inliers[mask])
 
 
-def match_images(
-    image1,
-    image2,
-    max_features: int = DEFAULT_MAX_FEATURES,
-    *,
-    ratio: float = DEFAULT_RATIO,
-    mutual: bool = False,
-    matcher: str | None = None,
-    contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
-    return_ratios: bool = False,
-) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
+def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ratio: float = DEFAULT_RATIO,
+                 mutual: bool = False, matcher: str | None = None,
+                 contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD, return_ratios: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SIFT keypoints and nearest-neighbour matches between two images.
 
     Args:

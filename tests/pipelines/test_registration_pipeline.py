@@ -19,6 +19,7 @@ from hdcore.pipelines.registration import (
     refine_icp,
     register_pointclouds,
 )
+from tests.geometry.test_features import _bumpy_surface
 
 VOXEL = 0.05
 
@@ -41,16 +42,6 @@ def _within(estimate, T, degrees=1.0, metres=VOXEL) -> bool:
     )
 
 
-def _bumpy_surface(seed: int, count: int = 20_000) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    xy = rng.uniform(-1, 1, (count, 2))
-    z = np.zeros(count)
-    for _ in range(25):
-        centre, width, height = rng.uniform(-1, 1, 2), rng.uniform(0.05, 0.3), rng.uniform(-0.3, 0.3)
-        z += height * np.exp(-np.sum((xy - centre) ** 2, axis=1) / (2 * width**2))
-    return np.c_[xy, z]
-
-
 class TestCorrespondenceInput:
     def test_grid_is_both_points_over_the_voxel_and_features_are_ones(self):
         source, target, _, _ = _correspondences(0, count=10)
@@ -62,7 +53,7 @@ class TestCorrespondenceInput:
     @pytest.mark.parametrize(
         ("source", "target", "voxel", "name"),
         [
-            (np.zeros((3, 3)), np.zeros((4, 3)), 0.1, "same length"),
+            (np.zeros((3, 3)), np.zeros((4, 3)), 0.1, "target must have as many rows as source"),
             (np.zeros((3, 2)), np.zeros((3, 3)), 0.1, "source"),
             (np.zeros((3, 3)), np.full((3, 3), np.inf), 0.1, "target"),
             (np.zeros((3, 3)), np.zeros((3, 3)), -1.0, "voxel_size"),
@@ -181,7 +172,7 @@ class TestEstimateTransform:
         ("kwargs", "name"),
         [
             ({"source": np.zeros((5, 2))}, "source"),
-            ({"target": np.zeros((4, 3))}, "same length"),
+            ({"target": np.zeros((4, 3))}, "target must have as many rows as source"),
             ({"probability": np.ones(4)}, "probability"),
             ({"probability": np.full(5, 1.5)}, "probability"),
             ({"probability": np.full(5, np.nan)}, "probability"),
