@@ -27,6 +27,8 @@ import numpy as np
 import torch
 
 from hdcore.checkpoints import load_checkpoint
+from hdcore.data import essential_io, registration_io
+from hdcore.pipelines import essential, registration
 
 VOXEL = 0.05  # registration: the room pairs' voxel size, metres
 DEFAULTS = {"registration": ("registration", [5000, 50000]), "essential": ("essential-sc", [2000])}
@@ -34,37 +36,31 @@ DEFAULTS = {"registration": ("registration", [5000, 50000]), "essential": ("esse
 
 def registration_items(sizes: list[int]) -> list:
     """Per N: the first N test correspondences at voxel 0.05 m, each pair shifted 50 m further along x."""
-    from hdcore.data.registration_io import load_pairs
-    from hdcore.pipelines.registration import correspondence_input
-
     n = max(sizes)
     sources, targets, total = [], [], 0
-    for index, pair in enumerate(p for p in load_pairs("data_cache/registration/test.npz") if p.voxel_size == VOXEL):
+    for index, pair in enumerate(p for p in registration_io.load_pairs("data_cache/registration/test.npz") if p.voxel_size == VOXEL):
         shift = np.array([50.0 * index, 0.0, 0.0])
         sources.append(pair.source + shift)
         targets.append(pair.target + shift)
         total += len(pair.source)
         if total >= n:
             source, target = np.concatenate(sources), np.concatenate(targets)
-            return [correspondence_input(source[:m], target[:m], VOXEL) for m in sizes]
+            return [registration.correspondence_input(source[:m], target[:m], VOXEL) for m in sizes]
     raise SystemExit(f"the test split has only {total} correspondences at voxel {VOXEL} m")
 
 
 def essential_items(sizes: list[int], data: str = "data_cache/essential/test.npz", ratios: bool = False) -> list:
     """Per N: the first N test matches (normalized coordinates), each pair shifted 10 units further."""
-    from hdcore.data.essential_io import load_pairs
-    from hdcore.pipelines.essential import correspondence_input
-
     n = max(sizes)
     first, second, side, total = [], [], [], 0
-    for index, pair in enumerate(load_pairs(data)):
+    for index, pair in enumerate(essential_io.load_pairs(data)):
         first.append(pair.x1 + 10.0 * index)
         second.append(pair.x2 + 10.0 * index)
         side.append(np.clip(pair.ratios, 0, 1))
         total += len(pair.x1)
         if total >= n:
             x1, x2, r = np.concatenate(first), np.concatenate(second), np.concatenate(side)
-            return [correspondence_input(x1[:m], x2[:m], r[:m] if ratios else None) for m in sizes]
+            return [essential.correspondence_input(x1[:m], x2[:m], r[:m] if ratios else None) for m in sizes]
     raise SystemExit(f"the test split has only {total} matches")
 
 

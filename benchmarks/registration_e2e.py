@@ -33,10 +33,12 @@ from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from hdcore.checkpoints import load_checkpoint  # noqa: E402
 from hdcore.data.registration import SPLIT_SEED_BASE  # noqa: E402
 from hdcore.data.scan_pairs import generate_scan_pair  # noqa: E402
 from hdcore.eval.registration import DEFAULT_REAL_ROOT  # noqa: E402
@@ -214,10 +216,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--legacy-icp", action="store_true", help="also time the replaced ICP")
     parser.add_argument("--out", default="docs/results")
     args = parser.parse_args(argv)
-    import torch
-
-    from hdcore.checkpoints import load_checkpoint
-
     torch.set_num_threads(args.threads)
     loaded = load_checkpoint(args.checkpoint)
     predictor, threshold = loaded.predictor, default_threshold(loaded.meta)

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import pycolmap
+from matplotlib.figure import Figure
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "clients" / "python")]
@@ -285,12 +286,7 @@ def plot_reconstructions(panels: list[tuple[str, object, object, np.ndarray]], p
         panels: ``(title, reconstruction, Sim3 onto the ground truth or None, 3x3 rotation to a z-up frame)``.
         path: PNG to write.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure = plt.figure(figsize=(5.6 * len(panels), 5.0))
+    figure = Figure(figsize=(5.6 * len(panels), 5.0))
     for index, (title, model, sim3, up) in enumerate(panels):
         axes = figure.add_subplot(1, len(panels), index + 1, projection="3d")
         points = np.array([p.xyz for p in model.points3D.values()])
@@ -320,7 +316,6 @@ def plot_reconstructions(panels: list[tuple[str, object, object, np.ndarray]], p
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=100)
-    plt.close(figure)
     return path
 
 

@@ -37,8 +37,10 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
+import cv2
 import httpx
 import numpy as np
+from matplotlib.figure import Figure
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -90,8 +92,6 @@ def subspace_body(rng: np.random.Generator, kind: str, dimension: int, n: int = 
 
 
 def image_files(seed: int) -> dict:
-    import cv2
-
     image = scenes.textured_image(seed)
     shifted = np.zeros_like(image)
     shifted[6:, 10:] = image[:-6, :-10]
@@ -371,13 +371,9 @@ def summarize(recorder: Recorder, rss: list[tuple[float, float]], minutes: float
 
 
 def plot(result: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     samples = np.asarray(result["rss_samples"])
-    figure, axis = plt.subplots(figsize=(7, 3.2))
+    figure = Figure(figsize=(7, 3.2))
+    axis = figure.add_subplot()
     axis.plot(samples[:, 0] / 60, samples[:, 1], lw=1.5)
     axis.axvline(result["rss_mb"]["from_minute"], color="grey", ls=":", lw=1)
     axis.set_xlabel("minutes")
