@@ -23,8 +23,6 @@ from hdcore.geometry.checks import points3 as _points
 from hdcore.geometry.checks import positive as _positive
 from hdcore.geometry.checks import transform4 as _transform
 from hdcore.geometry.estimators.open3d_registration import (
-    MIN_POINTS_RANSAC,
-    RANSAC_SAMPLE,
     fgr,
     icp_point_to_plane,
     ransac,
@@ -38,7 +36,13 @@ from hdcore.geometry.features import (
     match_pointclouds,
     voxel_downsample,
 )
-from hdcore.geometry.rigid import degenerate_support, robust_procrustes
+from hdcore.geometry.rigid import (
+    MIN_POINTS_RANSAC,
+    RANSAC_SAMPLE,
+    degenerate_support,
+    ransac_rigid,
+    robust_procrustes,
+)
 from hdcore.inference import NetworkInput
 from hdcore.tasks import REGISTRATION_ESTIMATORS as ESTIMATORS
 
@@ -72,6 +76,9 @@ ICP_TUKEY_VOXELS = 1.0  # voxel sizes: scale of ICP's Tukey kernel (residuals be
 # synthetic test pairs at the calibrated threshold (safeguard on 34 % of them): all N and 100k (DGR's rule) 75.5 %
 # successful, estimator 272 ms per pair mean; top 1000 and 100k 75.5 %, 194 ms; top 1000 and 20k 75.5 %, 103 ms;
 # top 500 and 20k 74.0 %, 39 ms; all N and 20k 74.5 %, 188 ms (runs/est_exp.py, shared loaded machine).
+# Issue 16: the same RANSAC in numpy (geometry.rigid.ransac_rigid) instead of Open3D's, top 1000 and 20k: on the
+# 32 of the first 100 synthetic test pairs where the safeguard fires, 3 seeds each, 41.7 % successful against
+# Open3D's 38.5 % (all 100 pairs: 77.3 % against 76.3 %), 29 ms per call against 100 ms (loaded machine).
 SAFEGUARD_TOP_K = 1000
 SAFEGUARD_ITERATIONS = 20_000
 
@@ -257,7 +264,8 @@ def estimate_transform(
       ``max(min_weight_sum, min_weight_fraction * N)``, collinear inliers, or fewer than
       ``min(safeguard.min_support, safeguard.min_support_fraction * K)`` of the K inliers within the inlier
       distance of the fit), RANSAC runs instead on the ``safeguard.top_k`` most probable correspondences (all N
-      with ``top_k=None``, DGR's rule).
+      with ``top_k=None``, DGR's rule): ``geometry.rigid.ransac_rigid``, Open3D's RANSAC (checkers, scoring,
+      exit bound) vectorised in numpy with its own generator, 5-10x faster than Open3D's on 1,000 pairs.
     - ``"ransac"``: Open3D ``registration_ransac_based_on_correspondence`` on the inliers (3-point
       samples, edge-length 0.9 and distance checkers, inlier distance ``distance_threshold``), its
       winner refitted by least squares on the correspondences it explains.
@@ -276,9 +284,9 @@ def estimate_transform(
         ransac_iterations: maximum RANSAC hypotheses, >= 1.
         ransac_confidence: Open3D's early-exit confidence in (0, 1].
         distance_threshold: inlier distance of RANSAC / FGR in metres; None means ``2 * voxel_size``.
-        seed: seeds Open3D's process-wide random generator right before its RANSAC / FGR call, under a lock
-            that serializes seeded calls (``geometry.estimators.open3d_registration``); None (the service's
-            path) never touches the generator.
+        seed: seeds the safeguard RANSAC's own numpy generator, and Open3D's process-wide random generator right
+            before its RANSAC / FGR call, under a lock that serializes seeded calls
+            (``geometry.estimators.open3d_registration``); None (the service's path) never touches the latter.
 
     Returns:
         ``RegistrationEstimate``; ``transform`` is None with a ``reason`` when nothing could be estimated.
@@ -371,7 +379,8 @@ def estimate_correspondences(pairs: Correspondences, probability: np.ndarray, *,
         pool = slice(None)
         if safeguard.top_k is not None and n > safeguard.top_k:
             pool = np.sort(np.argsort(-probability, kind="stable")[: max(int(safeguard.top_k), MIN_POINTS_RANSAC)])
-        T = ransac(source[pool], target[pool], distance, safeguard.ransac_iterations, ransac_confidence, seed=seed)
+        T = ransac_rigid(source[pool], target[pool], distance, safeguard.ransac_iterations, ransac_confidence,
+                         seed=seed)
         return result(T, None, "ransac", trigger)
 
     if k < MIN_POINTS_RANSAC:

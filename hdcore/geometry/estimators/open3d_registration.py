@@ -22,27 +22,18 @@ from collections.abc import Iterator
 import numpy as np
 import open3d as o3d
 
-from hdcore.geometry.rigid import degenerate_support, weighted_procrustes
+from hdcore.geometry.rigid import EDGE_SIMILARITY, RANSAC_SAMPLE, refine_hypothesis
 
 __all__ = [
-    "EDGE_SIMILARITY",
     "FGR_ITERATIONS",
-    "MIN_POINTS_RANSAC",
-    "RANSAC_SAMPLE",
-    "REFIT_ROUNDS",
     "fgr",
     "icp_point_to_plane",
     "point_cloud",
     "ransac",
-    "refit_on_inliers",
     "valid_rotation",
 ]
 
-RANSAC_SAMPLE = 3  # correspondences per hypothesis (the minimal sample of a rigid transform)
-EDGE_SIMILARITY = 0.9  # Open3D edge-length checker: |d_src - d_tgt| < (1 - 0.9) max(d) for sampled pairs
 FGR_ITERATIONS = 64  # Open3D's default number of graduated non-convexity iterations
-MIN_POINTS_RANSAC = 3  # a rigid transform needs three non-collinear correspondences
-REFIT_ROUNDS = 3  # least-squares refits of the RANSAC winner on its inliers
 ROTATION_TOLERANCE = 1e-6  # |R^T R - I| allowed in a transform Open3D returns
 
 # Serializes the calls that reseed Open3D's process-wide generator (see the module docstring).
@@ -88,7 +79,8 @@ def ransac(
     """Open3D ``registration_ransac_based_on_correspondence`` on N given pairs, its winner refitted.
 
     3-point samples (:data:`RANSAC_SAMPLE`), edge-length (:data:`EDGE_SIMILARITY`) and distance checkers, then a
-    least-squares refit on the correspondences the winner explains (:func:`refit_on_inliers`).
+    least-squares refit on the correspondences the winner explains (``geometry.rigid.refine_hypothesis``); the
+    numpy twin ``geometry.rigid.ransac_rigid`` runs the same estimator vectorised, with its own generator.
 
     Args:
         source, target: float64 [N, 3], metres; row i pairs with row i.
@@ -99,7 +91,7 @@ def ransac(
 
     Returns:
         ``T_target_source`` float64 [4, 4], or None when no hypothesis passed the checkers or the winner rests on
-        fewer than :data:`MIN_POINTS_RANSAC` correspondences within ``distance``.
+        fewer than ``geometry.rigid.MIN_POINTS_RANSAC`` correspondences within ``distance``.
     """
     registration = o3d.pipelines.registration
     with _seeded(seed):
@@ -118,41 +110,8 @@ def ransac(
         )
     if result.fitness == 0:  # no hypothesis passed the checkers: Open3D returns the identity
         return None
-    T = refit_on_inliers(source, target, np.asarray(result.transformation, dtype=np.float64), distance)
-    residual = np.linalg.norm(source @ T[:3, :3].T + T[:3, 3] - target, axis=1)
-    # Open3D samples with replacement, so a winner may rest on one or two distinct correspondences.
-    return T if np.count_nonzero(residual < distance) >= MIN_POINTS_RANSAC else None
-
-
-def refit_on_inliers(source: np.ndarray, target: np.ndarray, T: np.ndarray, distance: float) -> np.ndarray:
-    """Least-squares refit of a RANSAC hypothesis on its inliers (the LO-RANSAC / SAC-IA final step).
-
-    Open3D returns the best 3-point hypothesis as is; refitting on every correspondence it explains
-    removes most of the sampling noise. A refit that explains fewer correspondences is discarded.
-
-    Args:
-        source, target: float64 [N, 3], metres, paired by row.
-        T: the hypothesis ``T_target_source`` float64 [4, 4].
-        distance: inlier distance in metres.
-
-    Returns:
-        float64 [4, 4], ``T`` itself when no refit explains at least as many correspondences.
-    """
-
-    def inliers(transform):
-        residual = np.linalg.norm(source @ transform[:3, :3].T + transform[:3, 3] - target, axis=1)
-        return residual < distance
-
-    best, support = T, inliers(T)
-    for _ in range(REFIT_ROUNDS):
-        if support.sum() < MIN_POINTS_RANSAC or degenerate_support(source[support], np.ones(int(support.sum()))):
-            break
-        candidate = weighted_procrustes(source[support], target[support])
-        candidate_support = inliers(candidate)
-        if candidate_support.sum() < support.sum():
-            break
-        best, support = candidate, candidate_support
-    return best
+    # Open3D samples with replacement, so a winner may rest on one or two distinct correspondences: None then.
+    return refine_hypothesis(source, target, np.asarray(result.transformation, dtype=np.float64), distance)
 
 
 def fgr(source: np.ndarray, target: np.ndarray, distance: float, *, seed: int | None = None) -> np.ndarray:
