@@ -114,7 +114,8 @@ _LEGEND = (
     "inlier fraction of what the estimator received. Time: network + estimator per pair (the shared FPFH time is "
     "given per dataset). Network threshold {threshold}. RANSAC validations: hypotheses Open3D validated before "
     "its confidence criterion (0.999) stopped it; hypotheses (est.): that criterion's bound at the final inlier "
-    "ratio, capped at the row's budget (4M or 100k)."
+    "ratio, capped at the row's budget (4M or 100k). The Procrustes rows' safeguard runs the numpy RANSAC "
+    "(geometry.ransac.ransac_rigid), which Open3D's log does not count: — there."
 )
 _HEADER = (
     "| Method | pairs | success (%) | RE (°) | TE (m) | RE med. (°) | TE med. (m) | inlier ratio (%) | "

@@ -36,13 +36,8 @@ from hdcore.geometry.features import (
     match_pointclouds,
     voxel_downsample,
 )
-from hdcore.geometry.rigid import (
-    MIN_POINTS_RANSAC,
-    RANSAC_SAMPLE,
-    degenerate_support,
-    ransac_rigid,
-    robust_procrustes,
-)
+from hdcore.geometry.ransac import MIN_POINTS_RANSAC, RANSAC_SAMPLE, ransac_rigid
+from hdcore.geometry.rigid import degenerate_support, robust_procrustes
 from hdcore.inference import NetworkInput
 from hdcore.tasks import REGISTRATION_ESTIMATORS as ESTIMATORS
 
@@ -76,7 +71,7 @@ ICP_TUKEY_VOXELS = 1.0  # voxel sizes: scale of ICP's Tukey kernel (residuals be
 # synthetic test pairs at the calibrated threshold (safeguard on 34 % of them): all N and 100k (DGR's rule) 75.5 %
 # successful, estimator 272 ms per pair mean; top 1000 and 100k 75.5 %, 194 ms; top 1000 and 20k 75.5 %, 103 ms;
 # top 500 and 20k 74.0 %, 39 ms; all N and 20k 74.5 %, 188 ms (runs/est_exp.py, shared loaded machine).
-# Issue 16: the same RANSAC in numpy (geometry.rigid.ransac_rigid) instead of Open3D's, top 1000 and 20k: on the
+# Issue 16: the same RANSAC in numpy (geometry.ransac.ransac_rigid) instead of Open3D's, top 1000 and 20k: on the
 # 32 of the first 100 synthetic test pairs where the safeguard fires, 3 seeds each, 41.7 % successful against
 # Open3D's 38.5 % (all 100 pairs: 77.3 % against 76.3 %), 29 ms per call against 100 ms (loaded machine).
 SAFEGUARD_TOP_K = 1000
@@ -264,7 +259,7 @@ def estimate_transform(
       ``max(min_weight_sum, min_weight_fraction * N)``, collinear inliers, or fewer than
       ``min(safeguard.min_support, safeguard.min_support_fraction * K)`` of the K inliers within the inlier
       distance of the fit), RANSAC runs instead on the ``safeguard.top_k`` most probable correspondences (all N
-      with ``top_k=None``, DGR's rule): ``geometry.rigid.ransac_rigid``, Open3D's RANSAC (checkers, scoring,
+      with ``top_k=None``, DGR's rule): ``geometry.ransac.ransac_rigid``, Open3D's RANSAC (checkers, scoring,
       exit bound) vectorised in numpy with its own generator, 5-10x faster than Open3D's on 1,000 pairs.
     - ``"ransac"``: Open3D ``registration_ransac_based_on_correspondence`` on the inliers (3-point
       samples, edge-length 0.9 and distance checkers, inlier distance ``distance_threshold``), its

@@ -22,7 +22,7 @@ from collections.abc import Iterator
 import numpy as np
 import open3d as o3d
 
-from hdcore.geometry.rigid import EDGE_SIMILARITY, RANSAC_SAMPLE, refine_hypothesis
+from hdcore.geometry.ransac import EDGE_SIMILARITY, RANSAC_SAMPLE, refine_hypothesis
 
 __all__ = [
     "FGR_ITERATIONS",
