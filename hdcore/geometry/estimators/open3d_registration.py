@@ -80,7 +80,7 @@ def ransac(
 
     3-point samples (:data:`RANSAC_SAMPLE`), edge-length (:data:`EDGE_SIMILARITY`) and distance checkers, then a
     least-squares refit on the correspondences the winner explains (``geometry.rigid.refine_hypothesis``); the
-    numpy twin ``geometry.rigid.ransac_rigid`` runs the same estimator vectorised, with its own generator.
+    numpy twin ``geometry.ransac.ransac_rigid`` runs the same estimator vectorised, with its own generator.
 
     Args:
         source, target: float64 [N, 3], metres; row i pairs with row i.
