@@ -79,7 +79,7 @@ def ransac(
     """Open3D ``registration_ransac_based_on_correspondence`` on N given pairs, its winner refitted.
 
     3-point samples (:data:`RANSAC_SAMPLE`), edge-length (:data:`EDGE_SIMILARITY`) and distance checkers, then a
-    least-squares refit on the correspondences the winner explains (``geometry.rigid.refine_hypothesis``); the
+    least-squares refit on the correspondences the winner explains (``geometry.ransac.refine_hypothesis``); the
     numpy twin ``geometry.ransac.ransac_rigid`` runs the same estimator vectorised, with its own generator.
 
     Args:
