@@ -59,6 +59,11 @@ def refit_on_inliers(source: np.ndarray, target: np.ndarray, T: np.ndarray, dist
     Returns:
         float64 [4, 4], ``T`` itself when no refit explains at least as many correspondences.
     """
+    return _refit(source, target, T, distance)[0]
+
+
+def _refit(source: np.ndarray, target: np.ndarray, T: np.ndarray, distance: float) -> tuple[np.ndarray, int]:
+    """:func:`refit_on_inliers` and the number of correspondences its result explains within ``distance``."""
 
     def inliers(transform):
         residual = np.linalg.norm(source @ transform[:3, :3].T + transform[:3, 3] - target, axis=1)
@@ -73,7 +78,7 @@ def refit_on_inliers(source: np.ndarray, target: np.ndarray, T: np.ndarray, dist
         if candidate_support.sum() < support.sum():
             break
         best, support = candidate, candidate_support
-    return best
+    return best, int(np.count_nonzero(support))
 
 
 def refine_hypothesis(source: np.ndarray, target: np.ndarray, T: np.ndarray, distance: float) -> np.ndarray | None:
@@ -86,9 +91,8 @@ def refine_hypothesis(source: np.ndarray, target: np.ndarray, T: np.ndarray, dis
         T: the winner ``T_target_source`` float64 [4, 4].
         distance: inlier distance in metres, > 0.
     """
-    T = refit_on_inliers(source, target, T, distance)
-    residual = np.linalg.norm(source @ T[:3, :3].T + T[:3, 3] - target, axis=1)
-    return T if np.count_nonzero(residual < distance) >= MIN_POINTS_RANSAC else None
+    T, explained = _refit(source, target, T, distance)  # the refit's own inlier count, not a second pass
+    return T if explained >= MIN_POINTS_RANSAC else None
 
 
 def _ransac_needed(inliers: int, n: int, confidence: float) -> float:
@@ -171,17 +175,18 @@ def ransac_rigid(source: np.ndarray, target: np.ndarray, distance: float, iterat
         rows = max(1, _SCORE_BLOCK // n)
         for start in range(0, len(R), rows):
             Rb, tb = R[start:start + rows], t[start:start + rows]
-            residual = np.matmul(source, np.swapaxes(Rb, 1, 2)) + tb - target
-            inliers = np.count_nonzero(np.einsum("hni,hni->hn", residual, residual) < d2, axis=1)
             fit, sse = _cloud_fit(tree, np.matmul(source[probes], np.swapaxes(Rb, 1, 2)) + tb, distance)
             for i in range(len(Rb)):
                 candidates.append((-int(fit[i]), float(sse[i]), len(candidates), Rb[i], tb[i, 0]))
             i = int(np.lexsort((sse, -fit))[0])  # the best of the block by probe fitness, then inlier RMS
             if (fit[i], -sse[i]) > best_probe:
                 best_probe = (int(fit[i]), -float(sse[i]))
-                # Open3D's exit bound: the correspondence inlier ratio of the best hypothesis so far
-                if confidence < 1.0 and inliers[i]:
-                    budget = min(int(iterations), int(np.ceil(_ransac_needed(int(inliers[i]), n, confidence))))
+                # Open3D's exit bound: the correspondence inlier ratio of the best hypothesis so far (counted for
+                # that one hypothesis only: the others' counts are never read)
+                residual = source @ Rb[i].T + tb[i] - target
+                inliers = int(np.count_nonzero(np.einsum("ni,ni->n", residual, residual) < d2))
+                if confidence < 1.0 and inliers:
+                    budget = min(int(iterations), int(np.ceil(_ransac_needed(inliers, n, confidence))))
     if not candidates:
         return None
     # The finalists by probe fitness, rescored on every source point; the winner: the highest fitness, then RMS.
