@@ -9,7 +9,8 @@ Inputs are real samples of the synthetic test splits, with no two samples sharin
   coordinates, each pair shifted 10 units further (the 4-D grid is 0.01), with the SIFT ratios for networks
   that take them.
 
-The samples are concatenated and cut to N. Voxelization is included (it is part of ``predict``). Reported: the
+The samples are concatenated and cut to N. Building the network input (the registration net's length-consistency
+features, where its checkpoint takes them) and voxelization (part of ``predict``) are included. Reported: the
 median of ``--repeats`` calls after one warm-up.
 
     python benchmarks/network_latency.py [--task registration|essential] [--model NAME] [--sizes N ...]
@@ -19,6 +20,7 @@ median of ``--repeats`` calls after one warm-up.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 from pathlib import Path
@@ -34,8 +36,9 @@ VOXEL = 0.05  # registration: the room pairs' voxel size, metres
 DEFAULTS = {"registration": ("registration", [5000, 50000]), "essential": ("essential-sc", [2000])}
 
 
-def registration_items(sizes: list[int]) -> list:
-    """Per N: the first N test correspondences at voxel 0.05 m, each pair shifted 50 m further along x."""
+def registration_items(sizes: list[int], features: dict | None = None) -> list:
+    """Per N: a callable building the network input of the first N test correspondences at voxel 0.05 m (each
+    pair shifted 50 m further along x) with the checkpoint's ``features``."""
     n = max(sizes)
     sources, targets, total = [], [], 0
     for index, pair in enumerate(p for p in registration_io.load_pairs("data_cache/registration/test.npz") if p.voxel_size == VOXEL):
@@ -45,12 +48,14 @@ def registration_items(sizes: list[int]) -> list:
         total += len(pair.source)
         if total >= n:
             source, target = np.concatenate(sources), np.concatenate(targets)
-            return [registration.correspondence_input(source[:m], target[:m], VOXEL) for m in sizes]
+            return [functools.partial(registration.correspondence_input, source[:m], target[:m], VOXEL,
+                                      features=features) for m in sizes]
     raise SystemExit(f"the test split has only {total} correspondences at voxel {VOXEL} m")
 
 
 def essential_items(sizes: list[int], data: str = "data_cache/essential/test.npz", ratios: bool = False) -> list:
-    """Per N: the first N test matches (normalized coordinates), each pair shifted 10 units further."""
+    """Per N: a callable building the network input of the first N test matches (normalized coordinates), each
+    pair shifted 10 units further."""
     n = max(sizes)
     first, second, side, total = [], [], [], 0
     for index, pair in enumerate(essential_io.load_pairs(data)):
@@ -60,7 +65,8 @@ def essential_items(sizes: list[int], data: str = "data_cache/essential/test.npz
         total += len(pair.x1)
         if total >= n:
             x1, x2, r = np.concatenate(first), np.concatenate(second), np.concatenate(side)
-            return [essential.correspondence_input(x1[:m], x2[:m], r[:m] if ratios else None) for m in sizes]
+            return [functools.partial(essential.correspondence_input, x1[:m], x2[:m], r[:m] if ratios else None)
+                    for m in sizes]
     raise SystemExit(f"the test split has only {total} matches")
 
 
@@ -79,15 +85,15 @@ def main() -> None:
     model, sizes = args.model or model, args.sizes or sizes
     predictor = load_checkpoint(args.checkpoints / f"{model}.json").predictor
     if args.task == "registration":
-        items = registration_items(sizes)
+        items = registration_items(sizes, predictor.input_features)
     else:
         items = essential_items(sizes, args.data, ratios=int(getattr(predictor, "in_channels", 4)) == 5)
-    for n, item in zip(sizes, items, strict=False):
-        predictor.predict([item])
+    for n, build in zip(sizes, items, strict=False):
+        predictor.predict([build()])
         times = []
         for _ in range(args.repeats):
             began = time.perf_counter()
-            predictor.predict([item])
+            predictor.predict([build()])
             times.append(time.perf_counter() - began)
         print(f"{model} threads={args.threads} N={n}: {statistics.median(times) * 1e3:.0f} ms", flush=True)
 

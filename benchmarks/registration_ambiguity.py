@@ -48,7 +48,8 @@ def analyse(pair, predictor) -> dict:
     """One pair's ground-truth support, the best-supported wrong transform found, and network-weighted supports."""
     source, target = pair.source.astype(np.float64), pair.target.astype(np.float64)
     v = pair.voxel_size
-    p = np.asarray(predictor.predict([correspondence_input(source, target, v)])[0], np.float64)
+    p = np.asarray(predictor.predict([correspondence_input(source, target, v, features=predictor.input_features)])[0],
+                   np.float64)
     candidates = []
     for seed in (0, 1):
         candidates.append(estimate_transform(source, target, np.ones(len(source)), voxel_size=v, estimator="ransac",

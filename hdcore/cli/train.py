@@ -18,6 +18,7 @@ from hdcore.checkpoints import (
     reproduce_command,
     save_checkpoint,
 )
+from hdcore.data.essential import REGIMES, regime_view
 from hdcore.inference import DEFAULT_SHIFT_SPAN
 from hdcore.models import build_model
 from hdcore.tasks import SUBSPACE_DIMS, TASKS
@@ -186,13 +187,21 @@ def _train_registration(args: argparse.Namespace) -> None:
     pairs = registration.load_split(data / "train.npz")
     held_out = registration.VALIDATION_PAIRS
     train_pairs, val_pairs = pairs[:-held_out], pairs[-held_out:]
-    val = [registration.registration_sample(p, None) for p in val_pairs]
+    feature_name = args.features or "coords"
+    if feature_name not in registration.FEATURES:
+        raise SystemExit(f"hdconv train registration: --features must be one of {list(registration.FEATURES)}, "
+                         f"got {feature_name!r}")
+    features = registration.FEATURES[feature_name]
+    make_sample = functools.partial(registration.registration_sample, features=features)
+    val = [make_sample(p, None) for p in val_pairs]
     ratios = [p.inlier_ratio for p in train_pairs]
-    path = fit(task="registration", name=name, dimension=6, architecture=registration.default_architecture(args.method),
-               train_pairs=train_pairs, val_samples=val, make_sample=registration.registration_sample,
+    architecture = registration.default_architecture(args.method, feature_name)
+    path = fit(task="registration", name=name, dimension=6, architecture=architecture,
+               train_pairs=train_pairs, val_samples=val, make_sample=make_sample,
                data_description=(f"{data / 'train.npz'}: {len(train_pairs)} synthetic scan pairs "
                                  f"(hdcore.data.registration), FPFH correspondences, median inlier ratio "
                                  f"{np.median(ratios):.3f}; last {held_out} pairs held out for validation"),
+               extra_meta={"features": feature_name, **({"input_features": features} if features else {})},
                **_fit_arguments(args))
     if path is not None:
         print(f"saved {path}")
@@ -203,9 +212,14 @@ def _train_essential(args: argparse.Namespace) -> None:
     [--train-points N] [--name NAME]``."""
     data = Path(args.data) if args.data else essential.DATA_DIR
     pairs = essential.load_training_pairs(data)
+    if args.regime is not None:  # a subset of nearest-neighbour data: the mutual ones, or the ratio test's
+        pairs = [regime_view(p, args.regime) for p in pairs]
     train_pairs, val_pairs = essential.split_validation(pairs, args.val_pairs)
     held_out = len(val_pairs)
     features = args.features or "coords"
+    if features not in essential.FEATURES:
+        raise SystemExit(f"hdconv train essential: --features must be one of {list(essential.FEATURES)}, "
+                         f"got {features!r}")
     architecture = essential.default_architecture(args.method, features)
     with_ratios = architecture.get("in_channels") == 5
     max_matches = args.train_points or essential.MAX_TRAIN_MATCHES
@@ -217,12 +231,13 @@ def _train_essential(args: argparse.Namespace) -> None:
     summary = data / "train_summary.json"
     if summary.exists():
         config = json.loads(summary.read_text())
-    matcher = config.get("matcher") or "ratio"
+    matcher = args.regime or config.get("matcher") or "ratio"
     path = fit(task="essential", name=name, dimension=4, architecture=architecture,
                train_pairs=train_pairs, val_samples=val, make_sample=make_sample,
                data_description=(f"{data / 'train*.npz'}: {len(train_pairs)} rendered calibrated image pairs "
                                  f"(hdcore.data.essential), {config.get('max_features', 2000)} SIFT keypoints, "
-                                 f"matcher {matcher!r}, hard fraction {config.get('hard_fraction', 0.0)}, median "
+                                 f"matcher {config.get('matcher') or 'ratio'!r}"
+                                 f"{f', the {args.regime!r} subset' if args.regime else ''}, hard fraction {config.get('hard_fraction', 0.0)}, median "
                                  f"inlier ratio {np.median(ratios):.3f}; last {held_out} pairs held out for "
                                  f"validation; at most {max_matches} matches per training sample"),
                extra_meta={"features": features, "matcher": matcher}, **_fit_arguments(args))
@@ -262,9 +277,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                               help="registration / essential: checkpoint JSON whose weights start the run (fine-tuning)")
     train_parser.add_argument("--val-pairs", type=int, default=40,
                               help="essential: training pairs held out for validation, the last ones (at most 1/8)")
-    train_parser.add_argument("--features", default=None, choices=list(essential.FEATURES),
-                              help="essential: network input features (default coords; coords+ratio adds the SIFT ratio)")
+    train_parser.add_argument("--features", default=None,
+                              choices=sorted(set(essential.FEATURES) | set(registration.FEATURES)),
+                              help="registration / essential: network input features (default coords; "
+                                   "coords+ratio adds the SIFT ratio (essential), coords+consistency the pairwise "
+                                   "length-consistency counts (registration))")
     train_parser.add_argument("--name", default=None, help="essential: checkpoint name (default from --method)")
+    train_parser.add_argument("--regime", default=None, choices=list(REGIMES),
+                              help="essential: train on this subset of nearest-neighbour data (mutual_nn: the mutual "
+                                   "nearest neighbours; ratio: the ratio test's); default all stored matches")
     train_parser.add_argument("--essential-loss", type=float, default=0.0,
                               help="essential: weight of Yi et al.'s essential-matrix loss beside the balanced BCE")
     train_parser.add_argument("--calibrate-only", action="store_true",

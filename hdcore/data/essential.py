@@ -58,10 +58,12 @@ __all__ = [
     "MIN_MATCHES",
     "REAL_ROOT",
     "SPLITS",
+    "REGIMES",
     "EssentialPair",
     "generate_pairs",
     "load_real_pairs",
     "make_match_pair",
+    "regime_view",
     "save_example_figure",
     "summarize",
 ]
@@ -70,6 +72,8 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 SPLITS = {"train": 0, "test": 1}  # split -> index of its seed stream and texture volume
+# The match subsets of nearest-neighbour data (regime_view): all stored, the ratio test, the mutual ones.
+REGIMES = ("ratio", "nn", "mutual_nn")
 
 
 MIN_MATCHES = 50  # a pair with fewer ratio-test matches is re-drawn
@@ -301,6 +305,24 @@ def load_real_pairs(
             image2=image2 if keep_images else None, gt_suspect=bool(meta.get("gt_suspect", False)),
             distances=matches.distances, mutual=matches.mutual))
     return pairs
+
+
+def regime_view(pair: EssentialPair, regime: str) -> EssentialPair:
+    """The pair's matches of one regime: ``"nn"`` all stored, ``"ratio"`` those with ratio < 0.8, ``"mutual_nn"``
+    the mutual ones (all stored when the pair lacks the ratios or the mutual flags).
+
+    Raises:
+        ValueError: ``regime`` not in :data:`REGIMES`.
+    """
+    if regime not in REGIMES:
+        raise ValueError(f"regime must be one of {REGIMES}, got {regime!r}")
+    if regime == "nn" or (regime == "ratio" and pair.ratios is None) or (regime == "mutual_nn" and pair.mutual is None):
+        return pair
+    keep = pair.ratios < DEFAULT_RATIO if regime == "ratio" else np.asarray(pair.mutual, bool)
+    per_match = {key: None if getattr(pair, key) is None else getattr(pair, key)[keep]
+                 for key in ("points1", "points2", "x1", "x2", "labels", "epipolar_distance", "ratios",
+                             "reprojection_error", "distances", "mutual")}
+    return EssentialPair(**{**pair.__dict__, **per_match})
 
 
 def summarize(pairs: list[EssentialPair]) -> dict:

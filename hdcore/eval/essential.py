@@ -47,7 +47,7 @@ import numpy as np
 from tqdm import tqdm
 
 from hdcore.checkpoints import load_checkpoint
-from hdcore.data.essential import SPLITS, EssentialPair, load_real_pairs
+from hdcore.data.essential import REGIMES, SPLITS, EssentialPair, load_real_pairs, regime_view
 from hdcore.data.essential_io import load_pairs
 from hdcore.data.image_pairs import render_pair
 from hdcore.geometry.epipolar import pose_auc, pose_errors, pose_map
@@ -71,7 +71,6 @@ __all__ = [
 
 PROBABILITY_THRESHOLD = 0.5  # predicted inlier: probability >= this (Table 4)
 MAP_THRESHOLDS = (5, 10, 20)  # degrees
-REGIMES = ("ratio", "nn", "mutual_nn")
 # (row label, estimator, regime); the ratio rows are the classical pipeline on the same keypoints
 CLASSICAL = (("SIFT + ratio + MAGSAC", "magsac", "ratio"),
              ("SIFT + ratio + PoseLib", "poselib", "ratio"), ("SIFT NN + PoseLib", "poselib", "nn"),
@@ -152,20 +151,6 @@ def estimate_pose_errors(pair: EssentialPair, estimate) -> tuple[float, float]:
     if estimate.essential is None:
         return 180.0, 90.0  # the worst possible errors: a failure under every threshold
     return pose_errors(estimate.rotation, estimate.translation, pair.R, pair.t)
-
-
-def regime_view(pair: EssentialPair, regime: str) -> EssentialPair:
-    """The pair's matches of one regime: ``"nn"`` all stored, ``"ratio"`` those with ratio < 0.8, ``"mutual_nn"``
-    the mutual ones (all stored when the pair lacks the ratios or the mutual flags)."""
-    if regime not in REGIMES:
-        raise ValueError(f"regime must be one of {REGIMES}, got {regime!r}")
-    if regime == "nn" or (regime == "ratio" and pair.ratios is None) or (regime == "mutual_nn" and pair.mutual is None):
-        return pair
-    keep = pair.ratios < DEFAULT_RATIO if regime == "ratio" else np.asarray(pair.mutual, bool)
-    per_match = {key: None if getattr(pair, key) is None else getattr(pair, key)[keep]
-                 for key in ("points1", "points2", "x1", "x2", "labels", "epipolar_distance", "ratios",
-                             "reprojection_error", "distances", "mutual")}
-    return EssentialPair(**{**pair.__dict__, **per_match})
 
 
 def network_input(predictor, pair: EssentialPair) -> NetworkInput:
@@ -377,19 +362,22 @@ _METHOD_LABELS = {"ours": "Ours", "ours-sc": "Ours+SC", "yi": "Yi et al."}
 def load_predictors(paths) -> tuple[dict, dict]:
     """Checkpoints -> (``{label: predictor}``, ``{label: regime}``).
 
-    Labels come from the checkpoint's method (Ours, Ours+SC, Yi et al.), with "(NN)" for networks trained on
-    nearest-neighbour matches (metadata ``matcher``), which get the ``"nn"`` regime; the others get ``"ratio"``.
+    Labels come from the checkpoint's method (Ours, Ours+SC, Yi et al.), with "(NN)" / "(mutual NN)" for networks
+    trained on (mutual) nearest-neighbour matches (metadata ``matcher``), which get that regime (``"nn"`` for the
+    other nearest-neighbour matchers); the others get ``"ratio"``.
     """
     predictors, regimes = {}, {}
     for path in paths:
         loaded = load_checkpoint(path)
         matcher = loaded.meta.get("matcher") or "ratio"
         label = _METHOD_LABELS.get(loaded.meta.get("method"), loaded.name)
-        if matcher != "ratio":
-            label += " (NN" + (", ratio feature)" if loaded.meta.get("features") == "coords+ratio" else ")")
+        regime = matcher if matcher in REGIMES else "nn"
+        if regime != "ratio":
+            label += (" (mutual NN" if regime == "mutual_nn" else " (NN") + (
+                ", ratio feature)" if loaded.meta.get("features") == "coords+ratio" else ")")
         while label in predictors:
             label += "'"
-        predictors[label], regimes[label] = loaded.predictor, ("nn" if matcher != "ratio" else "ratio")
+        predictors[label], regimes[label] = loaded.predictor, regime
     return predictors, regimes
 
 

@@ -169,7 +169,8 @@ def _run_method(pair: CorrespondencePair, key: str, probability, network_seconds
 def _predict(predictor: SupportsPredict, pair: CorrespondencePair) -> tuple[np.ndarray, float]:
     start = time.perf_counter()
     item = correspondence_input(
-        pair.source.astype(np.float64), pair.target.astype(np.float64), pair.voxel_size
+        pair.source.astype(np.float64), pair.target.astype(np.float64), pair.voxel_size,
+        features=getattr(predictor, "input_features", None),
     )
     probability = np.asarray(predictor.predict([item])[0], dtype=np.float64)
     seconds = time.perf_counter() - start

@@ -22,6 +22,7 @@ from hdcore.geometry import checks
 from hdcore.geometry.checks import points3 as _points
 from hdcore.geometry.checks import positive as _positive
 from hdcore.geometry.checks import transform4 as _transform
+from hdcore.geometry.consistency import length_consistency_counts
 from hdcore.geometry.estimators.open3d_registration import (
     fgr,
     icp_point_to_plane,
@@ -51,9 +52,11 @@ __all__ = [
     "RANSAC_SAMPLE",
     "RegistrationEstimate",
     "Safeguard",
+    "LENGTH_CONSISTENCY",
     "correspondence_input",
     "default_threshold",
     "estimate_correspondences",
+    "input_features",
     "estimate_transform",
     "match_checked",
     "match_pointclouds",
@@ -65,6 +68,8 @@ __all__ = [
 DISTANCE_VOXELS = 2.0  # voxel sizes: inlier distance of RANSAC / FGR / ICP (= the GT inlier threshold)
 RANSAC_ITERATIONS = 100_000  # hypotheses at most (Open3D stops earlier once `confidence` is reached)
 RANSAC_CONFIDENCE = 0.999  # Open3D's early-exit confidence
+# input_features key: tolerance in voxels of the pairwise length-consistency counts (network_input).
+LENGTH_CONSISTENCY = "length_consistency_voxels"
 ICP_ITERATIONS = 30  # point-to-plane ICP iterations at most
 ICP_TUKEY_VOXELS = 1.0  # voxel sizes: scale of ICP's Tukey kernel (residuals beyond it get no weight)
 # The safeguard's RANSAC samples the 1000 most probable correspondences, at most 20k hypotheses. On the 200
@@ -204,31 +209,67 @@ class Correspondences:
         return cls(source, target)
 
 
-def network_input(pairs: Correspondences, voxel_size: float) -> NetworkInput:
-    """:func:`correspondence_input` of checked correspondences (the arrays are not checked again)."""
+def network_input(pairs: Correspondences, voxel_size: float, *, features: Mapping[str, Any] | None = None
+                  ) -> NetworkInput:
+    """:func:`correspondence_input` of checked correspondences (the arrays are not checked again; the options are)."""
     voxel = _positive(voxel_size, "voxel_size")
     grid = np.concatenate([pairs.source, pairs.target], axis=1) / voxel
-    return NetworkInput.trusted(grid, np.ones((len(pairs), 1), dtype=np.float32))
+    return NetworkInput.trusted(grid, input_features(pairs, voxel, features))
 
 
-def correspondence_input(source, target, voxel_size: float) -> NetworkInput:
-    """6D network input of N correspondences: grid ``(x, x') / voxel_size``, features ones.
+def input_features(pairs: Correspondences, voxel_size: float, features: Mapping[str, Any] | None) -> np.ndarray:
+    """The per-correspondence features a registration checkpoint takes (its metadata ``input_features``).
+
+    Args:
+        pairs: N checked correspondences.
+        voxel_size: metres, > 0 (checked by the caller).
+        features: None for ones (occupancy, ``in_channels`` 1), or ``{"length_consistency_voxels": k}``: ones,
+            ``log(1 + c)`` and ``c / max(c)`` (``in_channels`` 3), c the number of other correspondences whose
+            distance to it agrees within ``k * voxel_size`` (:func:`hdcore.geometry.consistency
+            .length_consistency_counts`). True matches agree with each other; false ones only by chance.
+
+    Returns:
+        float32 [N, 1] or [N, 3].
+
+    Raises:
+        ValueError: unknown keys or a non-positive tolerance in ``features``.
+    """
+    ones = np.ones((len(pairs), 1), dtype=np.float32)
+    if not features:
+        return ones
+    unknown = set(features) - {LENGTH_CONSISTENCY}
+    if unknown:
+        raise ValueError(f"input_features: unknown registration features {sorted(unknown)}; known: "
+                         f"{LENGTH_CONSISTENCY!r}")
+    tolerance = float(features[LENGTH_CONSISTENCY])
+    if not (np.isfinite(tolerance) and tolerance > 0):
+        raise ValueError(f"input_features: {LENGTH_CONSISTENCY} must be a positive number of voxels, got {tolerance!r}")
+    counts = length_consistency_counts(pairs.source, pairs.target, tolerance * voxel_size)
+    peak = max(float(counts.max(initial=0.0)), 1.0)
+    return np.concatenate([ones, np.log1p(counts)[:, None], (counts / peak)[:, None]], axis=1).astype(np.float32)
+
+
+def correspondence_input(source, target, voxel_size: float, *, features: Mapping[str, Any] | None = None
+                         ) -> NetworkInput:
+    """6D network input of N correspondences: grid ``(x, x') / voxel_size`` and the checkpoint's features.
 
     The Predictor quantizes with ``floor`` and merges correspondences falling into the same 6D voxel
-    (their probability is shared); the caller keeps the row order.
+    (their probability is shared; a voxel averages its rows' features); the caller keeps the row order.
 
     Args:
         source: x, float [N, 3], metres, source frame.
         target: x', float [N, 3], metres, target frame (row i pairs with ``source[i]``).
         voxel_size: quantization size v in metres, > 0 (the FPFH voxel size).
+        features: the checkpoint's ``input_features`` (``Predictor.input_features``), see :func:`input_features`;
+            None for ones.
 
     Returns:
-        ``NetworkInput(grid_points=float64 [N, 6], features=float32 [N, 1] of ones)``.
+        ``NetworkInput(grid_points=float64 [N, 6], features=float32 [N, C])``, C = 1 (ones) or 3.
 
     Raises:
-        ValueError: on shape mismatch, NaN / inf or a non-positive ``voxel_size``.
+        ValueError: on shape mismatch, NaN / inf, a non-positive ``voxel_size`` or unknown ``features``.
     """
-    return network_input(Correspondences.checked(source, target), voxel_size)
+    return network_input(Correspondences.checked(source, target), voxel_size, features=features)
 
 
 # ------------------------------------------------------------------------------------------ estimators
@@ -520,7 +561,7 @@ def register_pointclouds(
         return PointcloudRegistration(None, matches, np.zeros(matches.num_correspondences), None, None, timing)
     began = time.perf_counter()
     pairs = Correspondences(matches.source_points, matches.target_points)  # checked by match_pointclouds
-    item = network_input(pairs, voxel_size)
+    item = network_input(pairs, voxel_size, features=predictor.input_features)
     probability = np.clip(np.asarray(predictor.predict([item])[0], dtype=np.float64), 0.0, 1.0)
     timing["network"] = 1e3 * (time.perf_counter() - began)
     began = time.perf_counter()

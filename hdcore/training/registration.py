@@ -16,7 +16,7 @@ from ..data.registration import CorrespondencePair
 from ..data.registration_io import load_pairs
 from ..geometry.rigid import random_rotation
 from ..metrics import precision_recall_f1
-from ..pipelines.registration import correspondence_input
+from ..pipelines.registration import LENGTH_CONSISTENCY, correspondence_input
 from .calibration import (
     apply_logit_calibration,
     expected_calibration_error,
@@ -26,7 +26,7 @@ from .calibration import (
 )
 from .correspondence import Sample
 
-__all__ = ["DATA_DIR", "VALIDATION_PAIRS", "calibrate_registration", "checkpoint_name", "default_architecture",
+__all__ = ["DATA_DIR", "FEATURES", "VALIDATION_PAIRS", "calibrate_registration", "checkpoint_name", "default_architecture",
            "load_split", "registration_sample"]
 
 DATA_DIR = Path("data_cache/registration")
@@ -36,8 +36,23 @@ VALIDATION_PAIRS = 24
 CALIBRATION_MODES = ("temperature_shift", "temperature", "shift")
 
 
-def default_architecture(method: str = "ours") -> dict[str, Any]:
-    """The 6-D U-Net (hypercubic 3^6 as in the paper; ``ours-cross`` for the cross-shaped variant) or a baseline."""
+# --features choices: the network input's features beside the 6-D coordinates, and the checkpoint metadata
+# ``input_features`` each one stores (hdcore.pipelines.registration.input_features).
+FEATURES = {"coords": None, "coords+consistency": {LENGTH_CONSISTENCY: 2.0}}
+
+
+def default_architecture(method: str = "ours", features: str = "coords") -> dict[str, Any]:
+    """The 6-D U-Net (hypercubic 3^6 as in the paper; ``ours-cross`` for the cross-shaped variant) or a baseline.
+
+    ``features`` (a :data:`FEATURES` key) sets the input channels: 1 (ones) or 3 (ones and the two
+    length-consistency features).
+    """
+    architecture = _architecture(method)
+    architecture["in_channels"] = 1 if FEATURES[features] is None else 3
+    return architecture
+
+
+def _architecture(method: str) -> dict[str, Any]:
     if method == "ours":
         # 3^6 = 729 offsets per layer, but correspondence data is sparse in 6-D (a few pairs per point): with
         # the bucketed engine a training step of two 5k-correspondence pairs takes ~1-2 s on one core.
@@ -52,12 +67,15 @@ def default_architecture(method: str = "ours") -> dict[str, Any]:
 
 
 def registration_sample(pair, rng: np.random.Generator | None,
-                        max_correspondences: int = MAX_TRAIN_CORRESPONDENCES) -> Sample:
+                        max_correspondences: int = MAX_TRAIN_CORRESPONDENCES, *,
+                        features: dict[str, Any] | None = None) -> Sample:
     """Network input + labels of one stored pair; with ``rng``, subsampled and randomly rotated.
 
     Args:
         pair: a ``hdcore.data.registration.CorrespondencePair`` (source/target [N, 3] m, labels, voxel_size).
         rng: augmentation generator, or None for the pair as stored (validation / evaluation).
+        features: the network's ``input_features`` (a :data:`FEATURES` value), computed after the subsampling,
+            as the service computes them on what a client sends.
     """
     source, target, labels = pair.source.astype(np.float64), pair.target.astype(np.float64), pair.labels
     if rng is not None:
@@ -73,7 +91,8 @@ def registration_sample(pair, rng: np.random.Generator | None,
             centre = cloud.mean(0)
             cloud -= centre
             cloud[:] = cloud @ random_rotation(rng).T + centre + rng.uniform(0, pair.voxel_size, 3)
-    return Sample(correspondence_input(source, target, pair.voxel_size), np.asarray(labels, dtype=bool))
+    return Sample(correspondence_input(source, target, pair.voxel_size, features=features),
+                  np.asarray(labels, dtype=bool))
 
 
 def load_split(path: Path) -> list[CorrespondencePair]:
@@ -107,7 +126,7 @@ def calibrate_registration(predictor, val_pairs) -> dict[str, Any]:
         ``{"method", "temperature", "shift", "threshold", "ece_before", "ece_after", "f1_at_0.5_before",
         "f1_at_threshold_after", "candidates", "validation_pairs"}``.
     """
-    samples = [registration_sample(p, None) for p in val_pairs]
+    samples = [registration_sample(p, None, features=predictor.input_features) for p in val_pairs]
     logits = [predictor.point_logits([s.network_input])[0] for s in samples]
     labels = [s.labels for s in samples]
     pooled_logits, pooled_labels = np.concatenate(logits), np.concatenate(labels)

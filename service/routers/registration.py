@@ -110,7 +110,7 @@ def _prepare(body: RegistrationCorrespondencesRequest, registry: ModelRegistry, 
                                         min_rows=MIN_CORRESPONDENCES, max_rows=settings.max_points)
     model = registry.select(TASK, name=body.model, field=f"{prefix}model")
     with pipeline_errors(f"{prefix}source"):
-        item = network_input(pairs, body.voxel_size)
+        item = network_input(pairs, body.voxel_size, features=model.predictor.input_features)
     # Checked here, per item, so that an item the network cannot take never joins (and spoils) a batch.
     return _Prepared(body, pairs, model, admit(model, item, field=f"{prefix}voxel_size"), prefix)
 
@@ -180,7 +180,7 @@ async def pointclouds(
         return json_response(response)
     found = Correspondences(matches.source_points, matches.target_points)  # checked by match_pointclouds
     with pipeline_errors("source"):
-        item = network_input(found, body.voxel_size)
+        item = network_input(found, body.voxel_size, features=model.predictor.input_features)
     result = await run_network(request, model, admit(model, item, field="voxel_size"), timer, field="voxel_size")
     threshold = default_threshold(model.meta) if body.threshold is None else body.threshold
     with pipeline_errors("source"):

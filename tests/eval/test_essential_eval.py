@@ -7,7 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hdcore.eval.essential import evaluate, network_input, regime_view, split_suspect
+from hdcore.checkpoints import save_checkpoint
+from hdcore.eval.essential import evaluate, load_predictors, network_input, regime_view, split_suspect
+from hdcore.models import build_model
+from hdcore.training.essential import default_architecture
 from tests.data.test_essential_data import hand_made_pair
 from tests.geometry.test_epipolar import two_view_scene
 
@@ -58,3 +61,14 @@ def test_rows_report_auc_and_map_and_a_ratio_network_sees_the_ratios(tmp_path):
     network = rows["SIFT NN + ratio net + PoseLib PROSAC by p, p >= 0.05"]
     assert network["precision"] == pytest.approx(1.0) and network["recall"] == pytest.approx(1.0)
     assert "AUC@10°" in (tmp_path / "essential.md").read_text()
+
+
+@pytest.mark.parametrize(("matcher", "regime", "label"), [("ratio", "ratio", "Ours+SC"), ("nn", "nn", "Ours+SC (NN)"),
+                                                          ("top2", "nn", "Ours+SC (NN)"),
+                                                          ("mutual_nn", "mutual_nn", "Ours+SC (mutual NN)")])
+def test_a_network_gets_the_regime_it_was_trained_on(tmp_path, matcher, regime, label):
+    architecture = {**default_architecture("ours-sc"), "channels": [8, 8]}
+    meta = {"task": "essential", "dimension": 4, "method": "ours-sc", "matcher": matcher}
+    path = save_checkpoint(build_model(architecture), meta, tmp_path, "net")
+    predictors, regimes = load_predictors([path])
+    assert list(predictors) == [label] and regimes == {label: regime}

@@ -7,10 +7,12 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
+from hdcore.geometry.consistency import length_consistency_counts
 from hdcore.geometry.rigid import random_rotation
 from hdcore.inference import Predictor
 from hdcore.models import build_model
 from hdcore.training.registration import (
+    FEATURES,
     MAX_TRAIN_CORRESPONDENCES,
     MIN_TRAIN_CORRESPONDENCES,
     calibrate_registration,
@@ -55,6 +57,20 @@ def test_validation_samples_are_the_pair_as_stored():
     sample = registration_sample(pair, None)
     assert np.array_equal(sample.labels, pair.labels)
     assert np.allclose(np.asarray(sample.network_input.grid_points)[:, :3] * pair.voxel_size, pair.source)
+
+
+def test_consistency_features_are_computed_on_the_subsampled_rotated_correspondences():
+    # What the network trains on must be what the service computes from what a client sends: the counts of the
+    # correspondences that remain after subsampling, in the augmented frames.
+    pair = _pair(n=3000)
+    features = FEATURES["coords+consistency"]
+    sample = registration_sample(pair, np.random.default_rng(5), features=features)
+    points = np.asarray(sample.network_input.grid_points) * pair.voxel_size
+    counts = length_consistency_counts(points[:, :3], points[:, 3:], 2.0 * pair.voxel_size)
+    assert sample.network_input.features.shape == (len(sample.labels), 3)
+    np.testing.assert_allclose(sample.network_input.features[:, 1], np.log1p(counts), rtol=1e-4, atol=1e-4)
+    assert default_architecture("ours-cross", "coords+consistency")["in_channels"] == 3
+    assert default_architecture("ours-cross")["in_channels"] == 1
 
 
 def test_calibration_folds_into_the_head_and_reports_before_and_after():
