@@ -201,7 +201,7 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
         probabilities[name] = outputs
         scores = [classification_scores(p >= PROBABILITY_THRESHOLD, view.labels)
                   for p, view in zip(outputs, views, strict=True)]
-        prefix = "SIFT + ratio" if regime == "ratio" else f"SIFT {regime.replace('_', ' ').upper()}"
+        prefix = {"ratio": "SIFT + ratio", "nn": "SIFT NN", "mutual_nn": "SIFT mutual NN"}[regime]
         for label, estimator, selection in NETWORK_ESTIMATORS:
             errors, times = [], []
             for view, probability, network_time in zip(views, outputs, network_times, strict=True):
@@ -356,7 +356,8 @@ def evaluate(
     return results
 
 
-_METHOD_LABELS = {"ours": "Ours", "ours-sc": "Ours+SC", "yi": "Yi et al."}
+_METHOD_LABELS = {"ours": "Ours", "ours-sc": "Ours+SC", "ours-cross": "Ours (cross)",
+                  "ours-sc-cross": "Ours+SC (cross)", "yi": "Yi et al."}
 
 
 def load_predictors(paths) -> tuple[dict, dict]:

@@ -22,7 +22,7 @@ from hdcore.geometry import checks
 from hdcore.geometry.checks import points3 as _points
 from hdcore.geometry.checks import positive as _positive
 from hdcore.geometry.checks import transform4 as _transform
-from hdcore.geometry.consistency import length_consistency_counts
+from hdcore.geometry.consistency import length_consistency
 from hdcore.geometry.estimators.open3d_registration import (
     fgr,
     icp_point_to_plane,
@@ -53,6 +53,7 @@ __all__ = [
     "RegistrationEstimate",
     "Safeguard",
     "LENGTH_CONSISTENCY",
+    "SPECTRAL_ITERATIONS",
     "correspondence_input",
     "default_threshold",
     "estimate_correspondences",
@@ -70,6 +71,7 @@ RANSAC_ITERATIONS = 100_000  # hypotheses at most (Open3D stops earlier once `co
 RANSAC_CONFIDENCE = 0.999  # Open3D's early-exit confidence
 # input_features key: tolerance in voxels of the pairwise length-consistency counts (network_input).
 LENGTH_CONSISTENCY = "length_consistency_voxels"
+SPECTRAL_ITERATIONS = "spectral_iterations"  # input_features key: power iterations of the spectral score
 ICP_ITERATIONS = 30  # point-to-plane ICP iterations at most
 ICP_TUKEY_VOXELS = 1.0  # voxel sizes: scale of ICP's Tukey kernel (residuals beyond it get no weight)
 # The safeguard's RANSAC samples the 1000 most probable correspondences, at most 20k hypotheses. On the 200
@@ -223,30 +225,38 @@ def input_features(pairs: Correspondences, voxel_size: float, features: Mapping[
     Args:
         pairs: N checked correspondences.
         voxel_size: metres, > 0 (checked by the caller).
-        features: None for ones (occupancy, ``in_channels`` 1), or ``{"length_consistency_voxels": k}``: ones,
-            ``log(1 + c)`` and ``c / max(c)`` (``in_channels`` 3), c the number of other correspondences whose
-            distance to it agrees within ``k * voxel_size`` (:func:`hdcore.geometry.consistency
-            .length_consistency_counts`). True matches agree with each other; false ones only by chance.
+        features: None for ones (occupancy, ``in_channels`` 1), or ``{"length_consistency_voxels": k,
+            "spectral_iterations": m}``: ones, ``log(1 + c)`` and ``c / max(c)``, c the number of other
+            correspondences whose distance to it agrees within ``k * voxel_size``, then (with m > 0) the spectral
+            score after m power iterations (:func:`hdcore.geometry.consistency.length_consistency`); ``in_channels``
+            3, or 4 with the score. True matches agree with each other; false ones only by chance.
 
     Returns:
-        float32 [N, 1] or [N, 3].
+        float32 [N, 1], [N, 3] or [N, 4].
 
     Raises:
-        ValueError: unknown keys or a non-positive tolerance in ``features``.
+        ValueError: unknown keys, a non-positive tolerance or a negative iteration count in ``features``.
     """
     ones = np.ones((len(pairs), 1), dtype=np.float32)
     if not features:
         return ones
-    unknown = set(features) - {LENGTH_CONSISTENCY}
-    if unknown:
-        raise ValueError(f"input_features: unknown registration features {sorted(unknown)}; known: "
-                         f"{LENGTH_CONSISTENCY!r}")
+    unknown = set(features) - {LENGTH_CONSISTENCY, SPECTRAL_ITERATIONS}
+    if unknown or LENGTH_CONSISTENCY not in features:
+        raise ValueError(f"input_features: registration features are {LENGTH_CONSISTENCY!r} (required) and "
+                         f"{SPECTRAL_ITERATIONS!r}, got {sorted(features)}")
     tolerance = float(features[LENGTH_CONSISTENCY])
+    iterations = features.get(SPECTRAL_ITERATIONS, 0)
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"input_features: {LENGTH_CONSISTENCY} must be a positive number of voxels, got {tolerance!r}")
-    counts = length_consistency_counts(pairs.source, pairs.target, tolerance * voxel_size)
+    if not isinstance(iterations, int) or iterations < 0:
+        raise ValueError(f"input_features: {SPECTRAL_ITERATIONS} must be an int >= 0, got {iterations!r}")
+    counts, spectral = length_consistency(pairs.source, pairs.target, tolerance * voxel_size,
+                                          spectral_iterations=iterations)
     peak = max(float(counts.max(initial=0.0)), 1.0)
-    return np.concatenate([ones, np.log1p(counts)[:, None], (counts / peak)[:, None]], axis=1).astype(np.float32)
+    columns = [ones, np.log1p(counts)[:, None], (counts / peak)[:, None]]
+    if spectral is not None:
+        columns.append(spectral[:, None])
+    return np.concatenate(columns, axis=1).astype(np.float32)
 
 
 def correspondence_input(source, target, voxel_size: float, *, features: Mapping[str, Any] | None = None
@@ -264,7 +274,7 @@ def correspondence_input(source, target, voxel_size: float, *, features: Mapping
             None for ones.
 
     Returns:
-        ``NetworkInput(grid_points=float64 [N, 6], features=float32 [N, C])``, C = 1 (ones) or 3.
+        ``NetworkInput(grid_points=float64 [N, 6], features=float32 [N, C])``, C = 1 (ones), 3 or 4.
 
     Raises:
         ValueError: on shape mismatch, NaN / inf, a non-positive ``voxel_size`` or unknown ``features``.

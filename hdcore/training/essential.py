@@ -21,6 +21,7 @@ from .correspondence import Sample
 
 __all__ = [
     "CHECKPOINT_NAMES",
+    "OURS",
     "DATA_DIR",
     "default_architecture",
     "FEATURES",
@@ -35,7 +36,9 @@ DATA_DIR = Path("data_cache/essential")
 NN_DATA_DIR = Path("data_cache/essential_nn")  # 8,000 SIFT keypoints, every nearest neighbour (the eval's data)
 MAX_TRAIN_MATCHES = 2000
 VALIDATION_PAIRS = 40  # default held-out count (the bundled checkpoints' split)
-CHECKPOINT_NAMES = {"ours": "essential", "ours-sc": "essential-sc"}
+CHECKPOINT_NAMES = {"ours": "essential", "ours-sc": "essential-sc", "ours-cross": "essential-cross",
+                    "ours-sc-cross": "essential-sc-cross"}
+OURS = tuple(CHECKPOINT_NAMES)  # the U-Net methods (the rest are baselines)
 
 
 FEATURES = ("coords", "coords+ratio")  # network input features: the 4 coordinates, and the SIFT ratio beside
@@ -44,14 +47,17 @@ FEATURES = ("coords", "coords+ratio")  # network input features: the 4 coordinat
 def default_architecture(method: str = "ours", features: str = "coords") -> dict[str, Any]:
     """The 4-D U-Net (3^4 cube kernels; ``ours-sc`` adds context-normalization blocks) or a baseline.
 
-    ``features="coords+ratio"`` gives the networks a fifth input channel, the SIFT ratio of each match.
+    ``ours-cross`` / ``ours-sc-cross`` are the same nets with cross-shaped kernels (9 offsets per layer instead of
+    81: the kernel maps and gathers of a forward shrink with them). ``features="coords+ratio"`` gives the networks
+    a fifth input channel, the SIFT ratio of each match.
     """
     if features not in FEATURES:
         raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
-    if method in ("ours", "ours-sc"):
-        return {"type": "unet", "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4, "channels": [32, 48, 64, 96], "blocks": 1,
-                "kernel_size": 3, "region": "cube", "down": "pool", "up": "unpool", "norm": "batch",
-                "context_blocks": 1 if method == "ours-sc" else 0}
+    if method in OURS:
+        return {"type": "unet", "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4,
+                "channels": [32, 48, 64, 96], "blocks": 1, "kernel_size": 3,
+                "region": "cross" if method.endswith("-cross") else "cube", "down": "pool", "up": "unpool",
+                "norm": "batch", "context_blocks": 1 if method.startswith("ours-sc") else 0}
     # Baselines see grid coordinates (normalized / 0.01); 1/100 gives back the normalized coordinates.
     return {"type": method, "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4,
             "coordinate_scale": 0.01}

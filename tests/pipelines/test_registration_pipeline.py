@@ -7,12 +7,13 @@ import pytest
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from hdcore.geometry.consistency import length_consistency_counts
+from hdcore.geometry.consistency import length_consistency
 from hdcore.geometry.errors import rotation_error_deg, translation_error
 from hdcore.geometry.features import voxel_downsample
 from hdcore.geometry.rigid import apply_transform, random_transform
 from hdcore.pipelines.registration import (
     LENGTH_CONSISTENCY,
+    SPECTRAL_ITERATIONS,
     Safeguard,
     correspondence_input,
     default_threshold,
@@ -52,19 +53,26 @@ class TestCorrespondenceInput:
         np.testing.assert_array_equal(item.features, np.ones((10, 1), np.float32))
         assert item.features.dtype == np.float32
 
-    def test_length_consistency_features_are_ones_log_count_and_count_over_the_peak(self):
+    def test_length_consistency_features_are_ones_log_count_count_over_the_peak_and_spectral_score(self):
         source, target, labels, _ = _correspondences(3, count=300, inlier_fraction=0.3)
-        item = correspondence_input(source, target, 0.05, features={LENGTH_CONSISTENCY: 2.0})
-        counts = length_consistency_counts(source, target, 0.1)
-        assert item.features.shape == (300, 3) and item.features.dtype == np.float32
+        features = {LENGTH_CONSISTENCY: 2.0, SPECTRAL_ITERATIONS: 3}
+        item = correspondence_input(source, target, 0.05, features=features)
+        counts, spectral = length_consistency(source, target, 0.1, spectral_iterations=3)
+        assert item.features.shape == (300, 4) and item.features.dtype == np.float32
         np.testing.assert_array_equal(item.features[:, 0], 1.0)
         np.testing.assert_allclose(item.features[:, 1], np.log1p(counts), rtol=1e-6)
         np.testing.assert_allclose(item.features[:, 2], counts / counts.max(), rtol=1e-6)
+        np.testing.assert_allclose(item.features[:, 3], spectral, rtol=1e-6)
         # The features separate the inliers (1 cm noise, 10 cm tolerance) from the random pairs.
         assert item.features[labels, 2].min() > item.features[~labels, 2].max()
+        assert item.features[labels, 3].min() > item.features[~labels, 3].max()
+        without = correspondence_input(source, target, 0.05, features={LENGTH_CONSISTENCY: 2.0})
+        np.testing.assert_array_equal(without.features, item.features[:, :3])
 
     @pytest.mark.parametrize("features", [{"neighbour_radii": [1.0]}, {LENGTH_CONSISTENCY: 0.0},
-                                          {LENGTH_CONSISTENCY: -2.0}])
+                                          {LENGTH_CONSISTENCY: -2.0}, {SPECTRAL_ITERATIONS: 3},
+                                          {LENGTH_CONSISTENCY: 1.0, SPECTRAL_ITERATIONS: -1},
+                                          {LENGTH_CONSISTENCY: 1.0, SPECTRAL_ITERATIONS: 1.5}])
     def test_unknown_or_bad_input_features_raise(self, features):
         source, target, _, _ = _correspondences(0, count=10)
         with pytest.raises(ValueError, match="input_features"):

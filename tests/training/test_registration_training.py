@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from hdcore.geometry.consistency import length_consistency_counts
+from hdcore.geometry.consistency import length_consistency
 from hdcore.geometry.rigid import random_rotation
 from hdcore.inference import Predictor
 from hdcore.models import build_model
@@ -66,10 +66,12 @@ def test_consistency_features_are_computed_on_the_subsampled_rotated_corresponde
     features = FEATURES["coords+consistency"]
     sample = registration_sample(pair, np.random.default_rng(5), features=features)
     points = np.asarray(sample.network_input.grid_points) * pair.voxel_size
-    counts = length_consistency_counts(points[:, :3], points[:, 3:], 2.0 * pair.voxel_size)
-    assert sample.network_input.features.shape == (len(sample.labels), 3)
+    counts, spectral = length_consistency(points[:, :3], points[:, 3:], features["length_consistency_voxels"]
+                                          * pair.voxel_size, spectral_iterations=features["spectral_iterations"])
+    assert sample.network_input.features.shape == (len(sample.labels), 4)
     np.testing.assert_allclose(sample.network_input.features[:, 1], np.log1p(counts), rtol=1e-4, atol=1e-4)
-    assert default_architecture("ours-cross", "coords+consistency")["in_channels"] == 3
+    np.testing.assert_allclose(sample.network_input.features[:, 3], spectral, rtol=1e-4, atol=1e-4)
+    assert default_architecture("ours-cross", "coords+consistency")["in_channels"] == 4
     assert default_architecture("ours-cross")["in_channels"] == 1
 
 
