@@ -454,9 +454,10 @@ def _markdown(tables: _Tables, methods: list[str], inputs: Mapping[int, Mapping[
     ensembled = [d for d in dims if "ours_1grid" in results[d] or "ours_1grid" in shifted[d]]
     if ensembled:
         lines += ["", (
-            "At " + ", ".join(f"{d}D" for d in ensembled) + " our checkpoints average the logits of 4 shifted "
-            "quantization grids (checkpoint metadata `inference`, `Predictor(grid_shifts=4)`); the row *Ours, one "
-            "grid* is the same network on the plain grid only, as the paper runs it.")]
+            "At " + ", ".join(f"{d}D" for d in ensembled) + " our checkpoints average the logits of several shifted "
+            "quantization grids (how many per D: the inputs line below; checkpoint metadata `inference`, "
+            "`Predictor(grid_shifts=...)`); the row *Ours, one grid* is the same network on the plain grid only, as "
+            "the paper runs it.")]
     if any(shifted.values()):
         lines += ["", (
             f"Placement-shifted test set ({_counts(shifted, 0)} samples per D): sample i from "
