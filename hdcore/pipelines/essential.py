@@ -50,6 +50,7 @@ __all__ = [
     "MAX_FEATURES_LIMIT",
     "MIN_SAMPLE",
     "PREFERRED_MODELS",
+    "CORRESPONDENCES_MODEL",
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
@@ -68,13 +69,17 @@ __all__ = [
 ]
 
 DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
-# /v1/essential/images defaults: the ratio test on up to 8,000 SIFT keypoints, Ours+SC (PREFERRED_MODELS), PROSAC.
-# On the 30 held-out training pairs (docs/results/essential_validation.md) this ties the NN regime + essential-nn-sc
-# + PROSAC at p >= 0.5 (AUC@10 0.554 against 0.556; one pair is 3.3 points); the tie went to the ratio regime, with a
-# 20x smaller network input. docs/results/essential_nn.md says how, and what the real pairs showed.
+# /v1/essential/images defaults: mutual nearest neighbours of up to 8,000 SIFT keypoints (tasks.DEFAULT_MATCHER),
+# the net trained on them (PREFERRED_MODELS), PROSAC at p >= 0.05. On the 30 held-out training pairs
+# (docs/results/essential_validation.md) that is AUC@10 0.626, against 0.556 for every nearest neighbour +
+# essential-nn-sc and 0.554 for the ratio test + essential-sc.
 DEFAULT_IMAGE_FEATURES = 8000
 PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
-                    "mutual_nn": "essential-nn-sc", "top2": "essential-nn-sc"}
+                    "mutual_nn": "essential-mnn-sc", "top2": "essential-nn-sc"}
+# /v1/essential/correspondences without a model: the client's own matches, of unknown regime, and often no SIFT
+# ratios; Ours+SC (trained on ratio-test matches, 4 inputs) scores above plain Ours on validation (AUC@10 0.554
+# against 0.498 with PROSAC).
+CORRESPONDENCES_MODEL = "essential-sc"
 MAX_FEATURES_LIMIT = 20_000  # SIFT keypoints per image at most (a 20k x 20k descriptor distance matrix: 1.6 GB)
 MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
 QUANTIZATION = 0.01  # normalized-coordinate voxel of the 4D network (seed paper, Sec. 4.3)

@@ -18,6 +18,7 @@ from pydantic import ValidationError
 from hdcore.inference import NetworkInput
 from hdcore.pipelines import checks
 from hdcore.pipelines.essential import (
+    CORRESPONDENCES_MODEL,
     MIN_SAMPLE,
     PREFERRED_MODELS,
     Cameras,
@@ -71,7 +72,10 @@ def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, set
         pixels = PixelMatches.checked(body.points1, body.points2, names=(f"{prefix}points1", f"{prefix}points2"),
                                       min_rows=MIN_MATCHES[body.estimator], max_rows=settings.max_points)
         cameras = Cameras.checked(body.K1, body.K2, body.dist1, body.dist2, prefix=prefix)
-    model = registry.select(TASK, name=body.model, field=f"{prefix}model")
+    name = body.model
+    if name is None and CORRESPONDENCES_MODEL in registry.models:
+        name = CORRESPONDENCES_MODEL  # the measured best of the nets that need no SIFT ratios
+    model = registry.select(TASK, name=name, field=f"{prefix}model")
     ratios = None
     if _takes_ratios(model):
         field = f"{prefix}ratios"

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from hdcore.geometry.matching import MATCHERS
-from hdcore.pipelines.essential import MAX_FEATURES_LIMIT
+from hdcore.pipelines.essential import CORRESPONDENCES_MODEL, MAX_FEATURES_LIMIT, PREFERRED_MODELS
+from hdcore.tasks import DEFAULT_MATCHER
 from tests.service.conftest import start, write_checkpoints
 from tests.service.scenes import textured_image
 from tests.service.test_essential import ROUTE, body, essential_scene
@@ -70,8 +71,8 @@ class TestMatchers:
 
     def test_a_stricter_ratio_keeps_fewer_matches(self, client):
         image1, image2 = shifted_pair(2)
-        loose = post_images(client, image1, image2, max_features=400, ratio=0.95).json()
-        strict = post_images(client, image1, image2, max_features=400, ratio=0.5).json()
+        loose = post_images(client, image1, image2, max_features=400, matcher="ratio", ratio=0.95).json()
+        strict = post_images(client, image1, image2, max_features=400, matcher="ratio", ratio=0.5).json()
         assert 0 < strict["num_correspondences"] < loose["num_correspondences"]
 
     def test_a_lower_contrast_threshold_finds_more_keypoints_on_a_faint_image(self, client):
@@ -158,3 +159,34 @@ class TestRatioFeatureModels:
         assert np.any(probability < 0.999), "the two thresholds must select differently"
         assert default["inliers"] == np.flatnonzero(probability >= 0.999).tolist()
         assert explicit["inliers"] == list(range(120))
+
+
+@pytest.fixture(scope="module")
+def named_server(tmp_path_factory):
+    """A server with the bundled essential models' names (small untrained nets): the defaults pick by name."""
+    models = {"essential": ("essential", 4, 4), "essential-sc": ("essential", 4, 4),
+              "essential-nn-sc": ("essential", 4, 5), "essential-mnn-sc": ("essential", 4, 5)}
+    running = start(tmp_path_factory.mktemp("named-logs"),
+                    write_checkpoints(tmp_path_factory.mktemp("named-checkpoints"), models))
+    yield running
+    running.stop()
+
+
+class TestDefaultModels:
+    def test_images_default_to_mutual_nearest_neighbours_and_the_net_trained_on_them(self, named_server):
+        with named_server.client() as client:
+            result = post_images(client, *shifted_pair(2), max_features=300)
+            assert result.status_code == 200, result.text
+            assert result.json()["model"] == PREFERRED_MODELS[DEFAULT_MATCHER] == "essential-mnn-sc"
+            for matcher in ("ratio", "nn", "mutual_nn"):
+                chosen = post_images(client, *shifted_pair(2), max_features=300, matcher=matcher).json()["model"]
+                assert chosen == PREFERRED_MODELS[matcher], matcher
+
+    def test_correspondences_without_a_model_get_the_net_that_needs_no_ratios(self, named_server):
+        scene = essential_scene(seed=4, n=60)
+        with named_server.client() as client:
+            result = client.post(ROUTE, json=body(scene))
+            assert result.status_code == 200, result.text
+            assert result.json()["model"] == CORRESPONDENCES_MODEL == "essential-sc"
+            named = client.post(ROUTE, json={**body(scene), "model": "essential"}).json()
+            assert named["model"] == "essential"  # a named model still wins
