@@ -20,7 +20,7 @@ __all__ = ["MAX_REFERENCES", "length_consistency"]
 # and 0.457; 0.442 at 512).
 MAX_REFERENCES = 1024
 _BLOCK = 1024  # rows per block: a [1024, 1024] float32 distance block is 4 MB
-_KEEP_ENTRIES = 1 << 26  # compatibility entries kept between power iterations (64 MB of bool)
+_KEEP_ENTRIES = 1 << 25  # compatibility entries kept between power iterations (128 MB of float32)
 
 
 def length_consistency(source: np.ndarray, target: np.ndarray, tau: float, *, min_distance: float | None = None,
@@ -74,8 +74,8 @@ def length_consistency(source: np.ndarray, target: np.ndarray, tau: float, *, mi
     else:
         references, scale = torch.arange(n), 1.0
     xr, yr = x[references], y[references]
-    # The compatibility blocks are kept for the power iterations while they fit in _KEEP_ENTRIES (bool), else
-    # recomputed per iteration.
+    # The compatibility blocks (float 0 / 1, ready for the matrix-vector products) are kept for the power
+    # iterations while they fit in _KEEP_ENTRIES, else recomputed per iteration.
     keep = spectral_iterations > 0 and n * len(references) <= _KEEP_ENTRIES
     kept: list[torch.Tensor] = []
 
@@ -86,16 +86,17 @@ def length_consistency(source: np.ndarray, target: np.ndarray, tau: float, *, mi
         for index, start in enumerate(range(0, n, _BLOCK)):
             dx = torch.cdist(x[start:start + _BLOCK], xr)
             dy = torch.cdist(y[start:start + _BLOCK], yr)
-            agree = ((dx - dy).abs() < tau) & (dx >= min_distance)
+            far = dx >= min_distance
             if min_distance == 0:  # the row itself (dx = 0) agrees with itself: take it out
                 rows = torch.arange(start, min(start + _BLOCK, n))
-                agree &= rows[:, None] != references[None, :]
-            yield index, agree
+                far &= rows[:, None] != references[None, :]
+            # In place, one pass each: |dx - dy| < tau as 0 / 1 floats, times the distance mask.
+            yield index, dx.sub_(dy).abs_().lt_(tau).mul_(far)
 
     counts = torch.empty(n)
     with torch.no_grad():
         for index, agree in blocks():
-            counts[index * _BLOCK:(index + 1) * _BLOCK] = agree.sum(1, dtype=torch.float32)
+            counts[index * _BLOCK:(index + 1) * _BLOCK] = agree.sum(1)
             if keep:
                 kept.append(agree)
         spectral = None
@@ -105,6 +106,6 @@ def length_consistency(source: np.ndarray, target: np.ndarray, tau: float, *, mi
                 weights = spectral[references]
                 weights = weights / max(float(weights.max()), 1e-12)
                 for index, agree in blocks():
-                    spectral[index * _BLOCK:(index + 1) * _BLOCK] = agree.float() @ weights
+                    spectral[index * _BLOCK:(index + 1) * _BLOCK] = agree @ weights
             spectral = (spectral / max(float(spectral.max()), 1e-12)).numpy()
     return (counts * scale).numpy(), spectral

@@ -548,7 +548,8 @@ def register_pointclouds(
     Args:
         source_cloud, target_cloud: float [N, 3], metres.
         voxel_size: v in metres, > 0.
-        predictor: anything with ``predict(list[NetworkInput]) -> list[float [K]]`` (``hdcore.inference.Predictor``).
+        predictor: anything with ``predict(list[NetworkInput]) -> list[float [K]]`` (``hdcore.inference.Predictor``);
+            its ``input_features`` (if it has them) say which features :func:`network_input` computes.
         estimator: one of ``ESTIMATORS``.
         threshold: inlier probability threshold (``default_threshold(checkpoint metadata)`` for a served model).
         refine: run ICP on the estimate.
@@ -571,7 +572,7 @@ def register_pointclouds(
         return PointcloudRegistration(None, matches, np.zeros(matches.num_correspondences), None, None, timing)
     began = time.perf_counter()
     pairs = Correspondences(matches.source_points, matches.target_points)  # checked by match_pointclouds
-    item = network_input(pairs, voxel_size, features=predictor.input_features)
+    item = network_input(pairs, voxel_size, features=getattr(predictor, "input_features", None))
     probability = np.clip(np.asarray(predictor.predict([item])[0], dtype=np.float64), 0.0, 1.0)
     timing["network"] = 1e3 * (time.perf_counter() - began)
     began = time.perf_counter()
