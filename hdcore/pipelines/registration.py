@@ -18,11 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from hdcore.geometry import checks
+from hdcore.geometry import checks, consistency
 from hdcore.geometry.checks import points3 as _points
 from hdcore.geometry.checks import positive as _positive
 from hdcore.geometry.checks import transform4 as _transform
-from hdcore.geometry.consistency import length_consistency
 from hdcore.geometry.estimators.open3d_registration import (
     fgr,
     icp_point_to_plane,
@@ -54,6 +53,7 @@ __all__ = [
     "Safeguard",
     "LENGTH_CONSISTENCY",
     "SPECTRAL_ITERATIONS",
+    "MAX_REFERENCES",
     "correspondence_input",
     "default_threshold",
     "estimate_correspondences",
@@ -72,6 +72,7 @@ RANSAC_CONFIDENCE = 0.999  # Open3D's early-exit confidence
 # input_features key: tolerance in voxels of the pairwise length-consistency counts (network_input).
 LENGTH_CONSISTENCY = "length_consistency_voxels"
 SPECTRAL_ITERATIONS = "spectral_iterations"  # input_features key: power iterations of the spectral score
+MAX_REFERENCES = "max_references"  # input_features key: correspondences the counts are taken against, at most
 ICP_ITERATIONS = 30  # point-to-plane ICP iterations at most
 ICP_TUKEY_VOXELS = 1.0  # voxel sizes: scale of ICP's Tukey kernel (residuals beyond it get no weight)
 # The safeguard's RANSAC samples the 1000 most probable correspondences, at most 20k hypotheses. On the 200
@@ -226,10 +227,11 @@ def input_features(pairs: Correspondences, voxel_size: float, features: Mapping[
         pairs: N checked correspondences.
         voxel_size: metres, > 0 (checked by the caller).
         features: None for ones (occupancy, ``in_channels`` 1), or ``{"length_consistency_voxels": k,
-            "spectral_iterations": m}``: ones, ``log(1 + c)`` and ``c / max(c)``, c the number of other
-            correspondences whose distance to it agrees within ``k * voxel_size``, then (with m > 0) the spectral
-            score after m power iterations (:func:`hdcore.geometry.consistency.length_consistency`); ``in_channels``
-            3, or 4 with the score. True matches agree with each other; false ones only by chance.
+            "spectral_iterations": m, "max_references": r}``: ones, ``log(1 + c)`` and ``c / max(c)``, c the number
+            of other correspondences whose distance to it agrees within ``k * voxel_size``, then (with m > 0) the
+            spectral score after m power iterations (:func:`hdcore.geometry.consistency.length_consistency`, counted
+            against at most r references, default its ``MAX_REFERENCES``); ``in_channels`` 3, or 4 with the score.
+            True matches agree with each other; false ones only by chance.
 
     Returns:
         float32 [N, 1], [N, 3] or [N, 4].
@@ -240,18 +242,21 @@ def input_features(pairs: Correspondences, voxel_size: float, features: Mapping[
     ones = np.ones((len(pairs), 1), dtype=np.float32)
     if not features:
         return ones
-    unknown = set(features) - {LENGTH_CONSISTENCY, SPECTRAL_ITERATIONS}
+    unknown = set(features) - {LENGTH_CONSISTENCY, SPECTRAL_ITERATIONS, MAX_REFERENCES}
     if unknown or LENGTH_CONSISTENCY not in features:
-        raise ValueError(f"input_features: registration features are {LENGTH_CONSISTENCY!r} (required) and "
-                         f"{SPECTRAL_ITERATIONS!r}, got {sorted(features)}")
+        raise ValueError(f"input_features: registration features are {LENGTH_CONSISTENCY!r} (required), "
+                         f"{SPECTRAL_ITERATIONS!r} and {MAX_REFERENCES!r}, got {sorted(features)}")
     tolerance = float(features[LENGTH_CONSISTENCY])
     iterations = features.get(SPECTRAL_ITERATIONS, 0)
     if not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"input_features: {LENGTH_CONSISTENCY} must be a positive number of voxels, got {tolerance!r}")
     if not isinstance(iterations, int) or iterations < 0:
         raise ValueError(f"input_features: {SPECTRAL_ITERATIONS} must be an int >= 0, got {iterations!r}")
-    counts, spectral = length_consistency(pairs.source, pairs.target, tolerance * voxel_size,
-                                          spectral_iterations=iterations)
+    references = features.get(MAX_REFERENCES, consistency.MAX_REFERENCES)
+    if not isinstance(references, int) or references < 1:
+        raise ValueError(f"input_features: {MAX_REFERENCES} must be an int >= 1, got {references!r}")
+    counts, spectral = consistency.length_consistency(pairs.source, pairs.target, tolerance * voxel_size,
+                                                      spectral_iterations=iterations, max_references=references)
     peak = max(float(counts.max(initial=0.0)), 1.0)
     columns = [ones, np.log1p(counts)[:, None], (counts / peak)[:, None]]
     if spectral is not None:

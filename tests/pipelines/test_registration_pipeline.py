@@ -13,6 +13,7 @@ from hdcore.geometry.features import voxel_downsample
 from hdcore.geometry.rigid import apply_transform, random_transform
 from hdcore.pipelines.registration import (
     LENGTH_CONSISTENCY,
+    MAX_REFERENCES,
     SPECTRAL_ITERATIONS,
     Safeguard,
     correspondence_input,
@@ -68,11 +69,16 @@ class TestCorrespondenceInput:
         assert item.features[labels, 3].min() > item.features[~labels, 3].max()
         without = correspondence_input(source, target, 0.05, features={LENGTH_CONSISTENCY: 2.0})
         np.testing.assert_array_equal(without.features, item.features[:, :3])
+        fewer = correspondence_input(source, target, 0.05, features={**features, MAX_REFERENCES: 100})
+        counts, spectral = length_consistency(source, target, 0.1, spectral_iterations=3, max_references=100)
+        np.testing.assert_allclose(fewer.features[:, 1], np.log1p(counts), rtol=1e-6)
+        np.testing.assert_allclose(fewer.features[:, 3], spectral, rtol=1e-6)
 
     @pytest.mark.parametrize("features", [{"neighbour_radii": [1.0]}, {LENGTH_CONSISTENCY: 0.0},
                                           {LENGTH_CONSISTENCY: -2.0}, {SPECTRAL_ITERATIONS: 3},
                                           {LENGTH_CONSISTENCY: 1.0, SPECTRAL_ITERATIONS: -1},
-                                          {LENGTH_CONSISTENCY: 1.0, SPECTRAL_ITERATIONS: 1.5}])
+                                          {LENGTH_CONSISTENCY: 1.0, SPECTRAL_ITERATIONS: 1.5},
+                                          {LENGTH_CONSISTENCY: 1.0, MAX_REFERENCES: 0}])
     def test_unknown_or_bad_input_features_raise(self, features):
         source, target, _, _ = _correspondences(0, count=10)
         with pytest.raises(ValueError, match="input_features"):
