@@ -231,13 +231,14 @@ def _train_essential(args: argparse.Namespace) -> None:
     summary = data / "train_summary.json"
     if summary.exists():
         config = json.loads(summary.read_text())
-    matcher = args.regime or config.get("matcher") or "ratio"
+    stored = config.get("matcher") or "ratio"  # what the data was matched with; a --regime trains on a subset
+    matcher = args.regime or stored
+    subset = f", the {args.regime!r} subset" if args.regime else ""
     path = fit(task="essential", name=name, dimension=4, architecture=architecture,
                train_pairs=train_pairs, val_samples=val, make_sample=make_sample,
                data_description=(f"{data / 'train*.npz'}: {len(train_pairs)} rendered calibrated image pairs "
                                  f"(hdcore.data.essential), {config.get('max_features', 2000)} SIFT keypoints, "
-                                 f"matcher {config.get('matcher') or 'ratio'!r}"
-                                 f"{f', the {args.regime!r} subset' if args.regime else ''}, hard fraction {config.get('hard_fraction', 0.0)}, median "
+                                 f"matcher {stored!r}{subset}, hard fraction {config.get('hard_fraction', 0.0)}, median "
                                  f"inlier ratio {np.median(ratios):.3f}; last {held_out} pairs held out for "
                                  f"validation; at most {max_matches} matches per training sample"),
                extra_meta={"features": features, "matcher": matcher}, **_fit_arguments(args))
