@@ -22,6 +22,7 @@ import torch
 
 from hdcore.checkpoints import CheckpointError, find_checkpoints, load_checkpoint
 from hdcore.inference import NetworkInput, Predictor
+from hdcore.pipelines import essential, registration, subspace
 from hdcore.tasks import TASKS
 from service.errors import InputError, Unavailable
 
@@ -119,17 +120,27 @@ class ModelRegistry:
     def warm_up(self, seed: int = 0) -> None:
         """Run one small forward per model (64 random points) and check its output.
 
+        The input is built by the task's own pipeline from the checkpoint's ``in_channels`` and ``input_features``
+        (:func:`_warmup_input`), so a checkpoint whose features the pipeline cannot compute, or computes with
+        another channel count, stops the server here instead of failing every request.
+
         Raises:
-            StartupError: a model's output is not a finite probability in [0, 1] per point.
+            StartupError: the checkpoint's ``input_features`` are invalid or do not give ``in_channels`` features,
+                or a model's output is not a finite probability in [0, 1] per point.
         """
         rng = np.random.default_rng(seed)
         for model in self.models.values():
             predictor = model.predictor
             channels = int(getattr(predictor, "in_channels", 1))
-            item = NetworkInput(
-                grid_points=rng.uniform(-8.0, 8.0, size=(_WARMUP_POINTS, model.dimension)),
-                features=rng.standard_normal((_WARMUP_POINTS, channels)).astype(np.float32),
-            )
+            try:
+                item = _warmup_input(model, rng)
+            except ValueError as exc:
+                raise StartupError(f"cannot serve model {model.name!r}: {exc}") from exc
+            if item.features.shape != (_WARMUP_POINTS, channels):
+                raise StartupError(
+                    f"cannot serve model {model.name!r}: its input_features give {item.features.shape[1]} "
+                    f"features per point, but the network takes in_channels={channels}"
+                )
             with torch.no_grad():
                 (probability,) = predictor.predict([item])
             probability = np.asarray(probability)
@@ -192,3 +203,24 @@ class ModelRegistry:
             return matching[0]
         return candidates[0]
 
+
+def _warmup_input(model: ServedModel, rng: np.random.Generator) -> NetworkInput:
+    """``_WARMUP_POINTS`` random rows through the task pipeline's input builder, with the checkpoint's features.
+
+    Raises:
+        ValueError: the pipeline rejects the checkpoint's ``input_features`` (the message names them).
+    """
+    predictor = model.predictor
+    features = getattr(predictor, "input_features", None)
+    channels = int(getattr(predictor, "in_channels", 1))
+    n = _WARMUP_POINTS
+    if model.task == "registration":
+        source = rng.uniform(-1.0, 1.0, size=(n, 3))  # metres; a 5 cm voxel, as the room scans
+        target = source + rng.normal(0.0, 0.01, size=(n, 3))
+        return registration.correspondence_input(source, target, 0.05, features=features)
+    if model.task == "essential":
+        x1, x2 = rng.uniform(-0.5, 0.5, size=(2, n, 2))  # normalized image coordinates
+        ratios = rng.uniform(0.3, 1.0, size=n) if channels == 5 else None
+        return essential.correspondence_input(x1, x2, ratios)
+    points = rng.uniform(-1.0, 1.0, size=(n, model.dimension))  # line / plane: the cube [-1, 1]^D
+    return subspace.subspace_input(points, channels, features=features)

@@ -35,6 +35,14 @@ class TestInstanceNorm:
         y2 = InstanceNorm(4).double()(x.replace(changed)).features
         assert_close(y[x.batch_index == 0], y2[x.batch_index == 0])
 
+    def test_single_item_matches_torch_instance_norm(self):
+        # batch_size 1 takes a path without index gathers; torch's own instance norm is the reference.
+        g = torch.Generator().manual_seed(3)
+        f = torch.randn(40, 6, generator=g, dtype=torch.float64) * 2 + 5
+        y = F.instance_norm(f, torch.zeros(40, dtype=torch.long), 1)
+        ref = torch.nn.functional.instance_norm(f.T[None], eps=1e-5)[0].T
+        assert_close(y, ref)
+
     def test_gradcheck(self):
         x = _batch()
         f = x.features.clone().requires_grad_(True)

@@ -97,6 +97,28 @@ class TestWarmUp:
             registry.warm_up()
 
 
+    def test_invalid_input_features_stop_the_server_naming_the_model(self, copy_dir):
+        meta_path = copy_dir / "registration-test.json"
+        meta = json.loads(meta_path.read_text())
+        meta["input_features"] = {"length_consistency_voxels": -1}
+        meta_path.write_text(json.dumps(meta))
+        registry = ModelRegistry(copy_dir)
+        registry.load()
+        with pytest.raises(StartupError, match=r"registration-test.*input_features.*positive"):
+            registry.warm_up()
+
+    def test_features_that_do_not_match_in_channels_stop_the_server(self, copy_dir):
+        # Valid length-consistency features are 3 per correspondence; the test network takes 1.
+        meta_path = copy_dir / "registration-test.json"
+        meta = json.loads(meta_path.read_text())
+        meta["input_features"] = {"length_consistency_voxels": 1}
+        meta_path.write_text(json.dumps(meta))
+        registry = ModelRegistry(copy_dir)
+        registry.load()
+        with pytest.raises(StartupError, match=r"registration-test.*give 3 features.*in_channels=1"):
+            registry.warm_up()
+
+
 class TestSelect:
     @pytest.fixture
     def ready(self, registry):
