@@ -292,7 +292,8 @@ def evaluate(
     json_path = out_dir / f"{kind}.json"
     methods = ordered_methods(predictors)
     sets = [name for name, n in (("spec", samples), ("shifted", shifted_samples)) if n]
-    commands = [{"command": command, "dims": dims, "sets": sets}]
+    families = sorted({m.removesuffix("_1grid") for m in predictors})
+    commands = [{"command": command, "dims": dims, "sets": sets, "methods": families}]
     if merge and json_path.exists():
         previous = json.loads(json_path.read_text())
         # Sample counts may differ per D (each result records its own); seed and threshold must not.
@@ -316,17 +317,20 @@ def evaluate(
             inputs[int(d)] = {**per, **inputs.get(int(d), {})}
         earlier = previous.get("commands") or [{"command": previous.get("command"), "dims": sorted(results)}]
         # An earlier command's (test set, D) is superseded only where this run re-evaluated every method it had.
-        families = {m.removesuffix("_1grid") for m in predictors}
         superseded = {(x, d) for x, table in (("spec", previous["results"]),
                                               ("shifted", previous.get("shifted", {}).get("results", {})))
                       for d, per in table.items() if x in sets and int(d) in dims
-                      and {m.removesuffix("_1grid") for m in per} <= families}
+                      and {m.removesuffix("_1grid") for m in per} <= set(families)}
         kept = []
         for c in earlier:  # what each earlier command still contributes
-            pairs = [(x, d) for x in c.get("sets", ["spec"]) for d in c["dims"] if (x, str(d)) not in superseded]
+            # ... nothing where this run re-evaluated every method that command did (it records them since issue 20)
+            redone = set(c.get("methods") or ["?"]) <= set(families)
+            pairs = [(x, d) for x in c.get("sets", ["spec"]) for d in c["dims"]
+                     if (x, str(d)) not in superseded and not (redone and x in sets and d in dims)]
             if pairs:
                 kept.append({"command": c["command"], "dims": sorted({d for _, d in pairs}),
-                             "sets": [x for x in ("spec", "shifted") if any(p[0] == x for p in pairs)]})
+                             "sets": [x for x in ("spec", "shifted") if any(p[0] == x for p in pairs)],
+                             **({"methods": c["methods"]} if "methods" in c else {})})
         commands = kept + commands
         methods += [m for table in (results, shifted) for per in table.values() for m in per if m not in methods]
         methods = [m for m in METHOD_NAMES if m in methods] + [m for m in methods if m not in METHOD_NAMES]

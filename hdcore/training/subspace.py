@@ -50,12 +50,20 @@ def default_input_features(kind: str, dimension: int, method: str = "ours") -> d
     return None
 
 
+# The radial-feature / occupancy nets retrained on mixed placements for issue 20 (placement-shifted F1 of the 32-D
+# plane 0.280 -> 0.925 on 24 samples; 16-D line and 8-D plane kept their spec F1 with two grids).
+MIXED_PLACEMENT_NETS = frozenset({("line", 16), ("plane", 8), ("plane", 32)})
+
+
 def default_placement(kind: str, dimension: int, method: str = "ours") -> str:
     """Where the training (and validation, calibration) samples place the subspace (``SubspaceDataset``).
 
-    Nets with neighbour features train on ``"mixed"`` placements (spec, whole cube, corner region in turn), so
-    nothing in training rewards the spec's position statistics; the others on the spec's.
+    Nets with neighbour features, and the served nets of :data:`MIXED_PLACEMENT_NETS`, train on ``"mixed"``
+    placements (spec, whole cube, corner region in turn), so nothing in training rewards the spec's position
+    statistics; the others on the spec's.
     """
+    if method == "ours" and (kind, dimension) in MIXED_PLACEMENT_NETS:
+        return "mixed"
     return "mixed" if default_input_features(kind, dimension, method) is not None else "spec"
 
 

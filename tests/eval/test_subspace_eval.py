@@ -63,8 +63,8 @@ class TestEvaluate:
         assert result.results[4]["ours"].metrics.f1 == 0.0 and result.results[8]["ours"].metrics.f1 == 1.0
         saved = json.loads(result.json_path.read_text())
         assert sorted(saved["results"]) == ["4", "8"]
-        assert saved["commands"] == [{"command": "first", "dims": [4], "sets": ["spec"]},
-                                     {"command": "second", "dims": [8], "sets": ["spec"]}]
+        assert saved["commands"] == [{"command": "first", "dims": [4], "sets": ["spec"], "methods": ["ours"]},
+                                     {"command": "second", "dims": [8], "sets": ["spec"], "methods": ["ours"]}]
         text = result.markdown_path.read_text()
         assert "- `first`: 4D (spec)" in text and "- `second`: 8D (spec)" in text and "## 4D" in text
         with pytest.raises(ValueError, match="seed"):
@@ -73,6 +73,16 @@ class TestEvaluate:
         result = evaluate("plane", [8], {"ours": oracle}, samples=1, out_dir=tmp_path, progress=False, merge=True)
         assert result.results[8]["ours"].metrics.samples == 1 and result.results[4]["ours"].metrics.samples == 2
         assert "Test set: 2 (1 at 8D) samples per D" in result.markdown_path.read_text()
+
+    def test_a_rerun_of_one_method_supersedes_its_earlier_run_where_other_methods_stay(self, tmp_path):
+        both = {"ours": {8: _Null(8)}, "pointnet": {8: _Null(8)}}
+        evaluate("plane", [8], both, samples=1, out_dir=tmp_path, command="all", progress=False)
+        for command in ("ours once", "ours again"):
+            result = evaluate("plane", [8], {"ours": {8: _Null(8)}}, samples=1, out_dir=tmp_path, command=command,
+                              progress=False, merge=True)
+        saved = json.loads(result.json_path.read_text())
+        # "all" still holds the PointNet row; "ours once" holds nothing any more.
+        assert [c["command"] for c in saved["commands"]] == ["all", "ours again"]
 
     def test_placement_shifted_column_and_merge_of_one_set(self, tmp_path):
         # The oracle knows the shifted test set only: it scores 1 there and the spec row keeps the null's 0.

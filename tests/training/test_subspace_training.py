@@ -108,6 +108,7 @@ def test_the_32d_line_net_takes_neighbour_counts_and_mixed_placements():
     features = default_input_features("line", 32)
     assert features == {"neighbour_radii": [0.5, 1.0, 1.5, 2.0]}
     assert default_architecture("line", 32)["in_channels"] == 1 + len(features["neighbour_radii"])
-    assert default_placement("line", 32) == "mixed" and default_placement("plane", 32) == "spec"
+    assert default_placement("line", 32) == "mixed" and default_placement("plane", 32) == "mixed"
+    assert default_placement("plane", 24) == "spec" and default_placement("plane", 32, "pointnet") == "spec"
     assert default_inference("line", 32) == {"grid_shifts": 1}
     assert default_input_features("plane", 32) is None and default_input_features("line", 32, "yi") is None
