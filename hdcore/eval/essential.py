@@ -365,7 +365,8 @@ def load_predictors(paths) -> tuple[dict, dict]:
 
     Labels come from the checkpoint's method (Ours, Ours+SC, Yi et al.), with "(NN)" / "(mutual NN)" for networks
     trained on (mutual) nearest-neighbour matches (metadata ``matcher``), which get that regime (``"nn"`` for the
-    other nearest-neighbour matchers); the others get ``"ratio"``.
+    other nearest-neighbour matchers); the others get ``"ratio"``. A label already taken gets the checkpoint's
+    name in brackets.
     """
     predictors, regimes = {}, {}
     for path in paths:
@@ -376,6 +377,8 @@ def load_predictors(paths) -> tuple[dict, dict]:
         if regime != "ratio":
             label += (" (mutual NN" if regime == "mutual_nn" else " (NN") + (
                 ", ratio feature)" if loaded.meta.get("features") == "coords+ratio" else ")")
+        if label in predictors:  # two checkpoints of the same method and regime: name the later one
+            label += f" [{loaded.name}]"
         while label in predictors:
             label += "'"
         predictors[label], regimes[label] = loaded.predictor, regime
