@@ -228,6 +228,11 @@ def build_kernel_map(
     offsets = region.offsets(device) * scale
     offsets = torch.cat([torch.zeros(offsets.shape[0], 1, dtype=torch.int64, device=device), offsets], 1)
     volume = offsets.shape[0]
+    if same_coordinates and volume == 1 and not bool(offsets.any()):
+        # A 1-offset submanifold map (the U-Nets' 1x1 projections): the identity, without a coordinate hash. Half of
+        # a 4-D U-Net's kernel maps are these; the hash and the cube split cost ~2 ms each at 8,000 points.
+        rows = torch.arange(out_coordinates.shape[0], device=device)
+        return KernelMap(rows, rows, (0, rows.numel()), in_coordinates.shape[0], rows.numel(), (True,))
 
     # Work in units of the input stride: denser packed keys, identical neighbourhoods.
     unit_in = in_coordinates.clone()

@@ -36,7 +36,6 @@ class TestInstanceNorm:
         assert_close(y[x.batch_index == 0], y2[x.batch_index == 0])
 
     def test_single_item_matches_torch_instance_norm(self):
-        # batch_size 1 takes a path without index gathers; torch's own instance norm is the reference.
         g = torch.Generator().manual_seed(3)
         f = torch.randn(40, 6, generator=g, dtype=torch.float64) * 2 + 5
         y = F.instance_norm(f, torch.zeros(40, dtype=torch.long), 1)

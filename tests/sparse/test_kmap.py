@@ -49,6 +49,19 @@ class TestBuildKernelMap:
         for k in range(region.volume):
             assert _pairs(kmap, k) == expected[k]
 
+    @pytest.mark.parametrize("region", [KernelRegion.cube(4, 1), KernelRegion.cross(16, 1)])
+    def test_one_offset_maps_match_brute_force(self, region):
+        # Submanifold: the identity (built without a hash); strided: every fine row to its coarse row.
+        coords = random_coordinates(200, region.dimension, 4, batch_size=2, seed=3)
+        kmap = build_kernel_map(coords, coords, region, 1, same_coordinates=True)
+        assert _pairs(kmap, 0) == brute_force_pairs(coords, coords, region.offsets(), 1)[0]
+        assert kmap.identity == (True,) and (kmap.num_in, kmap.num_out) == (len(coords), len(coords))
+        fine = unique_coordinates(strided_coordinates(coords, 2))[0]
+        coarse = unique_coordinates(strided_coordinates(fine, 4))[0]
+        strided = build_kernel_map(fine, coarse, region, 2)
+        assert _pairs(strided, 0) == brute_force_pairs(fine, coarse, region.offsets(), 2)[0]
+        assert strided.identity == (False,)
+
     def test_batch_items_never_pair(self):
         coords = random_coordinates(400, 3, 3, batch_size=3, seed=1)
         kmap = build_kernel_map(coords, coords, KernelRegion.cube(3, 3), 1, same_coordinates=True)

@@ -21,11 +21,6 @@ def instance_norm(features: Tensor, batch_index: Tensor, batch_size: int, eps: f
     Returns:
         float [N, C]; items never exchange information.
     """
-    if batch_size == 1:
-        # One item (a single request): plain reductions over the rows, without the index gathers, which cost
-        # ~4x the arithmetic on CPU at 8,000 rows.
-        centred = features - features.mean(0, keepdim=True)
-        return centred * torch.rsqrt((centred * centred).mean(0, keepdim=True) + eps)
     mean = segment_reduce(features, batch_index, batch_size, "avg")
     centred = features - mean[batch_index]
     var = segment_reduce(centred * centred, batch_index, batch_size, "avg")
