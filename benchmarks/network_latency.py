@@ -87,7 +87,7 @@ def main() -> None:
     if args.task == "registration":
         items = registration_items(sizes, predictor.input_features)
     else:
-        items = essential_items(sizes, args.data, ratios=int(getattr(predictor, "in_channels", 4)) == 5)
+        items = essential_items(sizes, args.data, ratios=essential.takes_ratios(predictor))
     for n, build in zip(sizes, items, strict=False):
         predictor.predict([build()])
         times = []

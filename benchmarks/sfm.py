@@ -391,7 +391,6 @@ def run_throughput(work: Path, args) -> dict:
     out["colmap"] = verify_colmap(colmap_copy)
     out["hdconv"] = verify_hdconv(path, args.url, args.estimator, args.max_pairs_in_flight, args.batch_size,
                                   args.model)
-    out["hdconv"]["model"] = args.model
     for method in ("colmap", "hdconv"):
         out[method]["pairs_per_second"] = pairs / out[method]["seconds"]
     print(json.dumps({"throughput": out}, indent=1), flush=True)

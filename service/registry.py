@@ -133,7 +133,7 @@ class ModelRegistry:
             predictor = model.predictor
             channels = int(getattr(predictor, "in_channels", 1))
             try:
-                item = _warmup_input(model, rng)
+                item = _warmup_input(model, channels, rng)
             except ValueError as exc:
                 raise StartupError(f"cannot serve model {model.name!r}: {exc}") from exc
             if item.features.shape != (_WARMUP_POINTS, channels):
@@ -204,15 +204,14 @@ class ModelRegistry:
         return candidates[0]
 
 
-def _warmup_input(model: ServedModel, rng: np.random.Generator) -> NetworkInput:
-    """``_WARMUP_POINTS`` random rows through the task pipeline's input builder, with the checkpoint's features.
+def _warmup_input(model: ServedModel, channels: int, rng: np.random.Generator) -> NetworkInput:
+    """``_WARMUP_POINTS`` random rows through the task pipeline's input builder, with the checkpoint's features
+    (``channels``: the network's ``in_channels``).
 
     Raises:
         ValueError: the pipeline rejects the checkpoint's ``input_features`` (the message names them).
     """
-    predictor = model.predictor
-    features = getattr(predictor, "input_features", None)
-    channels = int(getattr(predictor, "in_channels", 1))
+    features = getattr(model.predictor, "input_features", None)
     n = _WARMUP_POINTS
     if model.task == "registration":
         source = rng.uniform(-1.0, 1.0, size=(n, 3))  # metres; a 5 cm voxel, as the room scans
@@ -220,7 +219,7 @@ def _warmup_input(model: ServedModel, rng: np.random.Generator) -> NetworkInput:
         return registration.correspondence_input(source, target, 0.05, features=features)
     if model.task == "essential":
         x1, x2 = rng.uniform(-0.5, 0.5, size=(2, n, 2))  # normalized image coordinates
-        ratios = rng.uniform(0.3, 1.0, size=n) if channels == 5 else None
+        ratios = rng.uniform(0.3, 1.0, size=n) if essential.takes_ratios(model.predictor) else None
         return essential.correspondence_input(x1, x2, ratios)
     points = rng.uniform(-1.0, 1.0, size=(n, model.dimension))  # line / plane: the cube [-1, 1]^D
     return subspace.subspace_input(points, channels, features=features)

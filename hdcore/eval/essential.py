@@ -53,7 +53,12 @@ from hdcore.data.image_pairs import render_pair
 from hdcore.geometry.epipolar import pose_auc, pose_errors, pose_map
 from hdcore.geometry.matching import DEFAULT_RATIO
 from hdcore.inference import NetworkInput
-from hdcore.pipelines.essential import PROSAC_THRESHOLD, correspondence_input, estimate_essential
+from hdcore.pipelines.essential import (
+    PROSAC_THRESHOLD,
+    correspondence_input,
+    estimate_essential,
+    takes_ratios,
+)
 
 __all__ = [
     "REGIMES",
@@ -155,7 +160,7 @@ def estimate_pose_errors(pair: EssentialPair, estimate) -> tuple[float, float]:
 
 def network_input(predictor, pair: EssentialPair) -> NetworkInput:
     """The predictor's input for a pair: coordinates, and the SIFT ratio when it takes 5 channels."""
-    if int(getattr(predictor, "in_channels", 4)) == 5:
+    if takes_ratios(predictor):
         if pair.ratios is None:
             raise ValueError(f"pair {pair.name}: the network takes SIFT ratios, the pair has none")
         return correspondence_input(pair.x1, pair.x2, np.clip(pair.ratios, 0, 1))

@@ -292,8 +292,8 @@ def evaluate(
     json_path = out_dir / f"{kind}.json"
     methods = ordered_methods(predictors)
     sets = [name for name, n in (("spec", samples), ("shifted", shifted_samples)) if n]
-    families = sorted({m.removesuffix("_1grid") for m in predictors})
-    commands = [{"command": command, "dims": dims, "sets": sets, "methods": families}]
+    families = {m.removesuffix("_1grid") for m in predictors}
+    commands = [{"command": command, "dims": dims, "sets": sets, "methods": sorted(families)}]
     if merge and json_path.exists():
         previous = json.loads(json_path.read_text())
         # Sample counts may differ per D (each result records its own); seed and threshold must not.
@@ -320,11 +320,11 @@ def evaluate(
         superseded = {(x, d) for x, table in (("spec", previous["results"]),
                                               ("shifted", previous.get("shifted", {}).get("results", {})))
                       for d, per in table.items() if x in sets and int(d) in dims
-                      and {m.removesuffix("_1grid") for m in per} <= set(families)}
+                      and {m.removesuffix("_1grid") for m in per} <= families}
         kept = []
         for c in earlier:  # what each earlier command still contributes
             # ... nothing where this run re-evaluated every method that command did (it records them since issue 20)
-            redone = set(c.get("methods") or ["?"]) <= set(families)
+            redone = "methods" in c and set(c["methods"]) <= families
             pairs = [(x, d) for x in c.get("sets", ["spec"]) for d in c["dims"]
                      if (x, str(d)) not in superseded and not (redone and x in sets and d in dims)]
             if pairs:

@@ -66,6 +66,7 @@ __all__ = [
     "match_images",
     "network_input",
     "normalize_matches",
+    "takes_ratios",
 ]
 
 DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
@@ -228,6 +229,12 @@ def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> 
     dist1 = None if dist1 is None else checks.distortion(dist1, "dist1")
     dist2 = None if dist2 is None else checks.distortion(dist2, "dist2")
     return normalize_checked(points1, K1, dist1), normalize_checked(points2, K2, dist2)
+
+
+def takes_ratios(predictor) -> bool:
+    """Whether a network takes each match's SIFT ratio beside its 4 coordinates (``in_channels`` 5, the
+    ``coords+ratio`` nets); others take the 4 coordinates only."""
+    return int(getattr(predictor, "in_channels", 4)) == 5
 
 
 def correspondence_input(x1, x2, ratios=None) -> NetworkInput:

@@ -62,9 +62,8 @@ def default_placement(kind: str, dimension: int, method: str = "ours") -> str:
     placements (spec, whole cube, corner region in turn), so nothing in training rewards the spec's position
     statistics; the others on the spec's.
     """
-    if method == "ours" and (kind, dimension) in MIXED_PLACEMENT_NETS:
-        return "mixed"
-    return "mixed" if default_input_features(kind, dimension, method) is not None else "spec"
+    retrained = method == "ours" and (kind, dimension) in MIXED_PLACEMENT_NETS
+    return "mixed" if retrained or default_input_features(kind, dimension, method) is not None else "spec"
 
 
 def default_architecture(kind: str, dimension: int, method: str = "ours") -> dict[str, Any]:

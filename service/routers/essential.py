@@ -28,6 +28,7 @@ from hdcore.pipelines.essential import (
     estimate_matches,
     match_images,
     network_input,
+    takes_ratios,
 )
 from service.arrays import ArrayEncoding, encode_array
 from service.deps import AdmissionDep, ApiKeyDep, MultipartBodyDep, RegistryDep, SettingsDep
@@ -77,7 +78,7 @@ def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, set
         name = CORRESPONDENCES_MODEL  # the measured best of the nets that need no SIFT ratios
     model = registry.select(TASK, name=name, field=f"{prefix}model")
     ratios = None
-    if _takes_ratios(model):
+    if takes_ratios(model.predictor):
         field = f"{prefix}ratios"
         if body.ratios is None:
             raise InputError(f"{field}: model {model.name!r} takes each match's SIFT ratio as a feature; send "
@@ -87,11 +88,6 @@ def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, set
     with common.pipeline_errors(f"{prefix}points1"):
         matches = pixels.normalized(cameras)
     return _Prepared(body, matches, model, common.admit(model, network_input(matches, ratios)), prefix)
-
-
-def _takes_ratios(model: ServedModel) -> bool:
-    """Whether the model's input has the SIFT ratio beside the 4 coordinates (5 channels)."""
-    return int(model.predictor.in_channels) == 5
 
 
 async def _complete(request: Request, prepared: _Prepared, timer: common.StageTimer) -> EssentialCorrespondencesResponse:
@@ -278,7 +274,7 @@ async def images(
     else:
         with common.pipeline_errors("params"):
             matches = pixels.normalized(cameras)
-            item = network_input(matches, np.clip(ratios, 0, 1) if _takes_ratios(model) else None)
+            item = network_input(matches, np.clip(ratios, 0, 1) if takes_ratios(model.predictor) else None)
         result = await common.run_network(request, model, common.admit(model, item), timer)
         with common.pipeline_errors("params"):
             estimate = await common.run_in_worker(

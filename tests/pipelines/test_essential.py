@@ -14,6 +14,7 @@ from hdcore.pipelines.essential import (
     estimate_essential,
     match_images,
     normalize_matches,
+    takes_ratios,
 )
 from tests.geometry.test_epipolar import (
     K_TEST,
@@ -207,6 +208,7 @@ def test_correspondence_input_takes_the_ratio_as_a_fifth_feature():
     np.testing.assert_allclose(item.features, np.column_stack([x1, x2, ratios]).astype(np.float32))
     np.testing.assert_allclose(item.grid_points, np.column_stack([x1, x2]) / 0.01)
     assert correspondence_input(x1, x2).features.shape == (6, 4)
+    assert [takes_ratios(type("P", (), {"in_channels": c})()) for c in (4, 5)] == [False, True]
     for bad in (np.ones(5), np.full(6, 1.5), np.full(6, np.nan)):
         with pytest.raises(ValueError, match="ratios"):
             correspondence_input(x1, x2, bad)

@@ -96,25 +96,25 @@ class TestWarmUp:
         with pytest.raises(StartupError, match="line-d3-test"):
             registry.warm_up()
 
-
-    def test_invalid_input_features_stop_the_server_naming_the_model(self, copy_dir):
+    @staticmethod
+    def _loaded_with_features(copy_dir, features) -> ModelRegistry:
+        """The test checkpoints, with ``registration-test`` given these ``input_features``, loaded."""
         meta_path = copy_dir / "registration-test.json"
         meta = json.loads(meta_path.read_text())
-        meta["input_features"] = {"length_consistency_voxels": -1}
+        meta["input_features"] = features
         meta_path.write_text(json.dumps(meta))
         registry = ModelRegistry(copy_dir)
         registry.load()
+        return registry
+
+    def test_invalid_input_features_stop_the_server_naming_the_model(self, copy_dir):
+        registry = self._loaded_with_features(copy_dir, {"length_consistency_voxels": -1})
         with pytest.raises(StartupError, match=r"registration-test.*input_features.*positive"):
             registry.warm_up()
 
     def test_features_that_do_not_match_in_channels_stop_the_server(self, copy_dir):
         # Valid length-consistency features are 3 per correspondence; the test network takes 1.
-        meta_path = copy_dir / "registration-test.json"
-        meta = json.loads(meta_path.read_text())
-        meta["input_features"] = {"length_consistency_voxels": 1}
-        meta_path.write_text(json.dumps(meta))
-        registry = ModelRegistry(copy_dir)
-        registry.load()
+        registry = self._loaded_with_features(copy_dir, {"length_consistency_voxels": 1})
         with pytest.raises(StartupError, match=r"registration-test.*give 3 features.*in_channels=1"):
             registry.warm_up()
 
