@@ -362,7 +362,7 @@ def evaluate(
 
 
 _METHOD_LABELS = {"ours": "Ours", "ours-sc": "Ours+SC", "ours-cross": "Ours (cross)",
-                  "ours-sc-cross": "Ours+SC (cross)", "yi": "Yi et al."}
+                  "ours-sc-cross": "Ours+SC (cross)", "ours-sc-hybrid": "Ours+SC (cube/cross)", "yi": "Yi et al."}
 
 
 def load_predictors(paths) -> tuple[dict, dict]:

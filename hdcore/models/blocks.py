@@ -20,13 +20,14 @@ def norm_layer(config: UNetConfig, channels: int) -> nn.Module:
 
 
 class ConvNormReLU(nn.Module):
-    """Submanifold convolution (K, region of the config) -> norm -> ReLU."""
+    """Submanifold convolution (K of the config, region of its level) -> norm -> ReLU."""
 
-    def __init__(self, config: UNetConfig, in_channels: int, out_channels: int, kernel_size: int | None = None):
+    def __init__(self, config: UNetConfig, in_channels: int, out_channels: int, kernel_size: int | None = None,
+                 level: int = 0):
         super().__init__()
         size = config.kernel_size if kernel_size is None else kernel_size
-        self.conv = snn.Conv(in_channels, out_channels, size, dimension=config.dimension, region=config.region,
-                             bias=False)
+        self.conv = snn.Conv(in_channels, out_channels, size, dimension=config.dimension,
+                             region=config.region_at(level), bias=False)
         self.norm = norm_layer(config, out_channels)
         self.act = snn.ReLU()
 
@@ -35,13 +36,13 @@ class ConvNormReLU(nn.Module):
 
 
 class ResidualBlock(nn.Module):
-    """x -> conv-norm-ReLU -> conv-norm, + x, ReLU (He et al.), at one resolution."""
+    """x -> conv-norm-ReLU -> conv-norm, + x, ReLU (He et al.), at one resolution (``level``)."""
 
-    def __init__(self, config: UNetConfig, channels: int) -> None:
+    def __init__(self, config: UNetConfig, channels: int, level: int = 0) -> None:
         super().__init__()
-        self.first = ConvNormReLU(config, channels, channels)
+        self.first = ConvNormReLU(config, channels, channels, level=level)
         self.conv = snn.Conv(channels, channels, config.kernel_size, dimension=config.dimension,
-                             region=config.region, bias=False)
+                             region=config.region_at(level), bias=False)
         self.norm = norm_layer(config, channels)
 
     def forward(self, x: SparseTensor) -> SparseTensor:

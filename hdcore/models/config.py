@@ -30,6 +30,10 @@ class UNetConfig:
         context_blocks: context-normalization ("spatial correlation") blocks after each level's residual blocks:
             shared per-point MLPs whose instance norm over all points of an item carries global context (the
             paper's "Ours + SC" variant for image correspondences; 0 for the plain U-Net).
+        level_regions: None (every level uses ``region``) or one region per level, finest first. Sparse
+            correspondences gain neighbours as the grid coarsens (a 4-D match set has ~1 cube neighbour per point
+            at stride 1 and ~11 at stride 8), so cube kernels at the fine levels and cross kernels at the coarse
+            ones keep the fine levels' full neighbourhoods where they are cheap.
     """
 
     dimension: int
@@ -43,9 +47,18 @@ class UNetConfig:
     norm: Literal["batch", "instance"] = "batch"
     context_blocks: int = 0
     norm_eps: float = 1e-5
+    level_regions: tuple[Literal["cube", "cross"], ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        if self.level_regions is not None:
+            object.__setattr__(self, "level_regions", tuple(self.level_regions))
+            if len(self.level_regions) != len(self.channels):
+                raise ValueError(f"level_regions must name one region per level ({len(self.channels)}), "
+                                 f"got {len(self.level_regions)}")
+            for r in self.level_regions:
+                if r not in ("cube", "cross"):
+                    raise ValueError(f"level_regions must hold 'cube' or 'cross', got {r!r}")
         if self.dimension < 1:
             raise ValueError(f"dimension must be >= 1, got {self.dimension}")
         if not self.norm_eps > 0:
@@ -59,9 +72,19 @@ class UNetConfig:
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
 
+    def region_at(self, level: int) -> Literal["cube", "cross"]:
+        """The kernel region of resolution level ``level`` (0 = finest)."""
+        return self.region if self.level_regions is None else self.level_regions[level]
+
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict with ``type: "unet"``, as stored in checkpoint metadata."""
-        return {"type": "unet", **asdict(self), "channels": list(self.channels)}
+        """JSON-ready dict with ``type: "unet"``, as stored in checkpoint metadata (``level_regions`` only when
+        set, so the metadata of single-region nets is unchanged)."""
+        data = {"type": "unet", **asdict(self), "channels": list(self.channels)}
+        if self.level_regions is None:
+            del data["level_regions"]
+        else:
+            data["level_regions"] = list(self.level_regions)
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> UNetConfig:

@@ -16,7 +16,7 @@ __all__ = ["UNet"]
 class _Down(nn.Module):
     """Halve the resolution: sum pooling + 1x1 channel change, or a strided kernel-2 convolution."""
 
-    def __init__(self, config: UNetConfig, c_in: int, c_out: int) -> None:
+    def __init__(self, config: UNetConfig, c_in: int, c_out: int, level: int) -> None:
         super().__init__()
         self.resample: nn.Module
         if config.down == "pool":
@@ -24,8 +24,8 @@ class _Down(nn.Module):
             self.conv = snn.Conv(c_in, c_out, 1, dimension=config.dimension, bias=False)
         else:
             self.resample = nn.Identity()
-            self.conv = snn.Conv(c_in, c_out, 2, dimension=config.dimension, stride=2, region=config.region,
-                                 bias=False)
+            self.conv = snn.Conv(c_in, c_out, 2, dimension=config.dimension, stride=2,
+                                 region=config.region_at(level), bias=False)
         self.norm = norm_layer(config, c_out)
 
     def forward(self, x: SparseTensor) -> SparseTensor:
@@ -35,7 +35,7 @@ class _Down(nn.Module):
 class _Up(nn.Module):
     """Double the resolution back onto the encoder's coordinates: unpool + 1x1, or a transposed convolution."""
 
-    def __init__(self, config: UNetConfig, c_in: int, c_out: int) -> None:
+    def __init__(self, config: UNetConfig, c_in: int, c_out: int, level: int) -> None:
         super().__init__()
         self.resample: nn.Module | None
         self.conv: nn.Module | None
@@ -47,7 +47,7 @@ class _Up(nn.Module):
         else:
             self.resample = self.conv = None
             self.transpose = snn.ConvTranspose(c_in, c_out, 2, dimension=config.dimension, stride=2,
-                                               region=config.region, bias=False)
+                                               region=config.region_at(level), bias=False)
         self.norm = norm_layer(config, c_out)
 
     def forward(self, x: SparseTensor) -> SparseTensor:
@@ -76,14 +76,16 @@ class UNet(nn.Module):
         ch = config.channels
         self.stem = ConvNormReLU(config, config.in_channels, ch[0])
         self.encoder = nn.ModuleList(
-            nn.Sequential(*[ResidualBlock(config, ch[level]) for _ in range(config.blocks)],
+            nn.Sequential(*[ResidualBlock(config, ch[level], level) for _ in range(config.blocks)],
                           *[ContextNormBlock(ch[level]) for _ in range(config.context_blocks)])
             for level in range(len(ch))
         )
-        self.down = nn.ModuleList(_Down(config, ch[level], ch[level + 1]) for level in range(len(ch) - 1))
-        self.up = nn.ModuleList(_Up(config, ch[level + 1], ch[level]) for level in range(len(ch) - 1))
-        self.fuse = nn.ModuleList(ConvNormReLU(config, 2 * ch[level], ch[level]) for level in range(len(ch) - 1))
-        self.decoder = nn.ModuleList(ResidualBlock(config, ch[level]) for level in range(len(ch) - 1))
+        # A strided (transposed) convolution between levels l and l + 1 takes level l's region.
+        self.down = nn.ModuleList(_Down(config, ch[level], ch[level + 1], level) for level in range(len(ch) - 1))
+        self.up = nn.ModuleList(_Up(config, ch[level + 1], ch[level], level) for level in range(len(ch) - 1))
+        self.fuse = nn.ModuleList(ConvNormReLU(config, 2 * ch[level], ch[level], level=level)
+                                  for level in range(len(ch) - 1))
+        self.decoder = nn.ModuleList(ResidualBlock(config, ch[level], level) for level in range(len(ch) - 1))
         self.head = nn.Linear(ch[0], 1)
 
     def forward(self, x: SparseTensor) -> Tensor:

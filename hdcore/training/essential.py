@@ -25,6 +25,7 @@ __all__ = [
     "DATA_DIR",
     "default_architecture",
     "FEATURES",
+    "HYBRID_LEVEL_REGIONS",
     "MAX_TRAIN_MATCHES",
     "NN_DATA_DIR",
     "essential_sample",
@@ -37,7 +38,11 @@ NN_DATA_DIR = Path("data_cache/essential_nn")  # 8,000 SIFT keypoints, every nea
 MAX_TRAIN_MATCHES = 2000
 VALIDATION_PAIRS = 40  # default held-out count (the bundled checkpoints' split)
 CHECKPOINT_NAMES = {"ours": "essential", "ours-sc": "essential-sc", "ours-cross": "essential-cross",
-                    "ours-sc-cross": "essential-sc-cross"}
+                    "ours-sc-cross": "essential-sc-cross", "ours-sc-hybrid": "essential-sc-hybrid"}
+# Kernel region per level of the -hybrid method (finest first): cube kernels at strides 1-2 (about 1-2 neighbours
+# per match there, so the 3^4 cube is cheap) and cross at strides 4-8, where a cube has ~4-11 neighbours per point
+# and its GEMMs are most of a cube net's forward (8,000 test matches; docs/results/essential_nn.md).
+HYBRID_LEVEL_REGIONS = ("cube", "cube", "cross", "cross")
 OURS = tuple(CHECKPOINT_NAMES)  # the U-Net methods (the rest are baselines)
 
 
@@ -48,8 +53,9 @@ def default_architecture(method: str = "ours", features: str = "coords") -> dict
     """The 4-D U-Net (3^4 cube kernels; ``ours-sc`` adds context-normalization blocks) or a baseline.
 
     ``ours-cross`` / ``ours-sc-cross`` are the same nets with cross-shaped kernels (9 offsets per layer instead of
-    81: the kernel maps and gathers of a forward shrink with them). ``features="coords+ratio"`` gives the networks
-    a fifth input channel, the SIFT ratio of each match.
+    81: the kernel maps and gathers of a forward shrink with them); ``ours-sc-hybrid`` keeps the cube at the two
+    finest levels and uses the cross at the two coarsest (:data:`HYBRID_LEVEL_REGIONS`). ``features="coords+ratio"``
+    gives the networks a fifth input channel, the SIFT ratio of each match.
     """
     if features not in FEATURES:
         raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
@@ -57,7 +63,8 @@ def default_architecture(method: str = "ours", features: str = "coords") -> dict
         return {"type": "unet", "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4,
                 "channels": [32, 48, 64, 96], "blocks": 1, "kernel_size": 3,
                 "region": "cross" if method.endswith("-cross") else "cube", "down": "pool", "up": "unpool",
-                "norm": "batch", "context_blocks": 1 if method.startswith("ours-sc") else 0}
+                "norm": "batch", "context_blocks": 1 if method.startswith("ours-sc") else 0,
+                **({"level_regions": list(HYBRID_LEVEL_REGIONS)} if method.endswith("-hybrid") else {})}
     # Baselines see grid coordinates (normalized / 0.01); 1/100 gives back the normalized coordinates.
     return {"type": method, "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4,
             "coordinate_scale": 0.01}

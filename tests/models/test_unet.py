@@ -3,6 +3,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from hdcore import nn as snn
 from hdcore.models import UNet, UNetConfig, build_model, model_config
 from hdcore.sparse import collate, split
 
@@ -19,6 +20,7 @@ CONFIGS = [
     UNetConfig(dimension=6, channels=(8, 8), down="conv", up="transpose"),
     UNetConfig(dimension=16, channels=(8, 8, 8), region="cross", norm="instance"),
     UNetConfig(dimension=4, channels=(8, 8), context_blocks=1),
+    UNetConfig(dimension=4, channels=(8, 8, 8), context_blocks=1, level_regions=("cube", "cross", "cross")),
 ]
 
 
@@ -61,6 +63,35 @@ class TestUNet:
     def test_invalid_config(self, field, value):
         with pytest.raises(ValueError, match=field):
             UNetConfig(**{"dimension": 3, field: value})
+
+    @pytest.mark.parametrize("level_regions,match", [(("cube",), "one region per level"),
+                                                     (("cube", "ball", "cross"), "'cube' or 'cross'")])
+    def test_invalid_level_regions(self, level_regions, match):
+        with pytest.raises(ValueError, match=match):
+            UNetConfig(dimension=4, channels=(8, 8, 8), level_regions=level_regions)
+
+    def test_level_regions_give_each_level_its_kernels(self):
+        model = UNet(CONFIGS[-1])
+        volumes = sorted(m.weight.shape[0] for m in model.modules() if isinstance(m, snn.Conv) and m.region.size == 3)
+        # cube 3^4 = 81 at level 0: stem, 2 encoder, fuse, 2 decoder convs; cross 9 at levels 1-2: 4 encoder, fuse,
+        # 2 decoder convs.
+        assert volumes == [9] * 7 + [81] * 6
+
+    @pytest.mark.parametrize("region", ["cube", "cross"])
+    def test_uniform_level_regions_are_the_single_region_net(self, region):
+        torch.manual_seed(0)
+        plain = UNet(UNetConfig(dimension=4, channels=(8, 8), region=region, context_blocks=1)).eval()
+        per_level = UNet(UNetConfig(dimension=4, channels=(8, 8), region="cube", context_blocks=1,
+                                    level_regions=(region, region))).eval()
+        per_level.load_state_dict(plain.state_dict())
+        coords, feats = _items(4)
+        with torch.no_grad():
+            torch.testing.assert_close(per_level(collate(coords, feats)), plain(collate(coords, feats)))
+
+    def test_metadata_without_level_regions_is_unchanged(self):
+        assert "level_regions" not in CONFIGS[0].to_dict()
+        assert UNetConfig.from_dict(CONFIGS[-1].to_dict()) == CONFIGS[-1]
+        assert CONFIGS[-1].to_dict()["level_regions"] == ["cube", "cross", "cross"]
 
     def test_unknown_architecture_type(self):
         with pytest.raises(ValueError, match="type"):
