@@ -25,6 +25,7 @@ __all__ = ["KeyEncoder", "CoordinateHashTable", "hash_multipliers", "unique_coor
 _MAX_PACKED_CELLS = 1 << 62
 # Fibonacci hashing constant 0x9E3779B97F4A7C15 as a signed int64.
 _FIB = 0x9E3779B97F4A7C15 - (1 << 64)
+_EMPTY_KEY = -(1 << 63)  # slot_key of an empty slot
 
 
 def hash_multipliers(columns: int, device: torch.device | str = "cpu") -> Tensor:
@@ -110,7 +111,11 @@ class CoordinateHashTable:
         device = coordinates.device
         self.keys = encoder.encode(coordinates) if n else torch.zeros(0, dtype=torch.int64, device=device)
         self.slot_item = torch.full((size,), -1, dtype=torch.int64, device=device)
-        self.slot_key = torch.zeros(size, dtype=torch.int64, device=device)
+        # Empty slots hold a key no row has, so a probe reads one array: equal is a hit, _EMPTY_KEY ends the
+        # probe, anything else probes on. Packed keys are >= 0; a hashed key equal to it is a 2^-64 event, and
+        # then the table keeps reading slot_item to tell empty slots apart (_sentinel False).
+        self._sentinel = not bool((self.keys == _EMPTY_KEY).any()) if n else True
+        self.slot_key = torch.full((size,), _EMPTY_KEY, dtype=torch.int64, device=device)
         pending = torch.arange(n, device=device)
         slots = self._slot(self.keys)
         while pending.numel():
@@ -144,16 +149,18 @@ class CoordinateHashTable:
         active: Tensor | None = None  # None: every query (saves an index copy in the first, largest round)
         slots = self._slot(keys)
         while True:
-            items = self.slot_item[slots]
-            occupied = items >= 0
-            match = occupied & (self.slot_key[slots] == (keys if active is None else keys[active]))
-            if verify_rows is not None:
-                candidates = match.nonzero().squeeze(1)
-                positions = candidates if active is None else active[candidates]
-                same = (self.coordinates[items[candidates]] == verify_rows(positions)).all(1)
-                match[candidates[~same]] = False
+            stored = self.slot_key[slots]
+            match = stored == (keys if active is None else keys[active])
+            occupied = stored != _EMPTY_KEY if self._sentinel else self.slot_item[slots] >= 0
+            if not self._sentinel:
+                match &= occupied
             hit = match.nonzero().squeeze(1)
-            result[hit if active is None else active[hit]] = items[hit]
+            items = self.slot_item[slots[hit]]
+            if verify_rows is not None:
+                same = (self.coordinates[items] == verify_rows(hit if active is None else active[hit])).all(1)
+                match[hit[~same]] = False
+                hit, items = hit[same], items[same]
+            result[hit if active is None else active[hit]] = items
             go_on = (occupied & ~match).nonzero().squeeze(1)
             if go_on.numel() == 0:
                 return result

@@ -87,7 +87,8 @@ def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, tran
             else:
                 w = weight[bucket.offsets]
                 w = w.transpose(1, 2) if transpose_weight else w
-                x = features.index_select(0, bucket.in_rows)
+                x = torch.index_select(features, 0, bucket.in_rows,
+                                       out=_scratch_buffer("gathered", size, c_in, features))
                 torch.bmm(x.view(slabs, bucket.rows, c_in), w,
                           out=products[row:row + size].view(slabs, bucket.rows, c_out))
             row += size
