@@ -66,9 +66,9 @@ ESSENTIAL_ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_p
 # The measured best (docs/results/essential.md; DESIGN.md): PoseLib LO-RANSAC with PROSAC sampling by probability.
 DEFAULT_ESSENTIAL_ESTIMATOR = "poselib_prosac"
 MATCHERS = ("ratio", "nn", "mutual_nn", "mutual_ratio", "top2")
-# /v1/essential/images: mutual nearest neighbours, filtered by the net trained on them (essential-mnn-sc): the best
-# pose AUC@10 on the 30 held-out training pairs, 0.626 against 0.554 for the ratio test + essential-sc and 0.477 for
-# the ratio test + PoseLib (docs/results/essential_validation.md).
+# /v1/essential/images: mutual nearest neighbours, filtered by the net trained on them (essential-mnn-sc-hybrid): the
+# best pose AUC@10 on the 30 held-out training pairs 770-799, 0.697 against 0.646 for the ratio test + essential-sc
+# and 0.678 for the ratio test + PoseLib (docs/results/essential_nn.md, "Update 3").
 DEFAULT_MATCHER = "mutual_nn"
 
 # ------------------------------------------------------------------------------------------- probabilities

@@ -71,12 +71,13 @@ __all__ = [
 
 DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
 # /v1/essential/images defaults: mutual nearest neighbours of up to 8,000 SIFT keypoints (tasks.DEFAULT_MATCHER),
-# the net trained on them (PREFERRED_MODELS), PROSAC at p >= 0.05. On the 30 held-out training pairs
-# (docs/results/essential_validation.md) that is AUC@10 0.626, against 0.556 for every nearest neighbour +
-# essential-nn-sc and 0.554 for the ratio test + essential-sc.
+# the net trained on them (PREFERRED_MODELS), PROSAC at p >= 0.05. On the 30 held-out training pairs 770-799
+# (docs/results/essential_nn.md, "Update 3") the hybrid-kernel essential-mnn-sc-hybrid scores AUC@10 0.697, against
+# 0.690 for the all-cube essential-mnn-sc (about twice its forward time), 0.671 for the all-cross
+# essential-mnn-sc-cross and 0.678 for the ratio test + PoseLib.
 DEFAULT_IMAGE_FEATURES = 8000
 PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
-                    "mutual_nn": "essential-mnn-sc", "top2": "essential-nn-sc"}
+                    "mutual_nn": "essential-mnn-sc-hybrid", "top2": "essential-nn-sc"}
 # /v1/essential/correspondences without a model: the client's own matches, of unknown regime, and often no SIFT
 # ratios; Ours+SC (trained on ratio-test matches, 4 inputs) scores above plain Ours on validation (AUC@10 0.554
 # against 0.498 with PROSAC).

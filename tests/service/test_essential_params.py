@@ -165,7 +165,8 @@ class TestRatioFeatureModels:
 def named_server(tmp_path_factory):
     """A server with the bundled essential models' names (small untrained nets): the defaults pick by name."""
     models = {"essential": ("essential", 4, 4), "essential-sc": ("essential", 4, 4),
-              "essential-nn-sc": ("essential", 4, 5), "essential-mnn-sc": ("essential", 4, 5)}
+              "essential-nn-sc": ("essential", 4, 5), "essential-mnn-sc": ("essential", 4, 5),
+              "essential-mnn-sc-hybrid": ("essential", 4, 5)}
     running = start(tmp_path_factory.mktemp("named-logs"),
                     write_checkpoints(tmp_path_factory.mktemp("named-checkpoints"), models))
     yield running
@@ -177,7 +178,7 @@ class TestDefaultModels:
         with named_server.client() as client:
             result = post_images(client, *shifted_pair(2), max_features=300)
             assert result.status_code == 200, result.text
-            assert result.json()["model"] == PREFERRED_MODELS[DEFAULT_MATCHER] == "essential-mnn-sc"
+            assert result.json()["model"] == PREFERRED_MODELS[DEFAULT_MATCHER] == "essential-mnn-sc-hybrid"
             for matcher in ("ratio", "nn", "mutual_nn"):
                 chosen = post_images(client, *shifted_pair(2), max_features=300, matcher=matcher).json()["model"]
                 assert chosen == PREFERRED_MODELS[matcher], matcher
