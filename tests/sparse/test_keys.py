@@ -91,6 +91,23 @@ class TestCoordinateHashTable:
         expected = torch.tensor([where.get(r, -1) for r in _rows(queries)])
         torch.testing.assert_close(table.lookup(queries), expected)
 
+    @pytest.mark.parametrize("dimension", [3, 32])
+    def test_a_row_whose_key_is_the_empty_marker_is_still_found(self, dimension, monkeypatch):
+        # Probes read only slot keys, with a marker key for empty slots; a row whose key equals the marker (a
+        # 2^-64 event for hashed keys) must switch the table to reading slot_item. One probe chain for all keys,
+        # with the marker row first in it, so that every other lookup has to probe past that row's slot.
+        monkeypatch.setattr(CoordinateHashTable, "_slot", lambda self, k: torch.zeros_like(k))
+        rows = random_coordinates(40, dimension, 5, seed=6)
+        queries = torch.cat([rows, random_coordinates(40, dimension, 5, seed=7)])
+        encoder = KeyEncoder.for_coordinates(rows, queries)
+        first = int(CoordinateHashTable(rows, encoder).slot_item[0])
+        monkeypatch.setattr(keys, "_EMPTY_KEY", int(encoder.encode(rows[first:first + 1])[0]))
+        table = CoordinateHashTable(rows, encoder)
+        assert int(table.slot_item[0]) == first and not table._sentinel
+        where = {r: i for i, r in enumerate(_rows(rows))}
+        expected = torch.tensor([where.get(r, -1) for r in _rows(queries)])
+        torch.testing.assert_close(table.lookup(queries), expected)
+
     def test_empty_table(self):
         rows = torch.zeros(0, 4, dtype=torch.int64)
         table = CoordinateHashTable(rows, KeyEncoder.for_coordinates(rows))
