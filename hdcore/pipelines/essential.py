@@ -73,7 +73,7 @@ DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
 # /v1/essential/images defaults: mutual nearest neighbours of up to 8,000 SIFT keypoints (tasks.DEFAULT_MATCHER),
 # the net trained on them (PREFERRED_MODELS), PROSAC at p >= 0.05. On the 30 held-out training pairs 770-799
 # (docs/results/essential_nn.md, "Update 3") the hybrid-kernel essential-mnn-sc-hybrid scores AUC@10 0.697, against
-# 0.690 for the all-cube essential-mnn-sc (about twice its forward time), 0.671 for the all-cross
+# 0.690 for the all-cube essential-mnn-sc (about 1.5x its forward time), 0.671 for the all-cross
 # essential-mnn-sc-cross and 0.678 for the ratio test + PoseLib.
 DEFAULT_IMAGE_FEATURES = 8000
 PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
