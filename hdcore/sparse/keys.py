@@ -151,8 +151,10 @@ class CoordinateHashTable:
         while True:
             stored = self.slot_key[slots]
             match = stored == (keys if active is None else keys[active])
-            occupied = stored != _EMPTY_KEY if self._sentinel else self.slot_item[slots] >= 0
-            if not self._sentinel:
+            if self._sentinel:
+                occupied = stored != _EMPTY_KEY
+            else:
+                occupied = self.slot_item[slots] >= 0
                 match &= occupied
             hit = match.nonzero().squeeze(1)
             items = self.slot_item[slots[hit]]
