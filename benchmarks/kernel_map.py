@@ -3,7 +3,7 @@
 The first N matches of the nearest-neighbour test split (as ``network_latency.py`` builds them) go through one
 forward of ``--model``; every kernel map with more than one offset that the forward asks its coordinate cache for is
 then rebuilt ``--repeats`` times, and the median time per map is printed with its pair count, beside the median time
-of the coordinate-hash probes alone (``CoordinateHashTable.lookup_keys`` on the map's queries).
+of the build's coordinate-hash probes (the time it spends in ``CoordinateHashTable.lookup_keys``).
 
     python benchmarks/kernel_map.py [--model essential-mnn-sc-hybrid] [--size 8000] [--threads 1] [--repeats 21]
 """
@@ -22,7 +22,7 @@ from network_latency import essential_items
 import hdcore.sparse.cache as coordinate_cache
 from hdcore.checkpoints import load_checkpoint
 from hdcore.pipelines import essential
-from hdcore.sparse.keys import CoordinateHashTable, KeyEncoder
+from hdcore.sparse.keys import CoordinateHashTable
 from hdcore.sparse.kmap import build_kernel_map
 
 
@@ -35,20 +35,25 @@ def _median_ms(call, repeats: int) -> float:
     return statistics.median(times) * 1e3
 
 
-def _probe_call(in_coordinates, region, in_stride):
-    """The probes of the direct submanifold path: each offset before its mirror, the centre left out, per row."""
-    unit = in_coordinates.clone()
-    unit[:, 1:] //= in_stride
-    offsets = region.offsets() * region.dilation
-    mirror = region.mirror_index()
-    offsets = offsets[[k for k in range(len(offsets)) if mirror[k] > k]]
-    offsets = torch.cat([torch.zeros(len(offsets), 1, dtype=torch.int64), offsets], 1)
-    encoder = KeyEncoder.for_coordinates(unit, margin=offsets.abs().max(0).values)
-    table = CoordinateHashTable(unit, encoder)
-    queries = (encoder.encode(unit)[None, :] + encoder.delta(offsets)[:, None]).reshape(-1)
-    if not encoder.exact:
-        return None, 0
-    return (lambda: table.lookup_keys(queries)), queries.numel()
+def _timed_probes(build) -> tuple[float, int]:
+    """(seconds, probes) spent in ``CoordinateHashTable.lookup_keys`` during one call of ``build``."""
+    spent, probes = [0.0], [0]
+    lookup = CoordinateHashTable.lookup_keys
+
+    def timed(self, keys, rows=None):
+        began = time.perf_counter()
+        try:
+            return lookup(self, keys, rows)
+        finally:
+            spent[0] += time.perf_counter() - began
+            probes[0] += keys.numel()
+
+    CoordinateHashTable.lookup_keys = timed
+    try:
+        build()
+    finally:
+        CoordinateHashTable.lookup_keys = lookup
+    return spent[0], probes[0]
 
 
 def main() -> None:
@@ -81,12 +86,10 @@ def main() -> None:
         kmap = build_kernel_map(in_coordinates, out_coordinates, region, in_stride, **options)
         rebuild = functools.partial(build_kernel_map, in_coordinates, out_coordinates, region, in_stride, **options)
         built = _median_ms(rebuild, args.repeats)
-        line = (f"stride {in_stride} {region.shape} {region.volume} offsets: {kmap.num_in} points, "
-                f"{kmap.num_pairs} pairs, build {built:.1f} ms")
-        probe, count = _probe_call(in_coordinates, region, in_stride)
-        if probe is not None:
-            line += f", {count} probes {_median_ms(probe, args.repeats):.1f} ms"
-        print(line, flush=True)
+        probes = [_timed_probes(rebuild) for _ in range(args.repeats)]
+        print(f"stride {in_stride} {region.shape} {region.volume} offsets: {kmap.num_in} points, "
+              f"{kmap.num_pairs} pairs, build {built:.1f} ms, of which {probes[0][1]} hash probes "
+              f"{statistics.median(p[0] for p in probes) * 1e3:.1f} ms", flush=True)
 
 
 if __name__ == "__main__":
