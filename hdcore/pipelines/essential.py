@@ -19,10 +19,12 @@ import numpy as np
 
 from hdcore.geometry import checks
 from hdcore.geometry.epipolar import (
+    GT_INLIER_THRESHOLD,
     essential_from_pose,
     normalize_checked,
     recover_pose,
     sampson_distances,
+    symmetric_epipolar_distance,
     weighted_eight_point,
 )
 from hdcore.geometry.estimators.opencv_essential import find_essential
@@ -44,6 +46,7 @@ __all__ = [
     "DEFAULT_ESTIMATOR",
     "DEFAULT_IMAGE_FEATURES",
     "DEFAULT_MATCHER",
+    "VERIFY_THRESHOLD",
     "DEFAULT_RATIO",
     "ESTIMATORS",
     "MATCHERS",
@@ -90,6 +93,10 @@ QUANTIZATION = 0.01  # normalized-coordinate voxel of the 4D network (seed paper
 # 2e-3}, PoseLib {1e-3, 2e-3, 4e-3} (OpenCV's MAGSAC marginalizes over noise scales up to its threshold, so
 # it wants a smaller one).
 RANSAC_THRESHOLDS = {"magsac": 5e-4, "ransac": 2e-3, "poselib": 2e-3, "poselib_prosac": 2e-3}
+# Squared symmetric epipolar distance (normalized units^2) under the estimate below which a predicted inlier is
+# verified: the labels' own criterion (seed paper, Eq. 3). On the 30 validation pairs of essential-mnn-sc-hybrid
+# it gave the best inlier F1 of 3e-5 / 1e-4 / 3e-4 (0.885 / 0.903 / 0.886; the net at p >= 0.5: 0.780).
+VERIFY_THRESHOLD = GT_INLIER_THRESHOLD
 RANSAC_CONFIDENCE = 0.999  # OpenCV's early-exit confidence
 RANSAC_ITERATIONS = 10_000  # hypotheses at most (OpenCV, PoseLib)
 
@@ -109,6 +116,12 @@ class EssentialEstimate:
         estimator: the estimator used.
         model_inliers: int64 [J] indices (into all matches) of the inliers of the final model: RANSAC / MAGSAC /
             PoseLib's consensus set, or for ``weighted8pt`` the predicted inliers; empty without an estimate.
+        verified_inliers: int64 [V] indices (into all matches) of the predicted inliers whose squared symmetric
+            epipolar distance under ``essential`` is below :data:`VERIFY_THRESHOLD` (1e-4 normalized units^2, the
+            criterion of the ground-truth labels the networks are trained on and scored against): the pipeline's
+            inlier classification, the network's ranking checked against the estimated geometry; empty without
+            an estimate. ``model_inliers`` is the estimator's own tighter set (Sampson distance below its RANSAC
+            threshold, ~1-2 px), which misses true matches a few pixels off.
     """
 
     essential: np.ndarray | None
@@ -119,6 +132,7 @@ class EssentialEstimate:
     num_inliers: int
     estimator: str
     model_inliers: np.ndarray
+    verified_inliers: np.ndarray
 
 
 def _as_pair(x1, x2, name1: str, name2: str, *, min_rows: int = 0,
@@ -343,7 +357,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
     inliers = np.flatnonzero(probability >= threshold)
 
     def failure(reason: str) -> EssentialEstimate:
-        return EssentialEstimate(None, None, None, reason, inliers, len(inliers), estimator, np.zeros(0, np.int64))
+        none = np.zeros(0, np.int64)
+        return EssentialEstimate(None, None, None, reason, inliers, len(inliers), estimator, none, none)
 
     if len(inliers) < MIN_SAMPLE[estimator]:
         return failure(f"{len(inliers)} predicted inliers (probability >= {threshold}); "
@@ -378,7 +393,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
             essential = essential_from_pose(R, t)
             mask = sampson_distances(y1, y2, essential[None])[0] < ransac_threshold**2
     essential = essential / np.linalg.norm(essential)
-    return EssentialEstimate(essential, R, t, None, inliers, len(inliers), estimator, inliers[mask])
+    verified = inliers[symmetric_epipolar_distance(y1, y2, essential) < VERIFY_THRESHOLD]
+    return EssentialEstimate(essential, R, t, None, inliers, len(inliers), estimator, inliers[mask], verified)
 
 
 def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ratio: float = DEFAULT_RATIO,

@@ -124,6 +124,7 @@ def _estimate_fields(model: ServedModel, probability: np.ndarray, threshold: flo
         "reason": None if estimate is None else estimate.reason,
         "estimator": None if estimate is None else estimate.estimator,
         "model_inliers": [] if estimate is None else np.asarray(estimate.model_inliers).tolist(),
+        "verified_inliers": [] if estimate is None else np.asarray(estimate.verified_inliers).tolist(),
     }
 
 

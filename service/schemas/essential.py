@@ -117,6 +117,10 @@ class EssentialCorrespondencesResponse(InferenceResponse):
     reason: str | None
     estimator: str | None = Field(description="the estimator that ran")
     model_inliers: list[int] = Field(description="rows in the final model's consensus set (empty without one)")
+    verified_inliers: list[int] = Field(
+        default=[], description="rows of `inliers` whose squared symmetric epipolar distance under `essential` is below "
+        "1e-4 (normalized units^2, the criterion of the networks' ground-truth labels): the pipeline's inlier "
+        "classification, looser than the estimator's consensus set `model_inliers` (empty without an estimate)")
     timing_ms: TimingMs
 
 

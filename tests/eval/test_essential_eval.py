@@ -60,7 +60,11 @@ def test_rows_report_auc_and_map_and_a_ratio_network_sees_the_ratios(tmp_path):
     assert ratio_poselib["auc"]["10"] > 0.95 and ratio_poselib["map"]["10"] == 1.0
     network = rows["SIFT NN + ratio net + PoseLib PROSAC by p, p >= 0.05"]
     assert network["precision"] == pytest.approx(1.0) and network["recall"] == pytest.approx(1.0)
-    assert "AUC@10°" in (tmp_path / "essential.md").read_text()
+    # the estimate's verified inliers: the exact matches on their epipolar lines (random outliers land in the
+    # labels' band around a line ~1 % of the time), so F1 near 1 for the network and the classical rows
+    assert network["verified_f1"] > 0.95 and ratio_poselib["verified_f1"] > 0.95
+    text = (tmp_path / "essential.md").read_text()
+    assert "AUC@10°" in text and "verified F1" in text
 
 
 @pytest.mark.parametrize(("matcher", "regime", "label"), [("ratio", "ratio", "Ours+SC"), ("nn", "nn", "Ours+SC (NN)"),

@@ -212,3 +212,43 @@ def test_correspondence_input_takes_the_ratio_as_a_fifth_feature():
     for bad in (np.ones(5), np.full(6, 1.5), np.full(6, np.nan)):
         with pytest.raises(ValueError, match="ratios"):
             correspondence_input(x1, x2, bad)
+
+
+def _point_line_distances_squared(x1, x2, E):
+    """Brute force, one match at a time: squared distance of each point to the other's epipolar line, summed."""
+    out = []
+    for a, b in zip(x1, x2, strict=True):
+        u1, u2 = np.append(a, 1.0), np.append(b, 1.0)
+        line2, line1 = E @ u1, E.T @ u2
+        out.append((u2 @ line2) ** 2 / (line2[0] ** 2 + line2[1] ** 2) + (u1 @ line1) ** 2 / (line1[0] ** 2 + line1[1] ** 2))
+    return np.array(out)
+
+
+class TestVerifiedInliers:
+    def test_are_the_predicted_inliers_within_the_label_distance_of_the_estimate(self):
+        # 50 % outliers; the first 20 true matches get a probability under the threshold: they are left out
+        # although they lie on their epipolar lines (only what the estimator saw is verified).
+        scene = two_view_scene(seed=11, n=400, outlier_ratio=0.5, noise_px=0.3)
+        probability = np.where(scene.inlier, 0.9, 0.4)
+        hidden = np.flatnonzero(scene.inlier)[:20]
+        probability[hidden] = 0.01
+        estimate = estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac", threshold=0.05)
+        distance = _point_line_distances_squared(scene.x1, scene.x2, estimate.essential)
+        seen = probability >= 0.05
+        np.testing.assert_array_equal(estimate.verified_inliers, np.flatnonzero(seen & (distance < 1e-4)))
+        assert not np.isin(hidden, estimate.verified_inliers).any()
+        # Against the truth: nearly every true match the estimator saw, few outliers (random points fall within
+        # the ~7e-3 normalized band around an epipolar line ~1 % of the time).
+        true_seen = np.flatnonzero(scene.inlier & seen)
+        assert np.isin(true_seen, estimate.verified_inliers).mean() > 0.98
+        assert np.mean(scene.inlier[estimate.verified_inliers]) > 0.95
+        # The estimator's consensus set (Sampson distance < 2e-3) lies inside the looser verified set.
+        assert np.isin(estimate.model_inliers, estimate.verified_inliers).all()
+
+    @pytest.mark.parametrize("estimator", ESTIMATORS)
+    def test_are_empty_without_an_estimate(self, estimator):
+        scene = two_view_scene(seed=7, n=50)
+        probability = np.zeros(50)
+        probability[:4] = 0.99
+        estimate = estimate_essential(scene.x1, scene.x2, probability, estimator=estimator)
+        assert estimate.essential is None and len(estimate.verified_inliers) == 0

@@ -66,6 +66,15 @@ class TestCorrespondences:
         assert result["num_inliers"] == len(result["inliers"]) and result["model"] == "essential-test"
         assert {"parse", "prepare", "queue", "network", "estimate", "total"} <= set(result["timing_ms"])
 
+    def test_verified_inliers_are_the_predicted_inliers_on_their_epipolar_lines(self, client):
+        # threshold 0: every match is a predicted inlier; 30 % outliers at random pixels, exact true matches.
+        scene = essential_scene(seed=4, n=300, outlier_ratio=0.3)
+        result = client.post(ROUTE, json=body(scene, threshold=0.0)).json()
+        verified = np.asarray(result["verified_inliers"], dtype=int)
+        assert set(verified) <= set(result["inliers"]) and set(result["model_inliers"]) <= set(verified)
+        # the true matches all pass, and an outlier only where it fell near its epipolar line (~1 %)
+        assert scene.inlier[verified].mean() > 0.95 and scene.inlier.sum() == np.isin(np.flatnonzero(scene.inlier), verified).sum()
+
     @pytest.mark.parametrize("estimator, expected", [("magsac", 0.5), ("poselib_prosac", 0.05)])
     def test_a_missing_threshold_is_the_estimators_default(self, client, estimator, expected):
         scene = essential_scene(seed=3, n=120)

@@ -151,6 +151,7 @@ def parse_essential(reply: Reply | Mapping[str, Any]) -> EssentialResult:
         translation=translation,
         points1=_optional(body, "points1", np.float64),
         points2=_optional(body, "points2", np.float64),
+        verified_inliers=_optional(body, "verified_inliers", np.int64),
         **common,
     )
 

@@ -342,6 +342,9 @@ class EssentialResult(_Result):
         inliers: int64 [I] indices of the matches with probability >= threshold, in input order
             (of ``points1`` / ``points2`` for the image route), or None when the server did not send them.
         inlier_probability: float [N] per input match (per found match for the image route), or None.
+        verified_inliers: int64 [V] indices of the ``inliers`` within the ground-truth labels' epipolar distance
+            of ``essential`` (squared symmetric distance < 1e-4, normalized units): the pipeline's inlier
+            classification; None when the server did not send them.
         reason: why the estimate is None (server's text), else None.
         num_correspondences: matches the image route found (None for the correspondence route).
         points1, points2: float [C, 2] pixels of the matches the image route used, or None.
@@ -356,6 +359,7 @@ class EssentialResult(_Result):
     num_inliers: int
     inliers: np.ndarray | None = None
     inlier_probability: np.ndarray | None = None
+    verified_inliers: np.ndarray | None = None
     reason: str | None = None
     num_correspondences: int | None = None
     points1: np.ndarray | None = None

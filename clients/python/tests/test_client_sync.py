@@ -176,6 +176,9 @@ class TestEssentialCorrespondences:
         assert np.linalg.norm(result.translation) == pytest.approx(1.0)
         assert epipolar_residuals(result.essential, points1, points2).max() < 1e-6
         assert result.inlier_probability.shape == (150,)
+        # exact matches, all sent to the estimator: every one is verified, as int64 row indices
+        assert result.verified_inliers.dtype == np.int64
+        np.testing.assert_array_equal(result.verified_inliers, np.arange(150))
 
     def test_distinct_K2(self, client):
         rng = np.random.default_rng(42)
