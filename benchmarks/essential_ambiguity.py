@@ -23,9 +23,12 @@ the truth fits (small parallax or a dominant plane: no inlier classifier can hel
 geometry* (matches that a wrong motion explains at least as well, e.g. repeated texture).
 
     python benchmarks/essential_ambiguity.py [--model checkpoints/essential-sc.json] [--pairs 300] [--seeds 5]
+        [--data data_cache/essential/test.npz] [--regime ratio|nn|mutual_nn] [--name essential_ambiguity]
         [--out docs/results]
 
-writes ``essential_ambiguity.md``, ``.json`` and ``.png`` under ``--out``.
+writes ``<name>.md``, ``.json`` and ``.png`` under ``--out``. ``--regime`` picks the stored matches the network
+and the estimators see (``hdcore.data.essential.regime_view``; a network that takes the SIFT ratio gets it).
+Both pose mAP (YFCC) and pose AUC (SuperGlue) are reported.
 """
 
 from __future__ import annotations
@@ -40,13 +43,13 @@ from _common import model_and_pairs
 from matplotlib.figure import Figure
 from tqdm import tqdm
 
+from hdcore.data.essential import REGIMES, regime_view
 from hdcore.data.essential_io import load_pairs
-from hdcore.eval.essential import estimate_pose_errors
-from hdcore.geometry.epipolar import essential_from_pose, pose_map, sampson_distances
+from hdcore.eval.essential import estimate_pose_errors, network_input
+from hdcore.geometry.epipolar import essential_from_pose, pose_auc, pose_map, sampson_distances
 from hdcore.pipelines.essential import (
     PROSAC_THRESHOLD,
     RANSAC_THRESHOLDS,
-    correspondence_input,
     estimate_essential,
 )
 
@@ -77,7 +80,7 @@ def _scores(sampson: np.ndarray, p: np.ndarray, labels: np.ndarray) -> dict[str,
 def analyse(pair, predictor, seeds: int) -> dict:
     """One pair: candidate errors, the best-scoring candidate per score, and the seed spread of two pipelines."""
     x1, x2, labels = pair.x1, pair.x2, pair.labels
-    p = np.asarray(predictor.predict([correspondence_input(x1, x2)])[0], np.float64)
+    p = np.asarray(predictor.predict([network_input(predictor, pair)])[0], np.float64)
 
     def run(probability, estimator, threshold, seed=0):
         return estimate_essential(x1, x2, probability, estimator=estimator, threshold=threshold, seed=seed)
@@ -120,6 +123,10 @@ def _map10(errors) -> float:
     return pose_map(np.asarray(errors, float), (10,))[10]
 
 
+def _auc10(errors) -> float:
+    return pose_auc(np.asarray(errors, float), (10,))[10]
+
+
 def _summary(rows: list[dict]) -> dict:
     """Per score: mAP of the best-scoring candidate, ambiguous / degenerate counts, mAP@10 among the estimated
     candidates only; per pipeline: mAP@10 per seed."""
@@ -128,23 +135,26 @@ def _summary(rows: list[dict]) -> dict:
         wrong = [r for r in rows if r["best"][score]["error_deg"] > WRONG_DEG]
         per_score[score] = {
             "map": pose_map(np.array([r["best"][score]["error_deg"] for r in rows]), (5, 10, 20)),
+            "auc10": _auc10([r["best"][score]["error_deg"] for r in rows]),
             "ambiguous": len(wrong),
             "degenerate": sum(r["best"][score]["shared_true_inliers"] >= DEGENERATE_SHARE for r in wrong),
             "estimated_map10": _map10([r["best_estimated"][score] for r in rows]),
         }
     seeds = {key: [_map10([r[key][s] for r in rows]) for s in range(len(rows[0][key]))]
              for key in ("poselib_errors", "pipeline_errors")}
-    return {"scores": per_score, "seeds": seeds}
+    seeds_auc = {key: [_auc10([r[key][s] for r in rows]) for s in range(len(rows[0][key]))]
+                 for key in ("poselib_errors", "pipeline_errors")}
+    return {"scores": per_score, "seeds": seeds, "seeds_auc10": seeds_auc}
 
 
-def _report(rows: list[dict], summary: dict, command: str) -> str:
-    lines = [("| score | mAP@5° | mAP@10° | mAP@20° | ambiguous (> 10°) | of which degenerate | "
+def _report(rows: list[dict], summary: dict, command: str, regime: str) -> str:
+    lines = [("| score | mAP@5° | mAP@10° | mAP@20° | AUC@10° | ambiguous (> 10°) | of which degenerate | "
              "mAP@10°, estimated candidates only |"),
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for score, v in summary["scores"].items():
         m = v["map"]
-        lines.append(f"| {score} | {m[5]:.3f} | {m[10]:.3f} | {m[20]:.3f} | {v['ambiguous']} | {v['degenerate']} | "
-                     f"{v['estimated_map10']:.3f} |")
+        lines.append(f"| {score} | {m[5]:.3f} | {m[10]:.3f} | {m[20]:.3f} | {v['auc10']:.3f} | {v['ambiguous']} | "
+                     f"{v['degenerate']} | {v['estimated_map10']:.3f} |")
     kinds = Counter(r["kind"] for r in rows)
     by_kind = ["| scene kind | pairs | " + " | ".join(f"ambiguous, {s}" for s in PIPELINE_SCORES) + " |",
                "| --- | ---: | ---: | ---: |"]
@@ -153,17 +163,17 @@ def _report(rows: list[dict], summary: dict, command: str) -> str:
         counts = [sum(r["best"][s]["error_deg"] > WRONG_DEG for r in group) for s in PIPELINE_SCORES]
         by_kind.append(f"| {kind} | {len(group)} | " + " | ".join(map(str, counts)) + " |")
     spread = []
-    for key, label in (("poselib_errors", "SIFT + PoseLib (all matches)"),
+    for key, label in (("poselib_errors", f"SIFT + PoseLib (all {regime} matches)"),
                        ("pipeline_errors", "SIFT + Ours+SC + PoseLib PROSAC by p, p >= 0.05")):
-        per_seed = summary["seeds"][key]
+        per_seed, per_seed_auc = summary["seeds"][key], summary["seeds_auc10"][key]
         spread.append(f"| {label} | {len(per_seed)} | {np.mean(per_seed):.3f} | {min(per_seed):.3f} | "
-                      f"{max(per_seed):.3f} |")
+                      f"{max(per_seed):.3f} | {np.mean(per_seed_auc):.3f} |")
     return (f"# Image correspondences: pairs where the best-scoring pose is wrong\n\nGenerated by `{command}` "
             f"({len(rows)} synthetic test pairs). See the script's docstring for the definitions.\n\n"
             "## Best-scoring candidate per consensus score\n\n" + "\n".join(lines) +
             "\n\n## Ambiguous pairs by scene kind\n\n" + "\n".join(by_kind) +
             "\n\n## Seed spread of the two pipelines (RANSAC seed only)\n\n"
-            "| pipeline | seeds | mean mAP@10° | min | max |\n| --- | ---: | ---: | ---: | ---: |\n" +
+            "| pipeline | seeds | mean mAP@10° | min | max | mean AUC@10° |\n| --- | ---: | ---: | ---: | ---: | ---: |\n" +
             "\n".join(spread) + "\n")
 
 
@@ -184,7 +194,7 @@ def _plot(summary: dict, path: Path) -> None:
     ax.axvline(poselib[0] + 0.05, color="tab:red", label=f"target: PoseLib (seed 0) + 0.05 = {poselib[0] + 0.05:.3f}")
     ax.set_yticks(y, scores, fontsize=7)
     ax.invert_yaxis()
-    ax.set_xlim(0.7, 1.0)
+    ax.set_xlim(min(0.7, min(practical) - 0.05, np.mean(poselib) - 0.05), 1.0)
     ax.set_xlabel("pose mAP@10° on the synthetic test pairs")
     ax.set_title("Essential matrices: the best-scoring pose per consensus score", fontsize=10)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.4, -0.08), ncol=2)
@@ -197,20 +207,24 @@ def main() -> None:
     parser.add_argument("--data", default="data_cache/essential/test.npz")
     parser.add_argument("--pairs", type=int, default=300)
     parser.add_argument("--seeds", type=int, default=5, help="RANSAC seeds for the pipelines' seed spread")
+    parser.add_argument("--regime", default="ratio", choices=REGIMES, help="which stored matches (regime_view)")
+    parser.add_argument("--name", default="essential_ambiguity", help="output file stem under --out")
     args, predictor, pairs = model_and_pairs(parser, load_pairs)
+    pairs = [regime_view(pair, args.regime) for pair in pairs]
     rows = [analyse(pair, predictor, args.seeds) for pair in tqdm(pairs, desc="pairs")]
     command = "python benchmarks/essential_ambiguity.py " + " ".join(
-        f"--{k} {v}" for k, v in (("model", args.model), ("pairs", args.pairs), ("seeds", args.seeds)))
+        f"--{k} {v}" for k, v in (("model", args.model), ("data", args.data), ("regime", args.regime),
+                                   ("pairs", args.pairs), ("seeds", args.seeds), ("name", args.name)))
     summary = _summary(rows)
-    text = _report(rows, summary, command)
+    text = _report(rows, summary, command, args.regime)
     out = Path(args.out)
-    (out / "essential_ambiguity.md").write_text(text)
-    _plot(summary, out / "essential_ambiguity.png")
+    (out / f"{args.name}.md").write_text(text)
+    _plot(summary, out / f"{args.name}.png")
     # Per pair, the JSON keeps the pipeline's two scores and the perfect classifier's (the table has them all).
     kept = (*PIPELINE_SCORES, LABEL_SCORE)
     slim = [{**r, "best": {s: r["best"][s] for s in kept}, "best_estimated": {s: r["best_estimated"][s] for s in kept}}
             for r in rows]
-    (out / "essential_ambiguity.json").write_text(json.dumps({"command": command, "markdown": text, "pairs": slim}))
+    (out / f"{args.name}.json").write_text(json.dumps({"command": command, "markdown": text, "pairs": slim}))
     print(text)
 
 

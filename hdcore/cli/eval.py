@@ -96,10 +96,12 @@ def _eval_registration(args: argparse.Namespace) -> None:
 
 
 def _essential_checkpoints(checkpoints: Path) -> list[Path]:
-    """The checkpoints Table 4 compares: ours, ours + SC, Yi et al., and every nearest-neighbour-trained net."""
+    """The checkpoints Table 4 compares: ours, ours + SC, Yi et al., and every (mutual) nearest-neighbour-trained
+    net, the service's image default among them."""
     names = ["essential", "essential-sc", "baselines/essential-yi"]
-    names += sorted(p.stem for p in checkpoints.glob("essential-nn*.json"))
-    names += sorted(f"baselines/{p.stem}" for p in (checkpoints / "baselines").glob("essential-nn*.json"))
+    for pattern in ("essential-nn*.json", "essential-mnn*.json"):
+        names += sorted(p.stem for p in checkpoints.glob(pattern))
+        names += sorted(f"baselines/{p.stem}" for p in (checkpoints / "baselines").glob(pattern))
     return [checkpoints / f"{n}.json" for n in names if (checkpoints / f"{n}.json").exists()]
 
 

@@ -208,7 +208,7 @@ def _train_registration(args: argparse.Namespace) -> None:
 
 
 def _train_essential(args: argparse.Namespace) -> None:
-    """``hdconv train essential [--method ours|ours-sc|ours-sc-cross|ours-sc-hybrid|yi] [--data DIR] [--features coords|coords+ratio]
+    """``hdconv train essential [--method ours|ours-sc|ours-sc-cross|ours-sc-hybrid|ours-sc-hybrid1|yi] [--data DIR] [--features coords|coords+ratio]
     [--train-points N] [--name NAME]``."""
     data = Path(args.data) if args.data else essential.DATA_DIR
     pairs = essential.load_training_pairs(data)

@@ -26,6 +26,7 @@ __all__ = [
     "default_architecture",
     "FEATURES",
     "HYBRID_LEVEL_REGIONS",
+    "LEVEL_REGIONS",
     "MAX_TRAIN_MATCHES",
     "NN_DATA_DIR",
     "essential_sample",
@@ -38,11 +39,15 @@ NN_DATA_DIR = Path("data_cache/essential_nn")  # 8,000 SIFT keypoints, every nea
 MAX_TRAIN_MATCHES = 2000
 VALIDATION_PAIRS = 40  # default held-out count (the bundled checkpoints' split)
 CHECKPOINT_NAMES = {"ours": "essential", "ours-sc": "essential-sc", "ours-cross": "essential-cross",
-                    "ours-sc-cross": "essential-sc-cross", "ours-sc-hybrid": "essential-sc-hybrid"}
+                    "ours-sc-cross": "essential-sc-cross", "ours-sc-hybrid": "essential-sc-hybrid",
+                    "ours-sc-hybrid1": "essential-sc-hybrid1"}
 # Kernel region per level of the -hybrid method (finest first): cube kernels at strides 1-2 (about 1-2 neighbours
 # per match there, so the 3^4 cube is cheap) and cross at strides 4-8, where a cube has ~4-11 neighbours per point
 # and its GEMMs are most of a cube net's forward (8,000 test matches; docs/results/essential_nn.md).
 HYBRID_LEVEL_REGIONS = ("cube", "cube", "cross", "cross")
+# The -hybrid1 method keeps the cube at the finest level only (the stride-2 cube map alone is ~14k pairs and a
+# sixth of the hybrid's probes).
+LEVEL_REGIONS = {"ours-sc-hybrid": HYBRID_LEVEL_REGIONS, "ours-sc-hybrid1": ("cube", "cross", "cross", "cross")}
 OURS = tuple(CHECKPOINT_NAMES)  # the U-Net methods (the rest are baselines)
 
 
@@ -54,7 +59,8 @@ def default_architecture(method: str = "ours", features: str = "coords") -> dict
 
     ``ours-cross`` / ``ours-sc-cross`` are the same nets with cross-shaped kernels (9 offsets per layer instead of
     81: the kernel maps and gathers of a forward shrink with them); ``ours-sc-hybrid`` keeps the cube at the two
-    finest levels and uses the cross at the two coarsest (:data:`HYBRID_LEVEL_REGIONS`). ``features="coords+ratio"``
+    finest levels and uses the cross at the two coarsest (:data:`HYBRID_LEVEL_REGIONS`), ``ours-sc-hybrid1`` the
+    cube at the finest level only (:data:`LEVEL_REGIONS`). ``features="coords+ratio"``
     gives the networks a fifth input channel, the SIFT ratio of each match.
     """
     if features not in FEATURES:
@@ -64,7 +70,7 @@ def default_architecture(method: str = "ours", features: str = "coords") -> dict
                 "channels": [32, 48, 64, 96], "blocks": 1, "kernel_size": 3,
                 "region": "cross" if method.endswith("-cross") else "cube", "down": "pool", "up": "unpool",
                 "norm": "batch", "context_blocks": 1 if method.startswith("ours-sc") else 0,
-                **({"level_regions": list(HYBRID_LEVEL_REGIONS)} if method.endswith("-hybrid") else {})}
+                **({"level_regions": list(LEVEL_REGIONS[method])} if method in LEVEL_REGIONS else {})}
     # Baselines see grid coordinates (normalized / 0.01); 1/100 gives back the normalized coordinates.
     return {"type": method, "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4,
             "coordinate_scale": 0.01}

@@ -43,3 +43,16 @@ class TestHandlers:
         main(["bench", "engine", "--threads", "1", "--out", str(tmp_path / "engine.json")])
         assert '"case": "D=3 tiny"' in (tmp_path / "engine.json").read_text()
         assert "D=3 tiny" in capsys.readouterr().out
+
+
+def test_eval_essential_compares_every_nearest_neighbour_net_and_the_image_default(tmp_path):
+    from hdcore.cli.eval import _essential_checkpoints
+
+    (tmp_path / "baselines").mkdir()
+    names = ["essential", "essential-sc", "essential-nn-sc", "essential-mnn-sc-hybrid", "registration",
+             "baselines/essential-yi", "baselines/essential-mnn-yi"]
+    for name in names:
+        (tmp_path / f"{name}.json").write_text("{}")
+    found = [p.relative_to(tmp_path).with_suffix("").as_posix() for p in _essential_checkpoints(tmp_path)]
+    assert found == ["essential", "essential-sc", "baselines/essential-yi", "essential-nn-sc",
+                     "essential-mnn-sc-hybrid", "baselines/essential-mnn-yi"]
