@@ -173,15 +173,17 @@ def test_fine_tuning_with_the_essential_loss_starts_from_the_given_weights(tmp_p
             out=tmp_path / "third", checkpoints=tmp_path / "ckpt", init=str(first))
 
 
-def test_hybrid_net_keeps_its_level_regions_through_a_checkpoint(tmp_path):
-    architecture = {**default_architecture("ours-sc-hybrid"), "channels": [8, 8, 8, 8]}
-    assert architecture["level_regions"] == ["cube", "cube", "cross", "cross"]
+@pytest.mark.parametrize(("method", "regions"), [("ours-sc-hybrid", ("cube", "cube", "cross", "cross")),
+                                                  ("ours-sc-hybrid1", ("cube", "cross", "cross", "cross"))])
+def test_hybrid_net_keeps_its_level_regions_through_a_checkpoint(tmp_path, method, regions):
+    architecture = {**default_architecture(method), "channels": [8, 8, 8, 8]}
+    assert architecture["level_regions"] == list(regions)
     pairs = [_pair(n=120, seed=s) for s in range(2)]
     path = fit(task="essential", name="hybrid", dimension=4, architecture=architecture, train_pairs=pairs,
                val_samples=[essential_sample(pairs[0], None)], make_sample=essential_sample,
                data_description="test pairs", config=TrainConfig(steps=1, steps_per_epoch=1, seed=0), batch_size=2,
-               method="ours-sc-hybrid", out=tmp_path / "run", checkpoints=tmp_path / "ckpt")
+               method=method, out=tmp_path / "run", checkpoints=tmp_path / "ckpt")
     loaded = load_checkpoint(path)
-    assert loaded.predictor.model.config.level_regions == ("cube", "cube", "cross", "cross")
-    assert loaded.meta["kernel"]["level_regions"] == ["cube", "cube", "cross", "cross"]
+    assert loaded.predictor.model.config.level_regions == regions
+    assert loaded.meta["kernel"]["level_regions"] == list(regions)
     assert "level_regions" not in default_architecture("ours-sc")
