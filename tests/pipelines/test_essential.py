@@ -146,7 +146,7 @@ class TestEstimateEssential:
         estimate = estimate_essential(scene.x1, scene.x2, probability, estimator=estimator)
         assert estimate.essential is None and estimate.rotation is None and estimate.translation is None
         assert "4 predicted inliers" in estimate.reason
-        assert estimate.num_inliers == 4 and len(estimate.model_inliers) == 0
+        assert estimate.num_inliers == 4 and len(estimate.model_inliers) == 0 and len(estimate.verified_inliers) == 0
 
     def test_zero_probabilities_never_reach_the_eight_point_solver(self):
         # threshold 0 admits every match, but zero weights carry no constraint: a reason, not an exception.
@@ -244,11 +244,3 @@ class TestVerifiedInliers:
         assert np.mean(scene.inlier[estimate.verified_inliers]) > 0.95
         # The estimator's consensus set (Sampson distance < 2e-3) lies inside the looser verified set.
         assert np.isin(estimate.model_inliers, estimate.verified_inliers).all()
-
-    @pytest.mark.parametrize("estimator", ESTIMATORS)
-    def test_are_empty_without_an_estimate(self, estimator):
-        scene = two_view_scene(seed=7, n=50)
-        probability = np.zeros(50)
-        probability[:4] = 0.99
-        estimate = estimate_essential(scene.x1, scene.x2, probability, estimator=estimator)
-        assert estimate.essential is None and len(estimate.verified_inliers) == 0
