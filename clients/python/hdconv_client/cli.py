@@ -171,8 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     verify.add_argument(
         "--max-error",
         type=_positive,
-        default=4.0,
-        help="pixels: inliers lie within this Sampson distance of E (default: %(default)s, COLMAP's)",
+        default=8.0,  # hdconv_client.colmap.DEFAULT_MAX_ERROR (that module needs the colmap extra)
+        help="pixels: inliers lie within this Sampson distance of E (default: %(default)s; COLMAP's own is 4, "
+             "measured worse around the service's E: docs/results/sfm.md)",
     )
     verify.add_argument(
         "--max-pairs-in-flight",

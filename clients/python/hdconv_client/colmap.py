@@ -15,7 +15,8 @@ service instead of COLMAP's own RANSAC verification::
 For every matched pair it sends the keypoints of the raw matches, ``K`` and OpenCV distortion coefficients of
 both cameras to ``/v1/essential/correspondences/batch`` (several pairs per request, a bounded number of
 requests in flight, 503s retried by the client), and writes as inlier matches those the network kept that lie
-within COLMAP's ``max_error`` (4 px, Sampson) of the service's ``E``, then ``E``, ``F = K2^-T E K1^-1``, ``cam2_from_cam1`` (R, t) and config CALIBRATED; a pair with fewer than
+within ``max_error`` (8 px, Sampson; COLMAP's own is 4, see :data:`DEFAULT_MAX_ERROR`) of the service's ``E``,
+then ``E``, ``F = K2^-T E K1^-1``, ``cam2_from_cam1`` (R, t) and config CALIBRATED; a pair with fewer than
 ``min_inliers`` inliers, or no estimate, is written as "no geometry" (config UNDEFINED, no inliers), as
 COLMAP's own verification does. Pairs that already have a two-view geometry are skipped unless
 ``overwrite=True``, so an interrupted run resumes where it stopped.
@@ -68,7 +69,11 @@ __all__ = [
 ]
 
 DEFAULT_MIN_INLIERS = 15  # COLMAP's TwoViewGeometryOptions.min_num_inliers
-DEFAULT_MAX_ERROR = 4.0  # pixels: COLMAP's TwoViewGeometryOptions.ransac.max_error
+# Pixels. COLMAP's own TwoViewGeometryOptions.ransac.max_error is 4, for the consensus set of a model it fitted to
+# those very inliers; the service's E is fitted at a tighter threshold (~1-2 px), and 4 px around it dropped true
+# matches the mapper needed. Chosen on a rendered tuning sequence (benchmarks/sfm.py's generator, seed 1), where 4 px
+# gave a broken reconstruction (relative-rotation error 39 deg) and 8 px 0.038 deg (COLMAP 0.052); docs/results/sfm.md.
+DEFAULT_MAX_ERROR = 8.0
 DEFAULT_BATCH_SIZE = 8  # pairs per /batch request: one batched network forward on the server
 DEFAULT_MAX_PAIRS_IN_FLIGHT = 16  # two batch requests at once: one computing while the next is being sent
 MIN_SENT_MATCHES = 8  # fewest matches every estimator of the service accepts (the 8-point solver's sample)
@@ -263,7 +268,7 @@ def verify(
             defaults, its measured best).
         min_inliers: pairs with fewer inliers are written as "no geometry" (COLMAP's default 15).
         max_error: pixels; a match the network kept is an inlier when its Sampson distance to the service's
-            ``E`` is below this (COLMAP's ``TwoViewGeometryOptions.ransac.max_error``, default 4).
+            ``E`` is below this (default :data:`DEFAULT_MAX_ERROR`, 8; COLMAP's own verification uses 4).
         max_pairs_in_flight: most pairs sent and not yet answered (>= 1).
         batch_size: pairs per ``/batch`` request (>= 1; capped at ``max_pairs_in_flight``).
         overwrite: re-verify pairs that already have a two-view geometry (default: skip them, i.e. resume).

@@ -26,7 +26,7 @@ cv2 = pytest.importorskip("cv2")
 from client_server import free_port
 
 from hdconv_client import colmap
-from hdconv_client.cli import EXIT_CONNECTION, EXIT_USAGE, main
+from hdconv_client.cli import EXIT_CONNECTION, EXIT_USAGE, build_parser, main
 
 FRAMES = 5
 WIDTH, HEIGHT = 320, 240
@@ -247,3 +247,9 @@ class TestVerify:
         assert code == EXIT_CONNECTION
         assert url in err
         assert _content_hash(database) == before
+
+
+def test_the_command_line_default_max_error_is_the_library_default():
+    # cli.py cannot import the colmap module (pycolmap is an optional extra), so it repeats the number
+    args = build_parser().parse_args(["colmap", "verify", "database.db"])
+    assert args.max_error == colmap.DEFAULT_MAX_ERROR == 8.0
