@@ -73,7 +73,8 @@ def refine_pose(
 
 
 def estimate_relative_pose(
-    x1: np.ndarray, x2: np.ndarray, threshold: float, *, iterations: int, progressive: bool = False, seed: int = 0
+    x1: np.ndarray, x2: np.ndarray, threshold: float, *, iterations: int, progressive: bool = False, seed: int = 0,
+    min_iterations: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | tuple[None, None, None]:
     """``poselib.estimate_relative_pose``: LO-RANSAC with non-linear refinement.
 
@@ -83,13 +84,16 @@ def estimate_relative_pose(
         iterations: hypotheses at most.
         progressive: PROSAC, sampling in the given row order (best matches first).
         seed: PoseLib's per-call RNG seed (0 is its default).
+        min_iterations: hypotheses at least; None keeps PoseLib's default (1,000), which the pipelines use
+            (``benchmarks/essential_iterations.py`` measures what fewer cost).
 
     Returns:
         ``(R, t, inliers)`` (float64 [3, 3], unit float64 [3], bool [N]), or ``(None, None, None)`` with fewer
         than :data:`MIN_INLIERS` inliers.
     """
     options = {"max_epipolar_error": threshold, "max_iterations": iterations, "success_prob": SUCCESS_PROBABILITY,
-               "progressive_sampling": progressive, "seed": seed}
+               "progressive_sampling": progressive, "seed": seed,
+               **({} if min_iterations is None else {"min_iterations": min_iterations})}
     pose, info = poselib.estimate_relative_pose(x1, x2, IDENTITY_CAMERA, IDENTITY_CAMERA, options, {})
     inliers = np.asarray(info["inliers"], dtype=bool)
     if info["num_inliers"] < MIN_INLIERS:

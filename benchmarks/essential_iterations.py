@@ -1,0 +1,80 @@
+"""Pose accuracy and estimator time against PoseLib's hypothesis budget (not in CI, not a test).
+
+The service's PROSAC estimator (``poselib_prosac`` at p >= 0.05) runs PoseLib with at least 1,000 and at most
+10,000 hypotheses (PoseLib's minimum, ``hdcore.pipelines.essential.RANSAC_ITERATIONS``). On COLMAP databases the
+estimator is most of the verification time (``docs/results/sfm.md``), so this measures what a smaller budget
+costs: for each (min, max) budget, PoseLib PROSAC on the network's p >= 0.05 matches ordered by p, pose AUC at
+5 / 10 / 20 degrees of max(rotation, translation-direction) error and the mean estimator time per pair::
+
+    python benchmarks/essential_iterations.py --model checkpoints/essential-sc.json --regime ratio \\
+        --data data_cache/essential_nn/train_00300.npz:-30 data_cache/essential_val/train_00800.npz:100
+
+``--data`` takes ``PATH:N`` items, the first N pairs (or the last -N) of each file (validation pairs: the 30 that
+training holds out and the 100 of ``hdconv data essential --split train --start 800 --pairs 100 --out
+data_cache/essential_val``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from hdcore.checkpoints import load_checkpoint
+from hdcore.data.essential import REGIMES, regime_view
+from hdcore.data.essential_io import load_pairs
+from hdcore.eval.essential import network_input
+from hdcore.geometry.epipolar import pose_auc, pose_errors
+from hdcore.geometry.estimators.poselib_essential import estimate_relative_pose
+from hdcore.pipelines.essential import PROSAC_THRESHOLD, RANSAC_THRESHOLDS
+
+BUDGETS = ((1000, 10000), (100, 10000), (20, 10000), (1000, 2000), (100, 2000), (20, 1000))
+
+
+def _pairs(items: list[str]) -> list:
+    pairs = []
+    for item in items:
+        path, _, count = item.rpartition(":")
+        n = int(count)
+        loaded = load_pairs(path)
+        pairs += loaded[n:] if n < 0 else loaded[:n]
+    return pairs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--model", default="checkpoints/essential-sc.json")
+    parser.add_argument("--regime", default="ratio", choices=REGIMES)
+    parser.add_argument("--data", nargs="+", default=["data_cache/essential_nn/train_00300.npz:-30",
+                                                      "data_cache/essential_val/train_00800.npz:100"])
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    predictor = load_checkpoint(args.model).predictor
+    pairs = [regime_view(pair, args.regime) for pair in _pairs(args.data)]
+    errors = {budget: [] for budget in BUDGETS}
+    seconds = {budget: [] for budget in BUDGETS}
+    threshold = RANSAC_THRESHOLDS["poselib_prosac"]
+    for pair in tqdm(pairs, desc="pairs"):
+        p = np.asarray(predictor.predict([network_input(predictor, pair)])[0], np.float64)
+        kept = np.flatnonzero(p >= PROSAC_THRESHOLD)
+        order = kept[np.argsort(-p[kept], kind="stable")]
+        for budget in BUDGETS:
+            started = time.perf_counter()
+            R, t, _ = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold, iterations=budget[1],
+                                             progressive=True, min_iterations=budget[0])
+            seconds[budget].append(time.perf_counter() - started)
+            errors[budget].append(180.0 if R is None else max(pose_errors(R, t, pair.R, pair.t)))
+    print(f"{args.model}, regime {args.regime}, {len(pairs)} pairs\n")
+    print("| min / max hypotheses | AUC@5 | AUC@10 | AUC@20 | estimator ms per pair |\n| --- | ---: | ---: | ---: | ---: |")
+    for budget in BUDGETS:
+        auc = pose_auc(np.asarray(errors[budget]), (5, 10, 20))
+        print(f"| {budget[0]:,} / {budget[1]:,} | {auc[5]:.3f} | {auc[10]:.3f} | {auc[20]:.3f} | "
+              f"{1e3 * np.mean(seconds[budget]):.1f} |")
+
+
+if __name__ == "__main__":
+    main()
