@@ -154,10 +154,11 @@ def _row(method, predictor, estimator, scores, errors, times, verified) -> Row:
                tuple(float(e) for e in worst), float(np.mean(verified)))
 
 
-def _verified_f1(estimate, labels: np.ndarray) -> float:
-    predicted = np.zeros(len(labels), bool)
-    predicted[estimate.verified_inliers] = True
-    return classification_scores(predicted, labels)[2]
+def _mask(indices: np.ndarray, count: int) -> np.ndarray:
+    """bool [count], True at ``indices`` (an estimate's ``model_inliers`` / ``verified_inliers``)."""
+    mask = np.zeros(count, bool)
+    mask[indices] = True
+    return mask
 
 
 def estimate_pose_errors(pair: EssentialPair, estimate) -> tuple[float, float]:
@@ -197,11 +198,9 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
             started = time.perf_counter()
             estimate = estimate_essential(view.x1, view.x2, np.ones(len(view)), estimator=estimator, threshold=0.0)
             times.append(time.perf_counter() - started)
-            predicted = np.zeros(len(view), bool)
-            predicted[estimate.model_inliers] = True
-            scores.append(classification_scores(predicted, view.labels))
+            scores.append(classification_scores(_mask(estimate.model_inliers, len(view)), view.labels))
             errors.append(estimate_pose_errors(view, estimate))
-            verified.append(_verified_f1(estimate, view.labels))
+            verified.append(classification_scores(_mask(estimate.verified_inliers, len(view)), view.labels)[2])
         rows.append(_row(method, None, estimator, scores, errors, times, verified))
     for name, predictor in predictors.items():
         regime = regimes.get(name, "nn" if has_nn else "ratio")
@@ -226,7 +225,7 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
                                               threshold=selection)
                 times.append(network_time + time.perf_counter() - started)
                 errors.append(estimate_pose_errors(view, estimate))
-                verified.append(_verified_f1(estimate, view.labels))
+                verified.append(classification_scores(_mask(estimate.verified_inliers, len(view)), view.labels)[2])
             rows.append(_row(f"{prefix} + {name} + {label}", name, estimator, scores, errors, times, verified))
     return rows, probabilities
 
@@ -311,8 +310,7 @@ def _figure(datasets, probabilities, path: Path) -> Path | None:
                 predicted, source = outputs[index] >= PROBABILITY_THRESHOLD, f"{name} p > 0.5"
             else:
                 estimate = estimate_essential(pair.x1, pair.x2, np.ones(len(pair)), estimator="magsac", threshold=0.0)
-                predicted = np.zeros(len(pair), bool)
-                predicted[estimate.model_inliers] = True
+                predicted = _mask(estimate.model_inliers, len(pair))
                 source = "MAGSAC inliers (no network given)"
             panels.append(_draw_matches(pair, predicted, f"{dataset} / {pair.name}: {source}"))
     if not panels:
