@@ -8,6 +8,10 @@ from __future__ import annotations
 
 __all__ = [
     "API_KEY_HEADER",
+    "COLMAP_BATCH_SIZE",
+    "COLMAP_MAX_ERROR",
+    "COLMAP_MAX_PAIRS_IN_FLIGHT",
+    "COLMAP_MIN_INLIERS",
     "DEFAULT_ARRAY_ENCODING",
     "DEFAULT_BASE_URL",
     "DEFAULT_CONNECT_TIMEOUT",
@@ -49,5 +53,16 @@ RETRY_STATUSES = frozenset({502, 503, 504})
 
 DEFAULT_ARRAY_ENCODING = "base64"  # "base64" | "list": how arrays travel in both directions
 DEFAULT_MAX_IN_FLIGHT = 4  # concurrent requests of the batch helpers: one replica's default batcher window
+
+# `colmap verify` (hdconv_client.colmap and its command line; named here because the command line must not import
+# that module, which needs the colmap extra).
+COLMAP_MIN_INLIERS = 15  # COLMAP's TwoViewGeometryOptions.min_num_inliers
+# Pixels. COLMAP's own TwoViewGeometryOptions.ransac.max_error is 4, for the consensus set of a model it fitted to
+# those very inliers; the service's E is fitted at a tighter threshold (~1-2 px), and 4 px around it dropped true
+# matches the mapper needed. Chosen on a rendered tuning sequence (benchmarks/sfm.py's generator, seed 1), where 4 px
+# gave a broken reconstruction (relative-rotation error 39 deg) and 8 px 0.038 deg (COLMAP 0.052); docs/results/sfm.md.
+COLMAP_MAX_ERROR = 8.0
+COLMAP_BATCH_SIZE = 8  # pairs per /batch request: one batched network forward on the server
+COLMAP_MAX_PAIRS_IN_FLIGHT = 16  # two batch requests at once: one computing while the next is being sent
 
 VERSION = "0.1.0"  # of this client package; sent in User-Agent

@@ -165,23 +165,23 @@ def build_parser() -> argparse.ArgumentParser:
     verify.add_argument(
         "--min-inliers",
         type=int,
-        default=15,
+        default=C.COLMAP_MIN_INLIERS,
         help="pairs with fewer inliers get no geometry (default: %(default)s, COLMAP's)",
     )
     verify.add_argument(
         "--max-error",
         type=_positive,
-        default=8.0,  # hdconv_client.colmap.DEFAULT_MAX_ERROR (that module needs the colmap extra)
+        default=C.COLMAP_MAX_ERROR,
         help="pixels: inliers lie within this Sampson distance of E (default: %(default)s; COLMAP's own is 4, "
              "measured worse around the service's E: docs/results/sfm.md)",
     )
     verify.add_argument(
         "--max-pairs-in-flight",
         type=int,
-        default=16,
+        default=C.COLMAP_MAX_PAIRS_IN_FLIGHT,
         help="most pairs sent and not yet answered (default: %(default)s)",
     )
-    verify.add_argument("--batch-size", type=int, default=8, help="pairs per request (default: %(default)s)")
+    verify.add_argument("--batch-size", type=int, default=C.COLMAP_BATCH_SIZE, help="pairs per request (default: %(default)s)")
     verify.add_argument(
         "--overwrite", action="store_true", help="re-verify pairs that already have a two-view geometry"
     )

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from . import _constants as C
 from ._sync import Client
 from .batch import run_concurrently
 from .types import EssentialPair, EssentialResult
@@ -68,14 +69,11 @@ __all__ = [
     "verify",
 ]
 
-DEFAULT_MIN_INLIERS = 15  # COLMAP's TwoViewGeometryOptions.min_num_inliers
-# Pixels. COLMAP's own TwoViewGeometryOptions.ransac.max_error is 4, for the consensus set of a model it fitted to
-# those very inliers; the service's E is fitted at a tighter threshold (~1-2 px), and 4 px around it dropped true
-# matches the mapper needed. Chosen on a rendered tuning sequence (benchmarks/sfm.py's generator, seed 1), where 4 px
-# gave a broken reconstruction (relative-rotation error 39 deg) and 8 px 0.038 deg (COLMAP 0.052); docs/results/sfm.md.
-DEFAULT_MAX_ERROR = 8.0
-DEFAULT_BATCH_SIZE = 8  # pairs per /batch request: one batched network forward on the server
-DEFAULT_MAX_PAIRS_IN_FLIGHT = 16  # two batch requests at once: one computing while the next is being sent
+# The defaults, with their reasons, are in _constants (shared with the command line).
+DEFAULT_MIN_INLIERS = C.COLMAP_MIN_INLIERS
+DEFAULT_MAX_ERROR = C.COLMAP_MAX_ERROR
+DEFAULT_BATCH_SIZE = C.COLMAP_BATCH_SIZE
+DEFAULT_MAX_PAIRS_IN_FLIGHT = C.COLMAP_MAX_PAIRS_IN_FLIGHT
 MIN_SENT_MATCHES = 8  # fewest matches every estimator of the service accepts (the 8-point solver's sample)
 
 # COLMAP model -> how its parameter vector maps to (fx, fy, cx, cy) and OpenCV's [k1, k2, p1, p2, (k3, ...)].
