@@ -9,6 +9,9 @@ costs: for each (min, max) budget, PoseLib PROSAC on the network's p >= 0.05 mat
     python benchmarks/essential_iterations.py --model checkpoints/essential-sc.json --regime ratio \\
         --data data_cache/essential_nn/train_00300.npz:-30 data_cache/essential_val/train_00800.npz:100
 
+``--scored-rows M ...`` adds rows for today's budget with the search on the M most probable matches only and the
+pose refined on all of them (``estimate_relative_pose(scored_rows=M)``).
+
 ``--data`` takes ``PATH:N`` items, the first N pairs (or the last -N) of each file (validation pairs: the 30 that
 training holds out and the 100 of ``hdconv data essential --split train --start 800 --pairs 100 --out
 data_cache/essential_val``).
@@ -32,6 +35,7 @@ from hdcore.geometry.estimators.poselib_essential import estimate_relative_pose
 from hdcore.pipelines.essential import PROSAC_THRESHOLD, RANSAC_THRESHOLDS
 
 BUDGETS = ((1000, 10000), (100, 10000), (20, 10000), (1000, 2000), (100, 2000), (20, 1000))
+DEFAULT_BUDGET = BUDGETS[0]  # the pipelines' (PoseLib's minimum, RANSAC_ITERATIONS)
 
 
 def _pairs(items: list[str]) -> list:
@@ -51,29 +55,36 @@ def main() -> None:
     parser.add_argument("--data", nargs="+", default=["data_cache/essential_nn/train_00300.npz:-30",
                                                       "data_cache/essential_val/train_00800.npz:100"])
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--scored-rows", type=int, nargs="*", default=[],
+                        help="also: today's budget with the search on the first M rows (most probable) only")
+    parser.add_argument("--budgets", choices=("all", "default"), default="all",
+                        help="default: only today's budget (with --scored-rows: the comparison alone)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     predictor = load_checkpoint(args.model).predictor
     pairs = [regime_view(pair, args.regime) for pair in _pairs(args.data)]
-    errors = {budget: [] for budget in BUDGETS}
-    seconds = {budget: [] for budget in BUDGETS}
+    rows = [(*budget, None) for budget in (BUDGETS if args.budgets == "all" else [DEFAULT_BUDGET])]
+    rows += [(*DEFAULT_BUDGET, m) for m in args.scored_rows]
+    errors = {row: [] for row in rows}
+    seconds = {row: [] for row in rows}
     threshold = RANSAC_THRESHOLDS["poselib_prosac"]
     for pair in tqdm(pairs, desc="pairs"):
         p = np.asarray(predictor.predict([network_input(predictor, pair)])[0], np.float64)
         kept = np.flatnonzero(p >= PROSAC_THRESHOLD)
         order = kept[np.argsort(-p[kept], kind="stable")]
-        for budget in BUDGETS:
+        for row in rows:
             started = time.perf_counter()
-            R, t, _ = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold, iterations=budget[1],
-                                             progressive=True, min_iterations=budget[0])
-            seconds[budget].append(time.perf_counter() - started)
-            errors[budget].append(180.0 if R is None else max(pose_errors(R, t, pair.R, pair.t)))
+            R, t, _ = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold, iterations=row[1],
+                                             progressive=True, min_iterations=row[0], scored_rows=row[2])
+            seconds[row].append(time.perf_counter() - started)
+            errors[row].append(180.0 if R is None else max(pose_errors(R, t, pair.R, pair.t)))
     print(f"{args.model}, regime {args.regime}, {len(pairs)} pairs\n")
-    print("| min / max hypotheses | AUC@5 | AUC@10 | AUC@20 | estimator ms per pair |\n| --- | ---: | ---: | ---: | ---: |")
-    for budget in BUDGETS:
-        auc = pose_auc(np.asarray(errors[budget]), (5, 10, 20))
-        print(f"| {budget[0]:,} / {budget[1]:,} | {auc[5]:.3f} | {auc[10]:.3f} | {auc[20]:.3f} | "
-              f"{1e3 * np.mean(seconds[budget]):.1f} |")
+    print("| min / max hypotheses | searched rows | AUC@5 | AUC@10 | AUC@20 | estimator ms per pair |\n"
+          "| --- | --- | ---: | ---: | ---: | ---: |")
+    for row in rows:
+        auc = pose_auc(np.asarray(errors[row]), (5, 10, 20))
+        print(f"| {row[0]:,} / {row[1]:,} | {'all' if row[2] is None else f'first {row[2]:,}'} | {auc[5]:.3f} | "
+              f"{auc[10]:.3f} | {auc[20]:.3f} | {1e3 * np.mean(seconds[row]):.1f} |")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,9 @@ one by :func:`hdconv_client.colmap.verify` through a running service, and each i
 - ``dev``: the five TUM fr1/360 frames of ``../shared/data/real/pairs2d`` (motion-capture poses, relative to
   frame 0; FULL_OPENCV camera with the TUM calibration);
 - ``throughput``: the synthetic database with every pair's matches resampled to exactly ``--throughput-matches``
-  (default 2,000; the raw matches, then random keypoint pairings as outliers), verified by both.
+  (default 2,000; the raw matches, then random keypoint pairings as outliers), verified by both; most of the
+  sequence's pairs do not overlap, so most of these are random pairings (a worst case for RANSAC).
+  ``--throughput-min-raw 1000`` keeps only the pairs with at least 1,000 raw matches (the overlapping ones).
 
 Reported per dataset and method: registered images, 3D points, mean reprojection error (px), mean track length,
 relative-rotation error of the registered cameras against the ground truth (all pairs; the wide-baseline
@@ -102,22 +104,30 @@ def build_database(path: Path, data: dict, max_features: int) -> None:
     pycolmap.match_exhaustive(path, matching_options=matching, device=pycolmap.Device.cpu)
 
 
-def resample_matches(path: Path, count: int, seed: int = 0) -> int:
-    """Every pair gets exactly ``count`` matches: its raw ones (a random subset if more), then random pairings."""
+def resample_matches(path: Path, count: int, seed: int = 0, min_raw: int = 0) -> int:
+    """Every pair gets exactly ``count`` matches: its raw ones (a random subset if more), then random pairings.
+
+    Pairs with fewer than ``min_raw`` raw matches are dropped first (``min_raw`` 1,000 of 2,000 keeps the
+    overlapping pairs, at least half of whose matches are COLMAP's own). Returns the number of pairs kept.
+    """
     rng = np.random.default_rng(seed)
     with pycolmap.Database.open(path) as db:
         sizes = {image.image_id: db.num_keypoints_for_image(image.image_id) for image in db.read_all_images()}
         pair_ids, matches = db.read_all_matches()
         db.clear_matches()
         db.clear_two_view_geometries()
+        kept = 0
         for pair_id, rows in zip(pair_ids, matches, strict=True):
             id1, id2 = pycolmap.pair_id_to_image_pair(pair_id)
             rows = np.asarray(rows, np.uint32).reshape(-1, 2)
+            if len(rows) < min_raw:
+                continue
+            kept += 1
             rows = rows[rng.permutation(len(rows))[:count]]
             extra = count - len(rows)
             random = np.stack([rng.integers(0, sizes[id1], extra), rng.integers(0, sizes[id2], extra)], 1)
             db.write_matches(id1, id2, np.concatenate([rows, random.astype(np.uint32)]))
-    return len(pair_ids)
+    return kept
 
 
 # ------------------------------------------------------------------------------------------- verification
@@ -377,7 +387,7 @@ def run_dataset(name: str, data: dict, work: Path, args, previous: dict) -> tupl
 def run_throughput(work: Path, args) -> dict:
     path = work / "throughput.db"
     shutil.copyfile(work / "synthetic_raw.db", path)
-    pairs = resample_matches(path, args.throughput_matches)
+    pairs = resample_matches(path, args.throughput_matches, min_raw=args.throughput_min_raw)
     limit = args.throughput_pairs
     if limit and limit < pairs:  # keep the first pairs only (their matches are already resampled)
         with pycolmap.Database.open(path) as db:
@@ -385,7 +395,7 @@ def run_throughput(work: Path, args) -> dict:
             for pair_id in pair_ids[limit:]:
                 db.delete_matches(*pycolmap.pair_id_to_image_pair(pair_id))
         pairs = limit
-    out = {"pairs": pairs, "matches_per_pair": args.throughput_matches}
+    out = {"pairs": pairs, "matches_per_pair": args.throughput_matches, "min_raw_matches": args.throughput_min_raw}
     colmap_copy = work / "throughput_colmap.db"
     shutil.copyfile(path, colmap_copy)
     out["colmap"] = verify_colmap(colmap_copy)
@@ -455,9 +465,11 @@ def write_markdown(results: dict, path: Path) -> Path:
         lines.append("")
     if "throughput" in results:
         block = results["throughput"]
+        only = (f" with at least {block['min_raw_matches']} raw matches" if block.get("min_raw_matches") else "")
         lines += ["## Throughput", "",
-                  f"{block['pairs']} pairs of the synthetic database, each with exactly {block['matches_per_pair']} "
-                  "matches; the service on the same machine.", "", "| | pairs/s | seconds | load (1 min) |",
+                  f"{block['pairs']} pairs of the synthetic database{only}, each with exactly "
+                  f"{block['matches_per_pair']} matches (raw, then random pairings); the service on the same machine.",
+                  "", "| | pairs/s | seconds | load (1 min) |",
                   "| --- | --- | --- | --- |"]
         for method in ("colmap", "hdconv"):
             entry = block[method]
@@ -482,6 +494,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=hdconv_colmap.DEFAULT_BATCH_SIZE)
     parser.add_argument("--throughput-matches", type=int, default=2000)
     parser.add_argument("--throughput-pairs", type=int, default=64, help="0: every pair")
+    parser.add_argument("--throughput-min-raw", type=int, default=0,
+                        help="throughput: only pairs with at least this many raw matches (1000: the overlapping ones)")
     parser.add_argument("--datasets", default="synthetic,dev,throughput")
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the hdconv reconstructions")
     parser.add_argument("--plot-only", action="store_true", help="only redraw --plot from the saved models")

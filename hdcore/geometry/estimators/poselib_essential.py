@@ -35,11 +35,13 @@ def _msac_cost(x1: np.ndarray, x2: np.ndarray, essential: np.ndarray, threshold:
 def refine_pose(
     x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray, threshold: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Non-linear polish of an OpenCV RANSAC / MAGSAC pose (``poselib.refine_relative_pose`` on its inliers).
+    """Non-linear polish of a pose on its consensus set (``poselib.refine_relative_pose`` on its inliers).
 
-    OpenCV returns its best minimal (five-point) sample, whose pose is off by about a degree at half a pixel of
-    noise; a Sampson refinement on the consensus set (robust Cauchy loss at the threshold) removes most of that.
-    The refined pose is kept only if it lowers the MSAC cost ``sum(min(d_sampson, threshold^2))``.
+    For an OpenCV RANSAC / MAGSAC pose, its best minimal (five-point) sample, off by about a degree at half a pixel
+    of noise; for a PoseLib pose found on a subset of the matches (``estimate_relative_pose(scored_rows=...)``),
+    the pose of that subset. A Sampson refinement on the consensus set among all matches (robust Cauchy loss at
+    the threshold) removes most of the difference. The refined pose is kept only if it lowers the MSAC cost
+    ``sum(min(d_sampson, threshold^2))``.
 
     Args:
         x1, x2: float64 [N, 2] normalized coordinates.
@@ -74,9 +76,16 @@ def refine_pose(
 
 def estimate_relative_pose(
     x1: np.ndarray, x2: np.ndarray, threshold: float, *, iterations: int, progressive: bool = False, seed: int = 0,
-    min_iterations: int | None = None,
+    min_iterations: int | None = None, scored_rows: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | tuple[None, None, None]:
     """``poselib.estimate_relative_pose``: LO-RANSAC with non-linear refinement.
+
+    With ``scored_rows`` = M < N, the search (sampling and scoring) runs on the first M rows only, and its pose is
+    then refined on its consensus set among all N rows (:func:`refine_pose`). Each hypothesis costs time linear in
+    the rows it is scored on, so this bounds the search's cost on large match sets (with PROSAC's order, most
+    confident first, the early hypotheses come from the first rows anyway). The pipelines do not use it: on the
+    synthetic test's repeated structures the top of the network's ranking can hold a coherent wrong motion that
+    the full search outvotes (``benchmarks/essential_iterations.py --scored-rows``; ``docs/results/sfm.md``).
 
     Args:
         x1, x2: float64 [N, 2] normalized coordinates.
@@ -86,17 +95,25 @@ def estimate_relative_pose(
         seed: PoseLib's per-call RNG seed (0 is its default).
         min_iterations: hypotheses at least; None keeps PoseLib's default (1,000), which the pipelines use
             (``benchmarks/essential_iterations.py`` measures what fewer cost).
+        scored_rows: rows the search runs on (>= :data:`MIN_INLIERS`); None: all.
 
     Returns:
         ``(R, t, inliers)`` (float64 [3, 3], unit float64 [3], bool [N]), or ``(None, None, None)`` with fewer
         than :data:`MIN_INLIERS` inliers.
     """
+    if scored_rows is not None and scored_rows < MIN_INLIERS:
+        raise ValueError(f"scored_rows must be >= {MIN_INLIERS}, got {scored_rows}")
+    subset = scored_rows is not None and scored_rows < len(x1)
+    rows = slice(0, scored_rows if subset else len(x1))
     options = {"max_epipolar_error": threshold, "max_iterations": iterations, "success_prob": SUCCESS_PROBABILITY,
                "progressive_sampling": progressive, "seed": seed,
                **({} if min_iterations is None else {"min_iterations": min_iterations})}
-    pose, info = poselib.estimate_relative_pose(x1, x2, IDENTITY_CAMERA, IDENTITY_CAMERA, options, {})
-    inliers = np.asarray(info["inliers"], dtype=bool)
+    pose, info = poselib.estimate_relative_pose(x1[rows], x2[rows], IDENTITY_CAMERA, IDENTITY_CAMERA, options, {})
     if info["num_inliers"] < MIN_INLIERS:
         return None, None, None
     R, t = np.asarray(pose.R, float), np.asarray(pose.t, float)
-    return R, t / np.linalg.norm(t), inliers
+    t = t / np.linalg.norm(t)
+    if not subset:
+        return R, t, np.asarray(info["inliers"], dtype=bool)
+    R, t = refine_pose(x1, x2, R, t, _sampson(x1, x2, essential_from_pose(R, t)) < threshold**2, threshold)
+    return R, t, _sampson(x1, x2, essential_from_pose(R, t)) < threshold**2
