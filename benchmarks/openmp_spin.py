@@ -1,0 +1,141 @@
+"""``colmap verify`` throughput of the service against OpenMP's spin-wait setting (not in CI, not a test).
+
+``hdcore.openmp`` starts the service with ``GOMP_SPINCOUNT=30000`` (libgomp's own default: 300,000). This measures
+what that buys: per round and per setting it starts a real ``python -m service.main`` (all of ``checkpoints/``,
+the service's defaults otherwise) with the setting in its environment, verifies two throughput databases with
+:func:`hdconv_client.colmap.verify` (as ``benchmarks/sfm.py`` does), and records pairs/s and the server's CPU
+seconds (from ``/proc``). The settings alternate within each round, since this machine's speed drifts by more than
+the effect. Databases, from ``WORK/synthetic_raw.db`` (written by ``benchmarks/sfm.py``): every pair resampled to
+2,000 matches (``padded``: mostly random pairings of views that do not overlap) and only the pairs with at least
+1,000 raw matches (``overlapping``)::
+
+    python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 \\
+        --out docs/results/openmp_spin.json --plot docs/openmp_spin.png
+
+A setting is ``default`` (no variable: the service sets its own), a number (``GOMP_SPINCOUNT``) or ``PASSIVE``
+(``OMP_WAIT_POLICY=PASSIVE``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import sfm  # benchmarks/sfm.py: its resample_matches, and the import paths of the client
+from hdconv_client import Client
+from hdconv_client import colmap as hdconv_colmap
+from matplotlib.figure import Figure
+
+from hdcore.cli.bench_service import Server
+from hdcore.openmp import SPIN_COUNT
+
+REPO = Path(__file__).resolve().parents[1]
+WORKLOADS = {"padded": 0, "overlapping": 1000}  # name -> least raw matches a pair needs to be kept
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
+def _environment(setting: str) -> None:
+    for name in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY"):
+        os.environ.pop(name, None)  # this process's own hdcore import set GOMP_SPINCOUNT
+    if setting == "PASSIVE":
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    elif setting != "default":
+        os.environ["GOMP_SPINCOUNT"] = str(int(setting))
+
+
+def measure(setting: str, databases: dict[str, Path], work: Path) -> dict[str, dict]:
+    """One server with ``setting``; per workload: pairs, seconds, pairs/s and the server's CPU seconds."""
+    _environment(setting)
+    server = Server(REPO / "checkpoints", work)
+    out = {}
+    try:
+        with Client(server.url, timeout=600) as client:
+            for name, source in databases.items():
+                copy = work / f"{name}_run.db"
+                shutil.copyfile(source, copy)
+                cpu, started = _cpu_seconds(server.process.pid), time.perf_counter()
+                report = hdconv_colmap.verify(copy, client, overwrite=True, progress=False)
+                seconds = time.perf_counter() - started
+                out[name] = {"pairs": report.verified, "seconds": seconds, "pairs_per_second": report.verified / seconds,
+                             "server_cpu_s": _cpu_seconds(server.process.pid) - cpu}
+    finally:
+        server.stop()
+    return out
+
+
+def _label(setting: str) -> str:
+    if setting == "default":
+        return f"hdconv's default (GOMP_SPINCOUNT={SPIN_COUNT})"
+    if setting == "PASSIVE":
+        return "OMP_WAIT_POLICY=PASSIVE"
+    return f"GOMP_SPINCOUNT={setting}" + (" (libgomp's default)" if setting == "300000" else "")
+
+
+def plot(results: dict, path: Path) -> None:
+    figure = Figure(figsize=(9, 3.6))
+    for ax, name in zip(figure.subplots(1, len(WORKLOADS)), WORKLOADS, strict=True):
+        for index, setting in enumerate(results["settings"]):
+            values = [r[setting][name]["pairs_per_second"] for r in results["rounds"]]
+            ax.plot(range(1, len(values) + 1), values, "o-", color=f"C{index}",
+                    label=f"{_label(setting)}: median {statistics.median(values):.1f}")
+        ax.set(title=f"{name} ({results['rounds'][0][results['settings'][0]][name]['pairs']} pairs, 2,000 matches)",
+               xlabel="round (settings alternated)", ylabel="pairs / s")
+        ax.set_xticks(range(1, len(results["rounds"]) + 1))
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    figure.suptitle("colmap verify through the service, by OpenMP spin-wait setting (2 CPU cores)")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--work", type=Path, default=Path("/tmp/sfmwork"), help="holds benchmarks/sfm.py's synthetic_raw.db")
+    parser.add_argument("--settings", nargs="+", default=["default", "300000"])
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=None, help="JSON of every round")
+    parser.add_argument("--plot", type=Path, default=None, help="PNG of pairs/s per round")
+    parser.add_argument("--replot", type=Path, default=None, help="only draw --plot from this earlier --out JSON")
+    args = parser.parse_args()
+    if args.replot is not None:
+        plot(json.loads(args.replot.read_text()), args.plot)
+        return
+    raw = args.work / "synthetic_raw.db"
+    if not raw.is_file():
+        sys.exit(f"{raw} is missing: run benchmarks/sfm.py --datasets synthetic --work {args.work} first")
+    databases = {}
+    for name, least in WORKLOADS.items():
+        databases[name] = args.work / f"spin_{name}.db"
+        shutil.copyfile(raw, databases[name])
+        sfm.resample_matches(databases[name], 2000, min_raw=least)
+    results = {"command": "python benchmarks/openmp_spin.py " + " ".join(sys.argv[1:]), "settings": args.settings,
+               "rounds": []}
+    for round_index in range(args.rounds):
+        results["rounds"].append({})
+        for setting in args.settings:
+            results["rounds"][-1][setting] = measure(setting, databases, args.work)
+            cells = ", ".join(f"{name} {entry['pairs_per_second']:.1f} pairs/s ({entry['server_cpu_s']:.1f} s CPU)"
+                              for name, entry in results["rounds"][-1][setting].items())
+            print(f"round {round_index + 1} {setting}: {cells}", flush=True)
+    for setting in args.settings:
+        medians = {name: statistics.median(r[setting][name]["pairs_per_second"] for r in results["rounds"])
+                   for name in WORKLOADS}
+        print(f"median {setting}: " + ", ".join(f"{name} {value:.1f} pairs/s" for name, value in medians.items()))
+    if args.out is not None:
+        args.out.write_text(json.dumps(results, indent=1))
+    if args.plot is not None:
+        plot(results, args.plot)
+
+
+if __name__ == "__main__":
+    main()
