@@ -3,8 +3,8 @@
 ``hdcore.openmp`` starts the service with ``GOMP_SPINCOUNT=30000`` (libgomp's own default: 300,000). This measures
 what that buys: per round and per setting it starts a real ``python -m service.main`` (all of ``checkpoints/``,
 the service's defaults otherwise) with the setting in its environment, verifies two throughput databases with
-:func:`hdconv_client.colmap.verify` (as ``benchmarks/sfm.py`` does), and records pairs/s and the server's CPU
-seconds (from ``/proc``). The settings alternate within each round, since this machine's speed drifts by more than
+``benchmarks/sfm.py``'s ``verify_hdconv`` (:func:`hdconv_client.colmap.verify`, timed as there), and records
+pairs/s and the server's CPU seconds (from ``/proc``). The settings alternate within each round, since this machine's speed drifts by more than
 the effect. Databases, from ``WORK/synthetic_raw.db`` (written by ``benchmarks/sfm.py``): every pair resampled to
 2,000 matches (``padded``: mostly random pairings of views that do not overlap) and only the pairs with at least
 1,000 raw matches (``overlapping``)::
@@ -24,11 +24,9 @@ import os
 import shutil
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import sfm  # benchmarks/sfm.py: its resample_matches, and the import paths of the client
-from hdconv_client import Client
 from hdconv_client import colmap as hdconv_colmap
 from matplotlib.figure import Figure
 
@@ -59,15 +57,15 @@ def measure(setting: str, databases: dict[str, Path], work: Path) -> dict[str, d
     server = Server(REPO / "checkpoints", work)
     out = {}
     try:
-        with Client(server.url, timeout=600) as client:
-            for name, source in databases.items():
-                copy = work / f"{name}_run.db"
-                shutil.copyfile(source, copy)
-                cpu, started = _cpu_seconds(server.process.pid), time.perf_counter()
-                report = hdconv_colmap.verify(copy, client, overwrite=True, progress=False)
-                seconds = time.perf_counter() - started
-                out[name] = {"pairs": report.verified, "seconds": seconds, "pairs_per_second": report.verified / seconds,
-                             "server_cpu_s": _cpu_seconds(server.process.pid) - cpu}
+        for name, source in databases.items():
+            copy = work / f"{name}_run.db"
+            shutil.copyfile(source, copy)
+            cpu = _cpu_seconds(server.process.pid)
+            timing = sfm.verify_hdconv(copy, server.url, None, hdconv_colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT,
+                                       hdconv_colmap.DEFAULT_BATCH_SIZE)  # the call benchmarks/sfm.py times
+            pairs = timing["report"]["verified"]
+            out[name] = {"pairs": pairs, "seconds": timing["seconds"], "pairs_per_second": pairs / timing["seconds"],
+                         "server_cpu_s": _cpu_seconds(server.process.pid) - cpu}
     finally:
         server.stop()
     return out
