@@ -9,8 +9,12 @@ costs: for each (min, max) budget, PoseLib PROSAC on the network's p >= 0.05 mat
     python benchmarks/essential_iterations.py --model checkpoints/essential-sc.json --regime ratio \\
         --data data_cache/essential_nn/train_00300.npz:-30 data_cache/essential_val/train_00800.npz:100
 
-``--scored-rows M ...`` adds rows for today's budget with the search on the M most probable matches only and the
-pose refined on all of them (``estimate_relative_pose(scored_rows=M)``).
+``--first-rows M ...`` adds rows for today's budget with the search on the M most probable matches only and the
+pose refined on all of them (``estimate_relative_pose(searches=[range(M)])``); ``--search-inliers E ...`` rows
+with the pipelines' subset search (``estimate_matches(search_inliers=E)``: two interleaved subsets spread over
+the ranking, each expected to hold E inliers, where the probabilities expect at least 2E; ``probability_searches``).
+``--seeds K`` repeats every row with PoseLib seeds 0..K-1 and reports the mean (one seed's AUC moves by up to a
+point on 130 pairs).
 
 ``--data`` takes ``PATH:N`` items, the first N pairs (or the last -N) of each file (validation pairs: the 30 that
 training holds out and the 100 of ``hdconv data essential --split train --start 800 --pairs 100 --out
@@ -31,7 +35,7 @@ from hdcore.data.essential import REGIMES, regime_view
 from hdcore.data.essential_io import load_pairs
 from hdcore.eval.essential import network_input
 from hdcore.geometry.epipolar import pose_auc, pose_errors
-from hdcore.geometry.estimators.poselib_essential import estimate_relative_pose
+from hdcore.geometry.estimators.poselib_essential import estimate_relative_pose, probability_searches
 from hdcore.pipelines.essential import PROSAC_THRESHOLD, RANSAC_THRESHOLDS
 
 BUDGETS = ((1000, 10000), (100, 10000), (20, 10000), (1000, 2000), (100, 2000), (20, 1000))
@@ -55,17 +59,21 @@ def main() -> None:
     parser.add_argument("--data", nargs="+", default=["data_cache/essential_nn/train_00300.npz:-30",
                                                       "data_cache/essential_val/train_00800.npz:100"])
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--scored-rows", type=int, nargs="*", default=[],
+    parser.add_argument("--first-rows", type=int, nargs="*", default=[],
                         help="also: today's budget with the search on the first M rows (most probable) only")
+    parser.add_argument("--search-inliers", type=int, nargs="*", default=[],
+                        help="also: today's budget with the pipelines' two-subset search sized for E inliers")
+    parser.add_argument("--seeds", type=int, default=1, help="PoseLib seeds per row (mean reported)")
     parser.add_argument("--budgets", choices=("all", "default"), default="all",
-                        help="default: only today's budget (with --scored-rows: the comparison alone)")
+                        help="default: only today's budget (with --first-rows / --search-inliers: the comparison)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     predictor = load_checkpoint(args.model).predictor
     pairs = [regime_view(pair, args.regime) for pair in _pairs(args.data)]
-    rows = [(*budget, None) for budget in (BUDGETS if args.budgets == "all" else [DEFAULT_BUDGET])]
-    rows += [(*DEFAULT_BUDGET, m) for m in args.scored_rows]
-    errors = {row: [] for row in rows}
+    rows = [(*budget, "all", 0) for budget in (BUDGETS if args.budgets == "all" else [DEFAULT_BUDGET])]
+    rows += [(*DEFAULT_BUDGET, "first", m) for m in args.first_rows]
+    rows += [(*DEFAULT_BUDGET, "subsets", e) for e in args.search_inliers]
+    errors = {(row, seed): [] for row in rows for seed in range(args.seeds)}
     seconds = {row: [] for row in rows}
     threshold = RANSAC_THRESHOLDS["poselib_prosac"]
     for pair in tqdm(pairs, desc="pairs"):
@@ -73,18 +81,25 @@ def main() -> None:
         kept = np.flatnonzero(p >= PROSAC_THRESHOLD)
         order = kept[np.argsort(-p[kept], kind="stable")]
         for row in rows:
-            started = time.perf_counter()
-            R, t, _ = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold, iterations=row[1],
-                                             progressive=True, min_iterations=row[0], scored_rows=row[2])
-            seconds[row].append(time.perf_counter() - started)
-            errors[row].append(180.0 if R is None else max(pose_errors(R, t, pair.R, pair.t)))
-    print(f"{args.model}, regime {args.regime}, {len(pairs)} pairs\n")
+            kind, size = row[2], row[3]
+            searches = ([np.arange(min(size, len(order)))] if kind == "first" and len(order) >= 5 else
+                        probability_searches(p[order], size) if kind == "subsets" else None)
+            for seed in range(args.seeds):
+                started = time.perf_counter()
+                R, t, _ = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold, iterations=row[1],
+                                                 progressive=True, min_iterations=row[0], seed=seed,
+                                                 searches=searches)
+                seconds[row].append(time.perf_counter() - started)
+                errors[row, seed].append(180.0 if R is None else max(pose_errors(R, t, pair.R, pair.t)))
+    print(f"{args.model}, regime {args.regime}, {len(pairs)} pairs, mean of {args.seeds} PoseLib seed(s)\n")
     print("| min / max hypotheses | searched rows | AUC@5 | AUC@10 | AUC@20 | estimator ms per pair |\n"
           "| --- | --- | ---: | ---: | ---: | ---: |")
     for row in rows:
-        auc = pose_auc(np.asarray(errors[row]), (5, 10, 20))
-        print(f"| {row[0]:,} / {row[1]:,} | {'all' if row[2] is None else f'first {row[2]:,}'} | {auc[5]:.3f} | "
-              f"{auc[10]:.3f} | {auc[20]:.3f} | {1e3 * np.mean(seconds[row]):.1f} |")
+        auc = {k: np.mean([pose_auc(np.asarray(errors[row, seed]), (k,))[k] for seed in range(args.seeds)])
+               for k in (5, 10, 20)}
+        searched = {"all": "all", "first": f"first {row[3]:,}", "subsets": f"2 subsets of E = {row[3]:,}"}[row[2]]
+        print(f"| {row[0]:,} / {row[1]:,} | {searched} | {auc[5]:.3f} | {auc[10]:.3f} | {auc[20]:.3f} | "
+              f"{1e3 * np.mean(seconds[row]):.1f} |")
 
 
 if __name__ == "__main__":

@@ -71,6 +71,8 @@ class CheckpointMeta(Mapping[str, Any]):
         domain: the input domain the network was trained on (line / plane).
         input_features: extra per-point features the network takes (line / plane), else None.
         estimator_thresholds: measured inlier threshold per estimator (essential).
+        estimator_search_inliers: measured subset-search size E per PoseLib estimator (essential;
+            ``hdcore.pipelines.essential.estimate_matches(search_inliers=...)``).
         training: data, steps, seeds and wall time of the run.
         metrics: validation metrics at the end of training.
         reproduce: the command that produced the checkpoint (:func:`reproduce_command`).
@@ -92,6 +94,7 @@ class CheckpointMeta(Mapping[str, Any]):
     domain: dict[str, Any] | None = None
     input_features: dict[str, Any] | None = None
     estimator_thresholds: dict[str, Any] | None = None
+    estimator_search_inliers: dict[str, Any] | None = None
     training: dict[str, Any] | None = None
     metrics: dict[str, Any] | None = None
     reproduce: str | None = None

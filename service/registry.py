@@ -72,6 +72,8 @@ class ServedModel:
             "metrics": meta.get("metrics"),
             "reproduce": meta.get("reproduce"),
             "domain": meta.get("domain"),
+            "estimator_thresholds": meta.get("estimator_thresholds"),
+            "estimator_search_inliers": meta.get("estimator_search_inliers"),
         }
 
 

@@ -117,8 +117,9 @@ def _eval_essential(args: argparse.Namespace) -> None:
         held_out = essential.split_validation(essential.load_training_pairs(Path(args.validation)), args.val_pairs)[1]
         datasets = {"synthetic validation": held_out, **datasets}
     paths = args.checkpoint or _essential_checkpoints(Path(args.checkpoints))
-    predictors, regimes = essential_eval.load_predictors(paths)
-    results = essential_eval.evaluate(datasets, predictors, args.out, name=args.name, regimes=regimes)
+    predictors, regimes, searches = essential_eval.load_predictors(paths)
+    results = essential_eval.evaluate(datasets, predictors, args.out, name=args.name, regimes=regimes,
+                                      search_inliers=searches)
     print(Path(results["files"][0]).read_text())
 
 

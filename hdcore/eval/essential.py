@@ -56,6 +56,7 @@ from hdcore.inference import NetworkInput
 from hdcore.pipelines.essential import (
     PROSAC_THRESHOLD,
     correspondence_input,
+    default_search_inliers,
     estimate_essential,
     takes_ratios,
 )
@@ -186,7 +187,7 @@ def split_suspect(pairs: Sequence[EssentialPair], name: str) -> dict[str, list[E
 
 
 def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, SupportsPredict], desc: str,
-                      regimes: Mapping[str, str]):
+                      regimes: Mapping[str, str], search_inliers: Mapping[str, int | None]):
     rows, probabilities = [], {}
     has_nn = any(p.ratios is not None and np.any(p.ratios >= DEFAULT_RATIO) for p in pairs)
     for method, estimator, regime in CLASSICAL:
@@ -218,11 +219,14 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
                   for p, view in zip(outputs, views, strict=True)]
         prefix = {"ratio": "SIFT + ratio", "nn": "SIFT NN", "mutual_nn": "SIFT mutual NN"}[regime]
         for label, estimator, selection in NETWORK_ESTIMATORS:
+            search = search_inliers.get(name) if estimator == "poselib_prosac" else None
+            if search is not None:  # the model's subset search, as the service runs it
+                label = f"{label}, 2 subset searches of E = {search}"
             errors, times, verified = [], [], []
             for view, probability, network_time in zip(views, outputs, network_times, strict=True):
                 started = time.perf_counter()
                 estimate = estimate_essential(view.x1, view.x2, probability, estimator=estimator,
-                                              threshold=selection)
+                                              threshold=selection, search_inliers=search)
                 times.append(network_time + time.perf_counter() - started)
                 errors.append(estimate_pose_errors(view, estimate))
                 verified.append(classification_scores(_mask(estimate.verified_inliers, len(view)), view.labels)[2])
@@ -333,6 +337,7 @@ def evaluate(
     *,
     name: str = "essential",
     regimes: Mapping[str, str] | None = None,
+    search_inliers: Mapping[str, int | None] | None = None,
 ) -> dict:
     """Runs every row of Table 4 on every dataset and writes ``<name>.md``, ``<name>.json``, ``<name>_fig7.png``.
 
@@ -344,6 +349,8 @@ def evaluate(
         name: file name stem.
         regimes: ``{predictor name: regime}`` (:data:`REGIMES`) of the matches each network gets; default
             ``"nn"`` (all stored) on nearest-neighbour data, ``"ratio"`` on ratio-test data.
+        search_inliers: ``{predictor name: E}``, the PROSAC rows' subset search (a checkpoint's
+            ``estimator_search_inliers`` metadata, as the service runs it); default none (one full search).
 
     Returns:
         The JSON-serializable results: ``{"datasets": {name: {"stats", "rows"}}, "machine", "files"}``.
@@ -360,7 +367,8 @@ def evaluate(
                "probability_threshold": PROBABILITY_THRESHOLD}
     probabilities = {}
     for dataset, items in datasets.items():
-        rows, probabilities[dataset] = _evaluate_dataset(items, predictors, dataset, dict(regimes or {}))
+        rows, probabilities[dataset] = _evaluate_dataset(items, predictors, dataset, dict(regimes or {}),
+                                                         dict(search_inliers or {}))
         results["datasets"][dataset] = {
             "stats": _dataset_stats(items),
             "rows": [{**row.__dict__, "map": {str(k): v for k, v in row.map.items()},
@@ -378,15 +386,15 @@ _METHOD_LABELS = {"ours": "Ours", "ours-sc": "Ours+SC", "ours-cross": "Ours (cro
                   "ours-sc-hybrid1": "Ours+SC (cube at stride 1)", "yi": "Yi et al."}
 
 
-def load_predictors(paths) -> tuple[dict, dict]:
-    """Checkpoints -> (``{label: predictor}``, ``{label: regime}``).
+def load_predictors(paths) -> tuple[dict, dict, dict]:
+    """Checkpoints -> (``{label: predictor}``, ``{label: regime}``, ``{label: PROSAC subset search E or None}``).
 
     Labels come from the checkpoint's method (Ours, Ours+SC, Yi et al.), with "(NN)" / "(mutual NN)" for networks
     trained on (mutual) nearest-neighbour matches (metadata ``matcher``), which get that regime (``"nn"`` for the
     other nearest-neighbour matchers); the others get ``"ratio"``. A label already taken gets the checkpoint's
     name in brackets.
     """
-    predictors, regimes = {}, {}
+    predictors, regimes, searches = {}, {}, {}
     for path in paths:
         loaded = load_checkpoint(path)
         matcher = loaded.meta.get("matcher") or "ratio"
@@ -400,7 +408,8 @@ def load_predictors(paths) -> tuple[dict, dict]:
         while label in predictors:
             label += "'"
         predictors[label], regimes[label] = loaded.predictor, regime
-    return predictors, regimes
+        searches[label] = default_search_inliers("poselib_prosac", loaded.meta.get("estimator_search_inliers"))
+    return predictors, regimes, searches
 
 
 def load_datasets(test, real, *, pairs: int | None = None, figure_pairs: int = 2, max_features: int = 8000,

@@ -28,7 +28,11 @@ from hdcore.geometry.epipolar import (
     weighted_eight_point,
 )
 from hdcore.geometry.estimators.opencv_essential import find_essential
-from hdcore.geometry.estimators.poselib_essential import estimate_relative_pose, refine_pose
+from hdcore.geometry.estimators.poselib_essential import (
+    estimate_relative_pose,
+    probability_searches,
+    refine_pose,
+)
 from hdcore.geometry.matching import (
     DEFAULT_CONTRAST_THRESHOLD,
     DEFAULT_MAX_FEATURES,
@@ -63,6 +67,7 @@ __all__ = [
     "NormalizedMatches",
     "PixelMatches",
     "correspondence_input",
+    "default_search_inliers",
     "default_threshold",
     "estimate_essential",
     "estimate_matches",
@@ -281,6 +286,14 @@ def default_threshold(estimator: str, model_thresholds: dict | None = None) -> f
     return PROSAC_THRESHOLD if estimator == "poselib_prosac" else 0.5
 
 
+def default_search_inliers(estimator: str, model_values: dict | None = None) -> int | None:
+    """The ``search_inliers`` an estimator runs with for a model: the checkpoint's ``estimator_search_inliers``
+    metadata (``{estimator: E}``, measured on validation for that network), else None (one full search)."""
+    if model_values and estimator in model_values and model_values[estimator] is not None:
+        return int(model_values[estimator])
+    return None
+
+
 def estimate_essential(
     x1,
     x2,
@@ -291,6 +304,7 @@ def estimate_essential(
     ransac_threshold: float | None = None,
     refine: bool = True,
     seed: int = 0,
+    search_inliers: int | None = None,
 ) -> EssentialEstimate:
     """Essential matrix and relative pose from matches and their inlier probabilities.
 
@@ -323,6 +337,11 @@ def estimate_essential(
         refine: polish OpenCV's RANSAC / MAGSAC pose by a robust Sampson refinement on its inliers (PoseLib
             refines on its own; weighted eight-point is already a least-squares fit).
         seed: RNG seed of the PoseLib estimators (0 is PoseLib's own default); OpenCV's draw from its global RNG.
+        search_inliers: PoseLib estimators only: None (one search on every predicted inlier), or E (>= 5): where
+            the probabilities expect at least 2E inliers, two searches on interleaved subsets of the ranking that
+            each expect E, the better pose over all rows kept (``probability_searches``; a served model's
+            ``estimator_search_inliers`` metadata, ``default_search_inliers``). It bounds the search's cost on
+            large, clean match sets.
 
     Returns:
         EssentialEstimate; ``essential`` is None (with a ``reason``) when too few predicted inliers remain or
@@ -331,12 +350,13 @@ def estimate_essential(
     matches = NormalizedMatches.checked(x1, x2)
     probability = checks.probabilities(probability, "probability", len(matches.x1))
     return estimate_matches(matches, probability, estimator=estimator, threshold=threshold,
-                            ransac_threshold=ransac_threshold, refine=refine, seed=seed)
+                            ransac_threshold=ransac_threshold, refine=refine, seed=seed,
+                            search_inliers=search_inliers)
 
 
 def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, estimator: str = DEFAULT_ESTIMATOR,
                      threshold: float | None = None, ransac_threshold: float | None = None, refine: bool = True,
-                     seed: int = 0) -> EssentialEstimate:
+                     seed: int = 0, search_inliers: int | None = None) -> EssentialEstimate:
     """:func:`estimate_essential` on checked matches: the trusted internal path.
 
     The arrays are not checked again: ``matches`` was checked when it was built and ``probability`` is float [N]
@@ -354,6 +374,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
         ransac_threshold = RANSAC_THRESHOLDS.get(estimator, RANSAC_THRESHOLDS["ransac"])
     if not ransac_threshold > 0:
         raise ValueError(f"ransac_threshold must be > 0, got {ransac_threshold}")
+    if search_inliers is not None and search_inliers < MIN_SAMPLE["poselib"]:
+        raise ValueError(f"search_inliers must be >= {MIN_SAMPLE['poselib']}, got {search_inliers}")
     inliers = np.flatnonzero(probability >= threshold)
 
     def failure(reason: str) -> EssentialEstimate:
@@ -367,8 +389,11 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
     if estimator in ("poselib", "poselib_prosac"):
         progressive = estimator == "poselib_prosac"
         order = np.argsort(-probability[inliers], kind="stable") if progressive else np.arange(len(inliers))
+        searches = None if search_inliers is None else probability_searches(probability[inliers][order],
+                                                                             search_inliers)
         R, t, ordered_mask = estimate_relative_pose(y1[order], y2[order], ransac_threshold,
-                                                    iterations=RANSAC_ITERATIONS, progressive=progressive, seed=seed)
+                                                    iterations=RANSAC_ITERATIONS, progressive=progressive, seed=seed,
+                                                    searches=searches)
         if R is None:
             return failure("PoseLib found no relative pose with at least 5 inliers")
         mask = np.zeros(len(inliers), dtype=bool)

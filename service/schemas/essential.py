@@ -16,6 +16,7 @@ from hdcore.pipelines.essential import (
     DEFAULT_IMAGE_FEATURES,
     DEFAULT_RATIO,
     MAX_FEATURES_LIMIT,
+    default_search_inliers,
     default_threshold,
 )
 from hdcore.tasks import DEFAULT_ESSENTIAL_ESTIMATOR, DEFAULT_MATCHER, ESSENTIAL_ESTIMATORS, MATCHERS
@@ -86,6 +87,11 @@ class _Estimation(RequestModel):
         if self._threshold_given and self.threshold is not None:
             return float(self.threshold)
         return default_threshold(self.estimator, model_meta.get("estimator_thresholds"))
+
+    def search_inliers_for(self, model_meta: Mapping[str, Any]) -> int | None:
+        """The served model's measured subset-search size for the estimator (its ``estimator_search_inliers``
+        metadata; ``hdcore.pipelines.essential.estimate_matches(search_inliers=...)``), else None."""
+        return default_search_inliers(self.estimator, model_meta.get("estimator_search_inliers"))
 
 
 class _Cameras(_Estimation):

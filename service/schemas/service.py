@@ -49,6 +49,12 @@ class ModelInfo(ResponseModel):
     reproduce: Any = None
     domain: Any = Field(default=None, description="line / plane: the input domain, densities and subspace "
                                                   "placements the checkpoint was trained for")
+    estimator_thresholds: dict[str, float] | None = Field(
+        default=None, description="essential: the inlier probability threshold measured best per estimator, used "
+                                  "when a request sends none")
+    estimator_search_inliers: dict[str, int] | None = Field(
+        default=None, description="essential: per PoseLib estimator, the inliers E each of two subset searches is "
+                                  "sized for where the probabilities expect at least 2E (else one full search)")
 
 
 class TaskInfo(ResponseModel):

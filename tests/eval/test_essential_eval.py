@@ -74,13 +74,16 @@ def test_a_network_gets_the_regime_it_was_trained_on(tmp_path, matcher, regime, 
     architecture = {**default_architecture("ours-sc"), "channels": [8, 8]}
     meta = {"task": "essential", "dimension": 4, "method": "ours-sc", "matcher": matcher}
     path = save_checkpoint(build_model(architecture), meta, tmp_path, "net")
-    predictors, regimes = load_predictors([path])
-    assert list(predictors) == [label] and regimes == {label: regime}
+    predictors, regimes, searches = load_predictors([path])
+    assert list(predictors) == [label] and regimes == {label: regime} and searches == {label: None}
 
 
 def test_two_checkpoints_of_one_method_and_regime_get_distinct_labels_naming_the_second(tmp_path):
     architecture = {**default_architecture("ours-sc"), "channels": [8, 8]}
     meta = {"task": "essential", "dimension": 4, "method": "ours-sc", "matcher": "ratio"}
-    paths = [save_checkpoint(build_model(architecture), meta, tmp_path, name) for name in ("first", "second")]
-    predictors, _ = load_predictors(paths)
+    searched = {**meta, "estimator_search_inliers": {"poselib_prosac": 256}}
+    paths = [save_checkpoint(build_model(architecture), m, tmp_path, name)
+             for m, name in ((searched, "first"), (meta, "second"))]
+    predictors, _, searches = load_predictors(paths)
     assert list(predictors) == ["Ours+SC", "Ours+SC [second]"]
+    assert searches == {"Ours+SC": 256, "Ours+SC [second]": None}

@@ -105,6 +105,20 @@ class TestEstimateEssential:
         assert np.mean(scene.inlier[estimate.model_inliers]) > 0.95
         assert scene.inlier[estimate.model_inliers].sum() > 0.9 * scene.inlier.sum()
 
+
+    def test_subset_search_maps_its_consensus_set_over_every_predicted_inlier(self):
+        # 2,000 matches at 30 % outliers, confident probabilities: E = 128 searches two subsets of ~200 rows each,
+        # and the pose and its consensus set (in the caller's row order) are those of the full search.
+        scene = two_view_scene(seed=9, n=2000, outlier_ratio=0.3, noise_px=0.3)
+        rng = np.random.default_rng(1)
+        probability = np.where(scene.inlier, rng.uniform(0.6, 1.0, 2000), rng.uniform(0.05, 0.5, 2000))
+        full = estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac")
+        subsets = estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac", search_inliers=128)
+        assert rotation_angle_deg(subsets.rotation, scene.R) < 0.2
+        assert rotation_angle_deg(subsets.rotation, full.rotation) < 0.05
+        assert np.mean(scene.inlier[subsets.model_inliers]) > 0.95
+        assert scene.inlier[subsets.model_inliers].sum() > 0.95 * scene.inlier.sum()
+        assert len(np.setxor1d(subsets.model_inliers, full.model_inliers)) < 0.01 * len(full.model_inliers)
     @pytest.mark.parametrize("estimator", ESTIMATORS)
     def test_without_a_threshold_each_estimator_gets_its_default(self, estimator):
         # PROSAC keeps the doubtful matches (p >= 0.05) and orders them; the others take the hard decision 0.5.
@@ -162,6 +176,7 @@ class TestEstimateEssential:
         ({"estimator": "lmeds"}, "estimator must be one of"),
         ({"threshold": 1.2}, "threshold must be in"),
         ({"ransac_threshold": 0.0}, "ransac_threshold must be > 0"),
+        ({"search_inliers": 4}, "search_inliers must be >= 5"),
         ({"x2": np.zeros((10, 3))}, "x2 must have shape"),
     ])
     def test_bad_input_raises_naming_the_argument(self, arguments, field):

@@ -125,6 +125,7 @@ def ratio_server(tmp_path_factory):
     meta_path = directory / "essential-ratio-test.json"
     meta = json.loads(meta_path.read_text())
     meta["estimator_thresholds"] = {"poselib_prosac": 0.999}  # a per-model default (far from 0.05)
+    meta["estimator_search_inliers"] = {"poselib_prosac": 16}  # small enough for a subset search on 400 rows
     meta_path.write_text(json.dumps(meta))
     running = start(tmp_path_factory.mktemp("ratio-logs"), directory)
     yield running
@@ -191,3 +192,16 @@ class TestDefaultModels:
             assert result.json()["model"] == CORRESPONDENCES_MODEL == "essential-sc"
             named = client.post(ROUTE, json={**body(scene), "model": "essential"}).json()
             assert named["model"] == "essential"  # a named model still wins
+
+
+def test_the_models_search_size_is_listed_and_served(ratio_server):
+    # 400 rows at threshold 0: an untrained net's p sums to ~200 expected inliers, so E = 16 runs two subset
+    # searches (2 x ceil(400 * 16 / 200) <= 400) and the answer is a pose fitted on every row.
+    scene = essential_scene(seed=7, n=400)
+    with ratio_server.client() as http:
+        listed = {m["name"]: m for m in http.get("/v1/models").json()["models"]}["essential-ratio-test"]
+        response = http.post(ROUTE, json=body(scene, ratios=[0.5] * 400, threshold=0.0))
+    assert listed["estimator_search_inliers"] == {"poselib_prosac": 16}
+    assert listed["estimator_thresholds"] == {"poselib_prosac": 0.999}
+    assert response.status_code == 200, response.text
+    assert response.json()["essential"] is not None and len(response.json()["inliers"]) == 400

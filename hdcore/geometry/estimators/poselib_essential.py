@@ -8,13 +8,15 @@ PoseLib's epipolar thresholds are in normalized units too; poses follow ``x_cam2
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import poselib
 
 from hdcore.geometry.epipolar import essential_from_pose, sampson_distances
 
-__all__ = ["IDENTITY_CAMERA", "MIN_INLIERS", "REFINE_ITERATIONS", "REFINE_ROUNDS", "SUCCESS_PROBABILITY",
-           "estimate_relative_pose", "refine_pose"]
+__all__ = ["IDENTITY_CAMERA", "MIN_INLIERS", "REFINE_ITERATIONS", "REFINE_ROUNDS", "SEARCH_SEED_STRIDE",
+           "SUCCESS_PROBABILITY", "estimate_relative_pose", "probability_searches", "refine_pose", "spread_rows"]
 
 # A pinhole camera with f = 1 and the principal point at 0: PoseLib then works on normalized coordinates.
 IDENTITY_CAMERA = {"model": "PINHOLE", "width": 2, "height": 2, "params": [1.0, 1.0, 0.0, 0.0]}
@@ -22,6 +24,7 @@ MIN_INLIERS = 5  # a relative pose needs five matches (the five-point solver's m
 SUCCESS_PROBABILITY = 0.9999  # PoseLib's early-exit confidence (its own default)
 REFINE_ROUNDS = 3  # Sampson refinements of an OpenCV pose, each on the re-selected consensus set
 REFINE_ITERATIONS = 50  # Levenberg-Marquardt iterations of one refinement
+SEARCH_SEED_STRIDE = 1000  # the k-th subset search of one call runs with PoseLib seed ``seed + k * stride``
 
 
 def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
@@ -38,7 +41,7 @@ def refine_pose(
     """Non-linear polish of a pose on its consensus set (``poselib.refine_relative_pose`` on its inliers).
 
     For an OpenCV RANSAC / MAGSAC pose, its best minimal (five-point) sample, off by about a degree at half a pixel
-    of noise; for a PoseLib pose found on a subset of the matches (``estimate_relative_pose(scored_rows=...)``),
+    of noise; for a PoseLib pose found on a subset of the matches (``estimate_relative_pose(searches=...)``),
     the pose of that subset. A Sampson refinement on the consensus set among all matches (robust Cauchy loss at
     the threshold) removes most of the difference. The refined pose is kept only if it lowers the MSAC cost
     ``sum(min(d_sampson, threshold^2))``.
@@ -74,46 +77,129 @@ def refine_pose(
     return R, t
 
 
+def spread_rows(n: int, count: int, offset: float = 0.0, subsets: int = 1) -> np.ndarray:
+    """``count`` row indices spread evenly over ``range(n)``, increasing (so a ranking's order is kept).
+
+    Row ``round((j + offset) * step)`` for ``j < count``, ``step = (n - 1) / (count - 1 + (subsets - 1) / subsets)``:
+    with ``subsets`` = S and offsets ``k / S`` (k < S) the S sets interleave (disjoint while ``S * count <= n``)
+    and together span the first to the last row. Every part of a ranking is represented in proportion, unlike its
+    first ``count`` rows.
+
+    Args:
+        n: rows to choose from (>= count).
+        count: rows chosen (>= 1).
+        offset: in [0, 1), this set's shift in units of the step.
+        subsets: how many interleaved sets the step is made for (>= 1).
+
+    Returns:
+        int64 [count'] distinct indices in [0, n), count' <= count (equal unless rounding merges two).
+    """
+    if not 1 <= count <= n:
+        raise ValueError(f"count must be in [1, n = {n}], got {count}")
+    if subsets < 1 or not 0.0 <= offset < 1.0:
+        raise ValueError(f"need subsets >= 1 and offset in [0, 1), got {subsets} and {offset}")
+    denominator = count - 1 + (subsets - 1) / subsets
+    step = (n - 1) / denominator if denominator > 0 else 0.0
+    return np.unique(np.rint((np.arange(count) + offset) * step).astype(np.int64).clip(0, n - 1))
+
+
+def probability_searches(probability: np.ndarray, expected_inliers: int, subsets: int = 2) -> list[np.ndarray] | None:
+    """Interleaved row subsets for ``estimate_relative_pose(searches=...)``, each expected to hold about
+    ``expected_inliers`` inliers by the probabilities; None where they would not be smaller than all rows.
+
+    Each subset takes ``M = max(E, ceil(N * E / sum(p)))`` rows spread evenly over the ranking
+    (:func:`spread_rows`, offsets ``k / subsets``), so that it holds about E = ``expected_inliers`` inliers if the
+    probabilities are calibrated. With fewer expected inliers than ``subsets * E`` (``subsets * M > N``) the one
+    full search is returned as None: a low inlier ratio wants every row, a high one wastes time scoring them all.
+
+    Args:
+        probability: float [N] inlier probabilities in [0, 1], in the order of the rows searched (PROSAC's:
+            decreasing).
+        expected_inliers: E >= :data:`MIN_INLIERS`.
+        subsets: how many interleaved subsets (>= 1).
+
+    Returns:
+        ``subsets`` int64 arrays of increasing row indices, or None (search all rows once).
+    """
+    if expected_inliers < MIN_INLIERS:
+        raise ValueError(f"expected_inliers must be >= {MIN_INLIERS}, got {expected_inliers}")
+    if subsets < 1:
+        raise ValueError(f"subsets must be >= 1, got {subsets}")
+    n, mass = len(probability), float(np.sum(probability))
+    if mass <= 0 or subsets * expected_inliers > n:
+        return None
+    count = max(expected_inliers, int(np.ceil(n * expected_inliers / mass)))
+    if subsets * count > n:
+        return None
+    return [spread_rows(n, count, k / subsets, subsets) for k in range(subsets)]
+
+
+def _search(x1: np.ndarray, x2: np.ndarray, threshold: float, options: dict):
+    pose, info = poselib.estimate_relative_pose(x1, x2, IDENTITY_CAMERA, IDENTITY_CAMERA, options, {})
+    if info["num_inliers"] < MIN_INLIERS:
+        return None, None, None
+    t = np.asarray(pose.t, float)
+    return np.asarray(pose.R, float), t / np.linalg.norm(t), np.asarray(info["inliers"], dtype=bool)
+
+
 def estimate_relative_pose(
     x1: np.ndarray, x2: np.ndarray, threshold: float, *, iterations: int, progressive: bool = False, seed: int = 0,
-    min_iterations: int | None = None, scored_rows: int | None = None,
+    min_iterations: int | None = None, searches: Sequence[np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | tuple[None, None, None]:
     """``poselib.estimate_relative_pose``: LO-RANSAC with non-linear refinement.
 
-    With ``scored_rows`` = M < N, the search (sampling and scoring) runs on the first M rows only, and its pose is
-    then refined on its consensus set among all N rows (:func:`refine_pose`). Each hypothesis costs time linear in
-    the rows it is scored on, so this bounds the search's cost on large match sets (with PROSAC's order, most
-    confident first, the early hypotheses come from the first rows anyway). The pipelines do not use it: on the
-    synthetic test's repeated structures the top of the network's ranking can hold a coherent wrong motion that
-    the full search outvotes (``benchmarks/essential_iterations.py --scored-rows``; ``docs/results/sfm.md``).
+    With ``searches`` (row subsets), one search (sampling and scoring) runs on each subset alone, with seed
+    ``seed + k * SEARCH_SEED_STRIDE`` for the k-th; each pose is refined on its consensus set among all N rows
+    (:func:`refine_pose`) and the one of lowest MSAC cost over all N rows is returned. A hypothesis costs time
+    linear in the rows it is scored on, so this bounds the search's cost on large match sets. Where the subsets
+    come from matters (``benchmarks/essential_iterations.py``; ``docs/results/sfm.md``): the first rows of a
+    ranking can hold a coherent wrong motion that the full search outvotes, which rows spread over the ranking
+    (:func:`spread_rows`) do not; and on near-degenerate scenes two motions can explain all but one or two
+    matches, so one subset's search can pick the wrong one where the full search does not: two interleaved
+    subsets, compared on every row, keep the full search's choice.
 
     Args:
         x1, x2: float64 [N, 2] normalized coordinates.
         threshold: PoseLib's ``max_epipolar_error`` in normalized units.
-        iterations: hypotheses at most.
-        progressive: PROSAC, sampling in the given row order (best matches first).
+        iterations: hypotheses at most (per search).
+        progressive: PROSAC, sampling in the given row order (best matches first; a subset keeps the order of its
+            indices).
         seed: PoseLib's per-call RNG seed (0 is its default).
         min_iterations: hypotheses at least; None keeps PoseLib's default (1,000), which the pipelines use
             (``benchmarks/essential_iterations.py`` measures what fewer cost).
-        scored_rows: rows the search runs on (>= :data:`MIN_INLIERS`); None: all.
+        searches: None (one search on all rows), or int arrays of row indices in [0, N), each with at least
+            :data:`MIN_INLIERS` rows.
 
     Returns:
         ``(R, t, inliers)`` (float64 [3, 3], unit float64 [3], bool [N]), or ``(None, None, None)`` with fewer
         than :data:`MIN_INLIERS` inliers.
     """
-    if scored_rows is not None and scored_rows < MIN_INLIERS:
-        raise ValueError(f"scored_rows must be >= {MIN_INLIERS}, got {scored_rows}")
-    subset = scored_rows is not None and scored_rows < len(x1)
-    rows = slice(0, scored_rows if subset else len(x1))
     options = {"max_epipolar_error": threshold, "max_iterations": iterations, "success_prob": SUCCESS_PROBABILITY,
                "progressive_sampling": progressive, "seed": seed,
                **({} if min_iterations is None else {"min_iterations": min_iterations})}
-    pose, info = poselib.estimate_relative_pose(x1[rows], x2[rows], IDENTITY_CAMERA, IDENTITY_CAMERA, options, {})
-    if info["num_inliers"] < MIN_INLIERS:
+    if searches is None:
+        return _search(x1, x2, threshold, options)
+    subsets = []
+    for k, rows in enumerate(searches):
+        rows = np.asarray(rows)
+        if rows.ndim != 1 or rows.dtype.kind not in "iu" or len(rows) < MIN_INLIERS or (
+                len(rows) and (rows.min() < 0 or rows.max() >= len(x1))):
+            raise ValueError(f"searches[{k}] must be >= {MIN_INLIERS} integer row indices in [0, {len(x1)}), "
+                             f"got {rows.dtype} {rows.shape}")
+        subsets.append(rows)
+    best = None
+    for k, rows in enumerate(subsets):
+        R, t, _ = _search(x1[rows], x2[rows], threshold, {**options, "seed": seed + k * SEARCH_SEED_STRIDE})
+        if R is None:
+            continue
+        R, t = refine_pose(x1, x2, R, t, _sampson(x1, x2, essential_from_pose(R, t)) < threshold**2, threshold)
+        cost = _msac_cost(x1, x2, essential_from_pose(R, t), threshold)
+        if best is None or cost < best[0]:
+            best = (cost, R, t)
+    if best is None:
         return None, None, None
-    R, t = np.asarray(pose.R, float), np.asarray(pose.t, float)
-    t = t / np.linalg.norm(t)
-    if not subset:
-        return R, t, np.asarray(info["inliers"], dtype=bool)
-    R, t = refine_pose(x1, x2, R, t, _sampson(x1, x2, essential_from_pose(R, t)) < threshold**2, threshold)
-    return R, t, _sampson(x1, x2, essential_from_pose(R, t)) < threshold**2
+    _, R, t = best
+    inliers = _sampson(x1, x2, essential_from_pose(R, t)) < threshold**2
+    if inliers.sum() < MIN_INLIERS:
+        return None, None, None
+    return R, t, inliers
