@@ -1,4 +1,4 @@
-"""``colmap verify`` throughput of the service against OpenMP's spin-wait setting (not in CI, not a test).
+"""``colmap verify`` throughput of the service against its OpenMP spin-wait or search setting (not in CI, not a test).
 
 ``hdcore.openmp`` starts the service with ``GOMP_SPINCOUNT=30000`` (libgomp's own default: 300,000). This measures
 what that buys: per round and per setting it starts a real ``python -m service.main`` (all of ``checkpoints/``,
@@ -13,7 +13,11 @@ the effect. Databases, from ``WORK/synthetic_raw.db`` (written by ``benchmarks/s
         --out docs/results/openmp_spin.json --plot docs/openmp_spin.png
 
 A setting is ``default`` (no variable: the service sets its own), a number (``GOMP_SPINCOUNT``) or ``PASSIVE``
-(``OMP_WAIT_POLICY=PASSIVE``).
+(``OMP_WAIT_POLICY=PASSIVE``); or ``search:E`` / ``search:none``, the service's own OpenMP setting with a copy of
+``checkpoints/`` in which the verifying model (``essential-sc``) has ``estimator_search_inliers`` set to E or removed
+(one PoseLib search on every row)::
+
+    python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings search:none search:128 search:256
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from hdcore.cli.bench_service import Server
 from hdcore.openmp import SPIN_COUNT
 
 REPO = Path(__file__).resolve().parents[1]
+VERIFY_MODEL = "essential-sc"  # the net the service picks for COLMAP's ratio-test matches (PREFERRED_MODELS)
 WORKLOADS = {"padded": 0, "overlapping": 1000}  # name -> least raw matches a pair needs to be kept
 
 
@@ -42,9 +47,28 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
 
 
+def _checkpoints(setting: str, work: Path) -> Path:
+    """``checkpoints/``, or for ``search:E`` a copy under ``work`` with the verifying model's search size set."""
+    if not setting.startswith("search:"):
+        return REPO / "checkpoints"
+    value = setting.split(":", 1)[1]
+    folder = work / f"checkpoints_{setting.replace(':', '_')}"
+    shutil.copytree(REPO / "checkpoints", folder, dirs_exist_ok=True)
+    path = folder / f"{VERIFY_MODEL}.json"
+    meta = json.loads(path.read_text())
+    if value == "none":
+        meta.pop("estimator_search_inliers", None)
+    else:
+        meta["estimator_search_inliers"] = {"poselib_prosac": int(value)}
+    path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    return folder
+
+
 def _environment(setting: str) -> None:
     for name in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY"):
         os.environ.pop(name, None)  # this process's own hdcore import set GOMP_SPINCOUNT
+    if setting.startswith("search:"):
+        return
     if setting == "PASSIVE":
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
     elif setting != "default":
@@ -54,7 +78,7 @@ def _environment(setting: str) -> None:
 def measure(setting: str, databases: dict[str, Path], work: Path) -> dict[str, dict]:
     """One server with ``setting``; per workload: pairs, seconds, pairs/s and the server's CPU seconds."""
     _environment(setting)
-    server = Server(REPO / "checkpoints", work)
+    server = Server(_checkpoints(setting, work), work)
     out = {}
     try:
         for name, source in databases.items():
@@ -72,6 +96,10 @@ def measure(setting: str, databases: dict[str, Path], work: Path) -> dict[str, d
 
 
 def _label(setting: str) -> str:
+    if setting == "search:none":
+        return f"{VERIFY_MODEL}, one PoseLib search"
+    if setting.startswith("search:"):
+        return f"{VERIFY_MODEL}, 2 subset searches of E = {setting.split(':', 1)[1]}"
     if setting == "default":
         return f"hdconv's default (GOMP_SPINCOUNT={SPIN_COUNT})"
     if setting == "PASSIVE":
@@ -91,7 +119,7 @@ def plot(results: dict, path: Path) -> None:
         ax.set_xticks(range(1, len(results["rounds"]) + 1))
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    figure.suptitle("colmap verify through the service, by OpenMP spin-wait setting (2 CPU cores)")
+    figure.suptitle("colmap verify through the service, by server setting (2 CPU cores)")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
 
