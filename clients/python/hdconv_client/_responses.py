@@ -78,6 +78,19 @@ def _freeze(value: Any) -> Mapping[str, Any]:
     return MappingProxyType(dict(value)) if isinstance(value, Mapping) else MappingProxyType({})
 
 
+def _freeze_numbers(body: Mapping[str, Any], name: str, kind: type) -> Mapping[str, Any]:
+    """``body[name]``, a name -> number mapping (``kind`` float or int), read-only; empty where absent or null."""
+    value = body.get(name)
+    if value is None:
+        return MappingProxyType({})
+    try:
+        if not isinstance(value, Mapping):
+            raise TypeError(f"a mapping of estimator names to numbers, got {type(value).__name__}")
+        return MappingProxyType({str(key): kind(number) for key, number in value.items()})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: {exc}") from None
+
+
 def _extra(body: Mapping[str, Any], known: set[str]) -> Mapping[str, Any]:
     return MappingProxyType(
         {key: value for key, value in body.items() if key not in known and key != "array_encoding"}
@@ -198,6 +211,8 @@ def parse_models(reply: Reply) -> list[ModelInfo]:
                 sha256=item.get("sha256"),
                 training=_freeze(item.get("training")),
                 metrics=_freeze(item.get("metrics")),
+                estimator_thresholds=_freeze_numbers(item, "estimator_thresholds", float),
+                estimator_search_inliers=_freeze_numbers(item, "estimator_search_inliers", int),
                 extra=_extra(item, _MODEL_KEYS | {"parameter_count"}),
             )
         )

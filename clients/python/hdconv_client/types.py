@@ -421,6 +421,10 @@ class ModelInfo(_Result):
         sha256: sha256 of the weights file.
         training: training data spec, seed, steps, wall time.
         metrics: validation metrics.
+        estimator_thresholds: essential models: estimator name -> the inlier-probability threshold the server
+            uses when a request sends none (empty where the model sets none).
+        estimator_search_inliers: essential models: PoseLib estimator name -> inliers E each of the server's two
+            subset searches is sized for (empty: one search on every match).
         extra: other metadata fields.
     """
 
@@ -433,6 +437,8 @@ class ModelInfo(_Result):
     sha256: str | None = None
     training: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
     metrics: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
+    estimator_thresholds: Mapping[str, float] = field(default_factory=lambda: _EMPTY)
+    estimator_search_inliers: Mapping[str, int] = field(default_factory=lambda: _EMPTY)
     extra: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
 
 

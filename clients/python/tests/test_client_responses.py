@@ -97,6 +97,30 @@ class TestParseModels:
         bare = _responses.parse_models(_reply([item]))
         assert wrapped[0].to_dict() == bare[0].to_dict()
         assert wrapped[0].num_parameters == 1234
+        assert dict(wrapped[0].estimator_thresholds) == {} and dict(wrapped[0].estimator_search_inliers) == {}
+
+    def test_estimator_metadata_is_typed_not_extra(self):
+        item = {
+            "name": "essential-sc",
+            "task": "essential",
+            "estimator_thresholds": {"poselib_prosac": 0.05, "magsac": 0.5},
+            "estimator_search_inliers": {"poselib_prosac": 128},
+            "domain": None,
+        }
+        (model,) = _responses.parse_models(_reply({"models": [item]}))
+        assert dict(model.estimator_thresholds) == {"poselib_prosac": 0.05, "magsac": 0.5}
+        assert dict(model.estimator_search_inliers) == {"poselib_prosac": 128}
+        assert isinstance(model.estimator_search_inliers["poselib_prosac"], int)
+        assert set(model.extra) == {"domain"}
+        nulls = _responses.parse_models(_reply([{**item, "estimator_thresholds": None,
+                                                 "estimator_search_inliers": None}]))[0]
+        assert dict(nulls.estimator_thresholds) == {} and dict(nulls.estimator_search_inliers) == {}
+
+    @pytest.mark.parametrize("value", [[128], {"poselib_prosac": "many"}])
+    def test_malformed_estimator_metadata_is_a_response_error(self, value):
+        content = json.dumps({"models": [{"name": "m", "task": "essential", "estimator_search_inliers": value}]})
+        with pytest.raises(APIResponseError, match="estimator_search_inliers"):
+            _responses.handle_response(_requests.build_models(), 200, httpx.Headers(), content.encode())
 
 
 class TestHandleResponse:
