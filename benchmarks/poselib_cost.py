@@ -7,9 +7,11 @@ that cannot win short, so it pays only if scoring, not the five-point solver, is
 on N matches without a geometry (uniform random normalized coordinates), for several N, and fits
 ``ms = solver + N * per_row`` per 1,000 hypotheses by least squares::
 
-    python benchmarks/poselib_cost.py --rows 10 25 50 100 200 400 1000 2000 --hypotheses 10000 --repeats 5
+    OMP_NUM_THREADS=1 python benchmarks/poselib_cost.py --rows 10 25 50 100 200 400 1000 2000 --hypotheses 10000 \
+        --repeats 7 --opencv --out docs/results/poselib_cost.json --plot docs/poselib_cost.png
 
-It prints one line per N (median ms of the repeats) and the fit; ``--out`` writes them as JSON. ``--opencv`` also
+It prints one line per N (median ms of the repeats) and the fit; ``--out`` writes them as JSON, ``--plot`` a PNG of
+ms per 10,000 hypotheses against N (``--replot JSON`` draws it from an earlier ``--out``). ``--opencv`` also
 times OpenCV's USAC essential-matrix estimators (whose PROSAC / DEFAULT / FAST variants score with SPRT) at
 ``maxIters = H`` on the same rows, one OpenCV thread, as the off-the-shelf preemptive alternative.
 """
@@ -24,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import poselib
+from matplotlib.figure import Figure
 
 from hdcore.geometry.estimators.poselib_essential import IDENTITY_CAMERA
 from hdcore.pipelines.essential import RANSAC_THRESHOLDS
@@ -57,6 +60,29 @@ def time_opencv(x1: np.ndarray, x2: np.ndarray, method: int, hypotheses: int, th
     return float(np.median(times))
 
 
+def plot(results: dict, path: Path) -> None:
+    """ms per ``results["hypotheses"]`` hypotheses against rows N: PoseLib, its linear fit, and OpenCV if timed."""
+    rows = results["rows"]
+    n = np.array([r["rows"] for r in rows], float)
+    hypotheses = results["hypotheses"]
+    figure = Figure(figsize=(6.4, 4))
+    ax = figure.subplots()
+    ax.plot(n, [r["ms"] for r in rows], "o-", color="C0", label="PoseLib (estimate_relative_pose)")
+    fit = results["fit"]
+    ax.plot(n, (fit["solver_ms_per_1000_hypotheses"] + fit["scoring_ms_per_1000_hypotheses_per_row"] * n)
+            * hypotheses / 1000, "--", color="C0", alpha=0.6,
+            label=f"fit: {fit['solver_ms_per_1000_hypotheses'] * hypotheses / 1000:.0f} ms + "
+                  f"{fit['scoring_ms_per_1000_hypotheses_per_row'] * hypotheses:.1f} ms per 1,000 rows")
+    for index, name in enumerate(rows[0].get("opencv_ms", {}), start=1):
+        ax.plot(n, [r["opencv_ms"][name] for r in rows], "s-", color=f"C{index}", label=f"OpenCV {name} (SPRT)")
+    ax.set(xscale="log", xlabel="rows N (no geometry)", ylabel=f"ms per {hypotheses:,} hypotheses (1 thread)",
+           title="Capped relative-pose RANSAC: the solver, not the scoring, is the cost")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rows", type=int, nargs="+", default=[10, 25, 50, 100, 200, 400, 1000, 2000])
@@ -64,7 +90,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--opencv", action="store_true", help="also time OpenCV's USAC estimators")
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--plot", type=Path, help="PNG of ms against rows")
+    parser.add_argument("--replot", type=Path, help="only draw --plot from this earlier --out JSON")
     args = parser.parse_args()
+    if args.replot is not None:
+        plot(json.loads(args.replot.read_text()), args.plot)
+        return
     cv2.setNumThreads(1)
     threshold = RANSAC_THRESHOLDS["poselib_prosac"]
     rng = np.random.default_rng(0)
@@ -85,9 +116,11 @@ def main() -> None:
     slope, intercept = np.polyfit(n, per_1000, 1)
     fit = {"solver_ms_per_1000_hypotheses": float(intercept), "scoring_ms_per_1000_hypotheses_per_row": float(slope)}
     print(f"per 1,000 hypotheses: {intercept:.2f} ms + {slope * 1000:.2f} ms per 1,000 rows")
+    results = {"threshold": threshold, "hypotheses": args.hypotheses, "rows": rows, "fit": fit}
     if args.out:
-        args.out.write_text(json.dumps({"threshold": threshold, "hypotheses": args.hypotheses, "rows": rows,
-                                        "fit": fit}, indent=1) + "\n")
+        args.out.write_text(json.dumps(results, indent=1) + "\n")
+    if args.plot:
+        plot(results, args.plot)
 
 
 if __name__ == "__main__":
