@@ -18,6 +18,11 @@ A setting is ``default`` (no variable: the service sets its own), a number (``GO
 (one PoseLib search on every row)::
 
     python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings search:none search:128 search:256
+
+``threads:N`` serves with ``HDCONV_THREADS=N`` (torch intra-op threads of the model thread; unset: torch's default,
+every core) and ``estimators:N`` with ``HDCONV_ESTIMATOR_THREADS=N``; comma-joined, they combine::
+
+    python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings default threads:1 threads:1,estimators:1
 """
 
 from __future__ import annotations
@@ -67,7 +72,7 @@ def _checkpoints(setting: str, work: Path) -> Path:
 def _environment(setting: str) -> None:
     for name in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY"):
         os.environ.pop(name, None)  # this process's own hdcore import set GOMP_SPINCOUNT
-    if setting.startswith("search:"):
+    if setting.startswith("search:") or _server_settings(setting):
         return
     if setting == "PASSIVE":
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
@@ -75,10 +80,21 @@ def _environment(setting: str) -> None:
         os.environ["GOMP_SPINCOUNT"] = str(int(setting))
 
 
+_SERVER_SETTINGS = {"threads": "threads", "estimators": "estimator_threads"}  # setting prefix -> HDCONV_* name
+
+
+def _server_settings(setting: str) -> dict[str, str]:
+    """``threads:N`` / ``estimators:M`` (comma-joined) -> the service settings they set; {} for other settings."""
+    parts = dict(part.split(":", 1) for part in setting.split(",") if ":" in part)
+    if not parts or not set(parts) <= set(_SERVER_SETTINGS):
+        return {}
+    return {_SERVER_SETTINGS[key]: value for key, value in parts.items()}
+
+
 def measure(setting: str, databases: dict[str, Path], work: Path) -> dict[str, dict]:
     """One server with ``setting``; per workload: pairs, seconds, pairs/s and the server's CPU seconds."""
     _environment(setting)
-    server = Server(_checkpoints(setting, work), work)
+    server = Server(_checkpoints(setting, work), work, **_server_settings(setting))
     out = {}
     try:
         for name, source in databases.items():
@@ -102,6 +118,8 @@ def _label(setting: str) -> str:
         return f"{VERIFY_MODEL}, 2 subset searches of E = {setting.split(':', 1)[1]}"
     if setting == "default":
         return f"hdconv's default (GOMP_SPINCOUNT={SPIN_COUNT})"
+    if _server_settings(setting):
+        return ", ".join(f"HDCONV_{name.upper()}={value}" for name, value in _server_settings(setting).items())
     if setting == "PASSIVE":
         return "OMP_WAIT_POLICY=PASSIVE"
     return f"GOMP_SPINCOUNT={setting}" + (" (libgomp's default)" if setting == "300000" else "")
