@@ -13,8 +13,10 @@ costs: for each (min, max) budget, PoseLib PROSAC on the network's p >= 0.05 mat
 pose refined on all of them (``estimate_relative_pose(searches=[range(M)])``); ``--search-inliers E ...`` rows
 with the pipelines' subset search (``estimate_matches(search_inliers=E)``: two interleaved subsets spread over
 the ranking, each expected to hold E inliers, where the probabilities expect at least 2E; ``probability_searches``).
-``--seeds K`` repeats every row with PoseLib seeds 0..K-1 and reports the mean (one seed's AUC moves by up to a
-point on 130 pairs).
+``--full-searches K ...`` rows with K searches on every row (PoseLib seeds ``seed + 1000 k``), each refined, the one
+of lowest MSAC cost over the rows kept (``estimate_relative_pose(searches=[range(N)] * K)``): whether more searches
+under the pipeline's own score help. ``--seeds K`` repeats every row with PoseLib seeds S..S+K-1 (``--first-seed
+S``, default 0) and reports the mean (one seed's AUC moves by up to 2 points on 130 pairs).
 
 ``--data`` takes ``PATH:N`` items, the first N pairs (or the last -N) of each file (validation pairs: the 30 that
 training holds out and the 100 of ``hdconv data essential --split train --start 800 --pairs 100 --out
@@ -63,7 +65,10 @@ def main() -> None:
                         help="also: today's budget with the search on the first M rows (most probable) only")
     parser.add_argument("--search-inliers", type=int, nargs="*", default=[],
                         help="also: today's budget with the pipelines' two-subset search sized for E inliers")
+    parser.add_argument("--full-searches", type=int, nargs="*", default=[],
+                        help="also: today's budget with K searches on all rows, the lowest MSAC cost kept")
     parser.add_argument("--seeds", type=int, default=1, help="PoseLib seeds per row (mean reported)")
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds run: first-seed .. first-seed + seeds - 1")
     parser.add_argument("--budgets", choices=("all", "default"), default="all",
                         help="default: only today's budget (with --first-rows / --search-inliers: the comparison)")
     args = parser.parse_args()
@@ -73,7 +78,9 @@ def main() -> None:
     rows = [(*budget, "all", 0) for budget in (BUDGETS if args.budgets == "all" else [DEFAULT_BUDGET])]
     rows += [(*DEFAULT_BUDGET, "first", m) for m in args.first_rows]
     rows += [(*DEFAULT_BUDGET, "subsets", e) for e in args.search_inliers]
-    errors = {(row, seed): [] for row in rows for seed in range(args.seeds)}
+    rows += [(*DEFAULT_BUDGET, "repeat", k) for k in args.full_searches]
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    errors = {(row, seed): [] for row in rows for seed in seeds}
     seconds = {row: [] for row in rows}
     threshold = RANSAC_THRESHOLDS["poselib_prosac"]
     for pair in tqdm(pairs, desc="pairs"):
@@ -83,21 +90,24 @@ def main() -> None:
         for row in rows:
             kind, size = row[2], row[3]
             searches = ([np.arange(min(size, len(order)))] if kind == "first" and len(order) >= 5 else
-                        probability_searches(p[order], size) if kind == "subsets" else None)
-            for seed in range(args.seeds):
+                        probability_searches(p[order], size) if kind == "subsets" else
+                        [np.arange(len(order))] * size if kind == "repeat" and len(order) >= 5 else None)
+            for seed in seeds:
                 started = time.perf_counter()
                 R, t, _ = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold, iterations=row[1],
                                                  progressive=True, min_iterations=row[0], seed=seed,
                                                  searches=searches)
                 seconds[row].append(time.perf_counter() - started)
                 errors[row, seed].append(180.0 if R is None else max(pose_errors(R, t, pair.R, pair.t)))
-    print(f"{args.model}, regime {args.regime}, {len(pairs)} pairs, mean of {args.seeds} PoseLib seed(s)\n")
+    print(f"{args.model}, regime {args.regime}, {len(pairs)} pairs, mean of PoseLib seeds {seeds.start}-{seeds.stop - 1}"
+          "\n")
     print("| min / max hypotheses | searched rows | AUC@5 | AUC@10 | AUC@20 | estimator ms per pair |\n"
           "| --- | --- | ---: | ---: | ---: | ---: |")
     for row in rows:
-        auc = {k: np.mean([pose_auc(np.asarray(errors[row, seed]), (k,))[k] for seed in range(args.seeds)])
+        auc = {k: np.mean([pose_auc(np.asarray(errors[row, seed]), (k,))[k] for seed in seeds])
                for k in (5, 10, 20)}
-        searched = {"all": "all", "first": f"first {row[3]:,}", "subsets": f"2 subsets of E = {row[3]:,}"}[row[2]]
+        searched = {"all": "all", "first": f"first {row[3]:,}", "subsets": f"2 subsets of E = {row[3]:,}",
+                    "repeat": f"all, {row[3]} searches, lowest MSAC kept"}[row[2]]
         print(f"| {row[0]:,} / {row[1]:,} | {searched} | {auc[5]:.3f} | {auc[10]:.3f} | {auc[20]:.3f} | "
               f"{1e3 * np.mean(seconds[row]):.1f} |")
 

@@ -13,6 +13,7 @@ from types import MappingProxyType
 __all__ = [
     "DEFAULT_ESSENTIAL_ESTIMATOR",
     "DEFAULT_MATCHER",
+    "DESCRIPTORS",
     "DEFAULT_REGISTRATION_ESTIMATOR",
     "ESSENTIAL_DIMENSION",
     "ESSENTIAL_ESTIMATORS",
@@ -66,10 +67,13 @@ ESSENTIAL_ESTIMATORS = ("weighted8pt", "magsac", "ransac", "poselib", "poselib_p
 # The measured best (docs/results/essential.md; DESIGN.md): PoseLib LO-RANSAC with PROSAC sampling by probability.
 DEFAULT_ESSENTIAL_ESTIMATOR = "poselib_prosac"
 MATCHERS = ("ratio", "nn", "mutual_nn", "mutual_ratio", "top2")
-# /v1/essential/images: mutual nearest neighbours, filtered by the net trained on them (essential-mnn-sc-hybrid): the
-# best pose AUC@10 on the 30 held-out training pairs 770-799, 0.697 against 0.646 for the ratio test + essential-sc
-# and 0.678 for the ratio test + PoseLib (docs/results/essential_nn.md, "Update 3").
+# /v1/essential/images: mutual nearest neighbours, filtered by the net trained on them (essential-mnn-sc-hybrid, now
+# its RootSIFT version): the best pose AUC@10 on the 30 held-out training pairs 770-799, 0.697 against 0.646 for the
+# ratio test + essential-sc and 0.678 for the ratio test + PoseLib (docs/results/essential_nn.md, "Update 3").
 DEFAULT_MATCHER = "mutual_nn"
+# Keypoint descriptors of /v1/essential/images: SIFT, or RootSIFT (Arandjelovic & Zisserman 2012). A network's
+# checkpoint names the one its training matches used (metadata ``descriptor``); a request that names none gets it.
+DESCRIPTORS = ("sift", "rootsift")
 
 # ------------------------------------------------------------------------------------------- probabilities
 PROBABILITY_THRESHOLD = 0.5  # inlier probability threshold unless a checkpoint or estimator says otherwise

@@ -74,6 +74,7 @@ class ServedModel:
             "domain": meta.get("domain"),
             "estimator_thresholds": meta.get("estimator_thresholds"),
             "estimator_search_inliers": meta.get("estimator_search_inliers"),
+            "descriptor": meta.get("descriptor"),
         }
 
 

@@ -79,6 +79,8 @@ def _essential_command(args: argparse.Namespace) -> str:
              "--hard-fraction", str(args.hard_fraction), "--threads", str(args.threads)]
     if args.matcher is not None:
         words += ["--matcher", args.matcher]
+    if args.rootsift:
+        words.append("--rootsift")
     return " ".join(shlex.quote(word) for word in words)
 
 
@@ -88,13 +90,14 @@ def _essential(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     pairs = generate_pairs(args.split, args.pairs, base_seed=args.seed, start=args.start,
                            max_features=args.max_features, ratio=args.ratio, progress=True, matcher=args.matcher,
-                           contrast_threshold=args.contrast_threshold, hard_fraction=args.hard_fraction)
+                           contrast_threshold=args.contrast_threshold, hard_fraction=args.hard_fraction,
+                           rootsift=args.rootsift)
     seconds = time.perf_counter() - started
     name = args.split if args.start == 0 else f"{args.split}_{args.start:05d}"
     config = {"split": args.split, "pairs": args.pairs, "seed": args.seed, "start": args.start,
               "max_features": args.max_features, "ratio": args.ratio, "matcher": args.matcher,
               "contrast_threshold": args.contrast_threshold, "hard_fraction": args.hard_fraction,
-              "seconds": round(seconds, 1), "command": _essential_command(args)}
+              "rootsift": args.rootsift, "seconds": round(seconds, 1), "command": _essential_command(args)}
     path = essential_io.save_pairs(pairs, args.out / f"{name}.npz", config=config)
     summary = summarize(pairs)
     (args.out / f"{name}_summary.json").write_text(json.dumps({**config, "summary": summary}, indent=1))
@@ -133,6 +136,7 @@ def add_parser(subparsers) -> None:
                            "default: the ratio test at --ratio")
     essential.add_argument("--contrast-threshold", type=float, default=DEFAULT_CONTRAST_THRESHOLD)
     essential.add_argument("--hard-fraction", type=float, default=0.0, help="fraction of hard pairs, in [0, 1]")
+    essential.add_argument("--rootsift", action="store_true", help="RootSIFT descriptors (L1-normalized, square root)")
     essential.add_argument("--threads", type=int, default=1, help="CPU threads for torch / OpenCV")
     essential.set_defaults(run=_essential)
 

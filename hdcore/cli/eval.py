@@ -110,17 +110,32 @@ def _eval_essential(args: argparse.Namespace) -> None:
     matches; the ratio rows use their ratio-test subset)."""
     data = Path(args.data) if args.data else essential.NN_DATA_DIR
     test = str(data / "test.npz") if args.test is None else args.test
+    paths = args.checkpoint or _essential_checkpoints(Path(args.checkpoints))
+    predictors, regimes, searches, descriptors = essential_eval.load_predictors(paths)
+    datasets = _essential_datasets(args, test, Path(args.validation) if args.validation else None, rootsift=False)
+    # Networks trained on RootSIFT matches run on the same pairs matched with RootSIFT (same scenes and keypoints).
+    alternates = ({"rootsift": _essential_datasets(args, args.rootsift_test or str(data) + "_rootsift/test.npz",
+                                                   Path(args.rootsift_validation) if args.rootsift_validation
+                                                   else None, rootsift=True)}
+                  if "rootsift" in descriptors.values() else {})
+    results = essential_eval.evaluate(datasets, predictors, args.out, name=args.name, regimes=regimes,
+                                      search_inliers=searches, descriptors=descriptors, alternates=alternates)
+    print(Path(results["files"][0]).read_text())
+
+
+def _essential_datasets(args: argparse.Namespace, test: str, validation: Path | None, *, rootsift: bool) -> dict:
+    """The evaluated datasets of one descriptor: the synthetic test split (or the held-out training pairs of
+    ``validation`` with ``--validation``) and the real dev pairs, matched with SIFT or RootSIFT."""
     datasets = essential_eval.load_datasets("" if args.validation else test, args.real, pairs=args.pairs,
                                             figure_pairs=args.figure_pairs, max_features=args.max_features,
-                                            matcher=args.matcher)
+                                            matcher=args.matcher, rootsift=rootsift)
     if args.validation:
-        held_out = essential.split_validation(essential.load_training_pairs(Path(args.validation)), args.val_pairs)[1]
+        if validation is None:
+            raise SystemExit("hdconv eval essential: --validation with a RootSIFT network needs "
+                             "--rootsift-validation (its training data folder)")
+        held_out = essential.split_validation(essential.load_training_pairs(validation), args.val_pairs)[1]
         datasets = {"synthetic validation": held_out, **datasets}
-    paths = args.checkpoint or _essential_checkpoints(Path(args.checkpoints))
-    predictors, regimes, searches = essential_eval.load_predictors(paths)
-    results = essential_eval.evaluate(datasets, predictors, args.out, name=args.name, regimes=regimes,
-                                      search_inliers=searches)
-    print(Path(results["files"][0]).read_text())
+    return datasets
 
 
 def _add_subspace(sub: argparse._SubParsersAction, task: str) -> None:
@@ -178,6 +193,11 @@ def _add_essential(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--real", default=str(REAL_ROOT), help="real data root ('' to skip)")
     parser.add_argument("--max-features", type=int, default=8000, help="SIFT keypoints per real image")
     parser.add_argument("--matcher", default="nn", help="matcher of the real pairs (the ratio rows use a subset)")
+    parser.add_argument("--rootsift-test", default=None,
+                        help="the test split matched with RootSIFT, for networks trained on RootSIFT matches (default "
+                             "<data>_rootsift/test.npz: hdconv data essential ... --rootsift)")
+    parser.add_argument("--rootsift-validation", default=None,
+                        help="with --validation: the RootSIFT training data folder of those networks")
     parser.add_argument("--figure-pairs", type=int, default=2, help="synthetic test pairs re-rendered for the figure")
     parser.add_argument("--out", default="docs/results")
     parser.add_argument("--name", default="essential", help="output file stem")

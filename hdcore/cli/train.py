@@ -233,15 +233,17 @@ def _train_essential(args: argparse.Namespace) -> None:
         config = json.loads(summary.read_text())
     stored = config.get("matcher") or "ratio"  # what the data was matched with; a --regime trains on a subset
     matcher = args.regime or stored
+    descriptor = "rootsift" if config.get("rootsift") else "sift"  # the service computes the same for this net
     subset = f", the {args.regime!r} subset" if args.regime else ""
     path = fit(task="essential", name=name, dimension=4, architecture=architecture,
                train_pairs=train_pairs, val_samples=val, make_sample=make_sample,
                data_description=(f"{data / 'train*.npz'}: {len(train_pairs)} rendered calibrated image pairs "
-                                 f"(hdcore.data.essential), {config.get('max_features', 2000)} SIFT keypoints, "
+                                 f"(hdcore.data.essential), {config.get('max_features', 2000)} {'RootSIFT' if descriptor == 'rootsift' else 'SIFT'} keypoints, "
                                  f"matcher {stored!r}{subset}, hard fraction {config.get('hard_fraction', 0.0)}, median "
                                  f"inlier ratio {np.median(ratios):.3f}; last {held_out} pairs held out for "
                                  f"validation; at most {max_matches} matches per training sample"),
-               extra_meta={"features": features, "matcher": matcher}, **_fit_arguments(args))
+               extra_meta={"features": features, "matcher": matcher, "descriptor": descriptor},
+               **_fit_arguments(args))
     if path is not None:
         print(f"saved {path}")
 

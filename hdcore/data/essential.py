@@ -215,6 +215,7 @@ def generate_pairs(
     matcher: str | None = None,
     contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
     hard_fraction: float = 0.0,
+    rootsift: bool = False,
 ) -> list[EssentialPair]:
     """Renders and matches ``num_pairs`` pairs of a split; deterministic in its arguments.
 
@@ -228,7 +229,7 @@ def generate_pairs(
         start: index of the first pair (to generate a split in chunks).
         max_features, ratio: SIFT budget and ratio-test threshold.
         progress: show a tqdm bar.
-        matcher, contrast_threshold: as in ``make_match_pair``.
+        matcher, contrast_threshold, rootsift: as in ``make_match_pair``.
         hard_fraction: fraction of the pairs rendered with ``hard=True``, in [0, 1] (which ones is a pure
             function of the pair's index, so chunks agree with one long run).
 
@@ -246,7 +247,7 @@ def generate_pairs(
         for attempt in range(1000):
             rendered = render_pair(_pair_seed(split, index, attempt, base_seed), bank=SPLITS[split], hard=bool(hard))
             pair = make_match_pair(rendered, name=f"{split}_{index:05d}", max_features=max_features, ratio=ratio,
-                                   matcher=matcher, contrast_threshold=contrast_threshold)
+                                   matcher=matcher, contrast_threshold=contrast_threshold, rootsift=rootsift)
             if len(pair) >= MIN_MATCHES and pair.labels.sum() >= MIN_GT_INLIERS:
                 break
             logger.debug("%s pair %d, draw %d: %d matches, %d ground-truth inliers; drawing again", split, index,

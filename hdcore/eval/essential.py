@@ -81,6 +81,10 @@ MAP_THRESHOLDS = (5, 10, 20)  # degrees
 CLASSICAL = (("SIFT + ratio + MAGSAC", "magsac", "ratio"),
              ("SIFT + ratio + PoseLib", "poselib", "ratio"), ("SIFT NN + PoseLib", "poselib", "nn"),
              ("SIFT mutual NN + PoseLib", "poselib", "mutual_nn"))
+# The classical rows repeated on another descriptor's matches of the same keypoints (``evaluate(alternates=...)``):
+# the ratio test and mutual NN, each with PoseLib (the strongest classical pipelines on SIFT).
+ALTERNATE_CLASSICAL = (("ratio + PoseLib", "poselib", "ratio"), ("mutual NN + PoseLib", "poselib", "mutual_nn"))
+DESCRIPTOR_LABELS = {"sift": "SIFT", "rootsift": "RootSIFT"}
 # (row label, estimator, probability threshold of the matches it gets)
 NETWORK_ESTIMATORS = (("weighted 8-point", "weighted8pt", PROBABILITY_THRESHOLD), ("MAGSAC", "magsac", PROBABILITY_THRESHOLD),
                       ("PoseLib", "poselib", PROBABILITY_THRESHOLD),
@@ -186,26 +190,37 @@ def split_suspect(pairs: Sequence[EssentialPair], name: str) -> dict[str, list[E
     return {name: trusted, **({f"{name}, gt_suspect": suspect} if suspect else {})}
 
 
+def _classical_row(pairs: Sequence[EssentialPair], method: str, estimator: str, regime: str, desc: str) -> Row:
+    scores, errors, times, verified = [], [], [], []
+    for pair in tqdm(pairs, desc=f"{desc}: {method}", leave=False):
+        view = regime_view(pair, regime)
+        started = time.perf_counter()
+        estimate = estimate_essential(view.x1, view.x2, np.ones(len(view)), estimator=estimator, threshold=0.0)
+        times.append(time.perf_counter() - started)
+        scores.append(classification_scores(_mask(estimate.model_inliers, len(view)), view.labels))
+        errors.append(estimate_pose_errors(view, estimate))
+        verified.append(classification_scores(_mask(estimate.verified_inliers, len(view)), view.labels)[2])
+    return _row(method, None, estimator, scores, errors, times, verified)
+
+
 def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, SupportsPredict], desc: str,
-                      regimes: Mapping[str, str], search_inliers: Mapping[str, int | None]):
+                      regimes: Mapping[str, str], search_inliers: Mapping[str, int | None],
+                      descriptors: Mapping[str, str], alternates: Mapping[str, Sequence[EssentialPair]]):
     rows, probabilities = [], {}
     has_nn = any(p.ratios is not None and np.any(p.ratios >= DEFAULT_RATIO) for p in pairs)
     for method, estimator, regime in CLASSICAL:
         if regime != "ratio" and not has_nn:
             continue  # ratio-test data: the NN rows would repeat the ratio rows
-        scores, errors, times, verified = [], [], [], []
-        for pair in tqdm(pairs, desc=f"{desc}: {method}", leave=False):
-            view = regime_view(pair, regime)
-            started = time.perf_counter()
-            estimate = estimate_essential(view.x1, view.x2, np.ones(len(view)), estimator=estimator, threshold=0.0)
-            times.append(time.perf_counter() - started)
-            scores.append(classification_scores(_mask(estimate.model_inliers, len(view)), view.labels))
-            errors.append(estimate_pose_errors(view, estimate))
-            verified.append(classification_scores(_mask(estimate.verified_inliers, len(view)), view.labels)[2])
-        rows.append(_row(method, None, estimator, scores, errors, times, verified))
+        rows.append(_classical_row(pairs, method, estimator, regime, desc))
+    for descriptor, other in alternates.items():
+        for method, estimator, regime in ALTERNATE_CLASSICAL:
+            rows.append(_classical_row(other, f"{DESCRIPTOR_LABELS[descriptor]} {method}", estimator, regime, desc))
     for name, predictor in predictors.items():
         regime = regimes.get(name, "nn" if has_nn else "ratio")
-        views = [regime_view(pair, regime) for pair in pairs]
+        descriptor = descriptors.get(name, "sift")
+        if descriptor != "sift" and descriptor not in alternates:
+            raise ValueError(f"predictor {name!r} was trained on {descriptor} matches: pass them in alternates")
+        views = [regime_view(pair, regime) for pair in (pairs if descriptor == "sift" else alternates[descriptor])]
         network_times, outputs = [], []
         for view in tqdm(views, desc=f"{desc}: {name} forward", leave=False):
             started = time.perf_counter()
@@ -217,7 +232,7 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
         probabilities[name] = outputs
         scores = [classification_scores(p >= PROBABILITY_THRESHOLD, view.labels)
                   for p, view in zip(outputs, views, strict=True)]
-        prefix = {"ratio": "SIFT + ratio", "nn": "SIFT NN", "mutual_nn": "SIFT mutual NN"}[regime]
+        prefix = DESCRIPTOR_LABELS[descriptor] + {"ratio": " + ratio", "nn": " NN", "mutual_nn": " mutual NN"}[regime]
         for label, estimator, selection in NETWORK_ESTIMATORS:
             search = search_inliers.get(name) if estimator == "poselib_prosac" else None
             if search is not None:  # the model's subset search, as the service runs it
@@ -338,6 +353,8 @@ def evaluate(
     name: str = "essential",
     regimes: Mapping[str, str] | None = None,
     search_inliers: Mapping[str, int | None] | None = None,
+    descriptors: Mapping[str, str] | None = None,
+    alternates: Mapping[str, Mapping[str, Sequence[EssentialPair]]] | None = None,
 ) -> dict:
     """Runs every row of Table 4 on every dataset and writes ``<name>.md``, ``<name>.json``, ``<name>_fig7.png``.
 
@@ -351,6 +368,10 @@ def evaluate(
             ``"nn"`` (all stored) on nearest-neighbour data, ``"ratio"`` on ratio-test data.
         search_inliers: ``{predictor name: E}``, the PROSAC rows' subset search (a checkpoint's
             ``estimator_search_inliers`` metadata, as the service runs it); default none (one full search).
+        descriptors: ``{predictor name: descriptor}`` of its training matches (``"sift"`` or ``"rootsift"``;
+            metadata ``descriptor``); default ``"sift"``. A non-SIFT predictor runs on ``alternates``.
+        alternates: ``{descriptor: {dataset name: pairs}}``, the same pairs (same keypoints and scenes, pair for
+            pair) matched with another descriptor; each adds that descriptor's ratio-test and mutual-NN PoseLib rows.
 
     Returns:
         The JSON-serializable results: ``{"datasets": {name: {"stats", "rows"}}, "machine", "files"}``.
@@ -367,8 +388,13 @@ def evaluate(
                "probability_threshold": PROBABILITY_THRESHOLD}
     probabilities = {}
     for dataset, items in datasets.items():
+        others = {d: list(sets[dataset]) for d, sets in (alternates or {}).items()}
+        for descriptor, other in others.items():
+            if len(other) != len(items):
+                raise ValueError(f"alternates[{descriptor!r}][{dataset!r}] must hold the dataset's {len(items)} "
+                                 f"pairs, got {len(other)}")
         rows, probabilities[dataset] = _evaluate_dataset(items, predictors, dataset, dict(regimes or {}),
-                                                         dict(search_inliers or {}))
+                                                         dict(search_inliers or {}), dict(descriptors or {}), others)
         results["datasets"][dataset] = {
             "stats": _dataset_stats(items),
             "rows": [{**row.__dict__, "map": {str(k): v for k, v in row.map.items()},
@@ -386,36 +412,45 @@ _METHOD_LABELS = {"ours": "Ours", "ours-sc": "Ours+SC", "ours-cross": "Ours (cro
                   "ours-sc-hybrid1": "Ours+SC (cube at stride 1)", "yi": "Yi et al."}
 
 
-def load_predictors(paths) -> tuple[dict, dict, dict]:
-    """Checkpoints -> (``{label: predictor}``, ``{label: regime}``, ``{label: PROSAC subset search E or None}``).
+def load_predictors(paths) -> tuple[dict, dict, dict, dict]:
+    """Checkpoints -> (``{label: predictor}``, ``{label: regime}``, ``{label: PROSAC subset search E or None}``,
+    ``{label: descriptor}``).
 
     Labels come from the checkpoint's method (Ours, Ours+SC, Yi et al.), with "(NN)" / "(mutual NN)" for networks
     trained on (mutual) nearest-neighbour matches (metadata ``matcher``), which get that regime (``"nn"`` for the
     other nearest-neighbour matchers); the others get ``"ratio"``. A label already taken gets the checkpoint's
-    name in brackets.
+    name in brackets. The descriptor is the metadata's ``descriptor`` (``"sift"`` where it names none); a RootSIFT
+    network's label says so.
     """
-    predictors, regimes, searches = {}, {}, {}
+    predictors, regimes, searches, descriptors = {}, {}, {}, {}
     for path in paths:
         loaded = load_checkpoint(path)
         matcher = loaded.meta.get("matcher") or "ratio"
         label = _METHOD_LABELS.get(loaded.meta.get("method"), loaded.name)
+        descriptor = loaded.meta.get("descriptor") or "sift"
+        if descriptor not in DESCRIPTOR_LABELS:
+            raise ValueError(f"{path}: descriptor must be one of {sorted(DESCRIPTOR_LABELS)}, got {descriptor!r}")
         regime = matcher if matcher in REGIMES else "nn"
         if regime != "ratio":
             label += (" (mutual NN" if regime == "mutual_nn" else " (NN") + (
                 ", ratio feature)" if loaded.meta.get("features") == "coords+ratio" else ")")
+        if descriptor != "sift":
+            label += f" ({DESCRIPTOR_LABELS[descriptor]})"
         if label in predictors:  # two checkpoints of the same method and regime: name the later one
             label += f" [{loaded.name}]"
         while label in predictors:
             label += "'"
         predictors[label], regimes[label] = loaded.predictor, regime
         searches[label] = default_search_inliers("poselib_prosac", loaded.meta.get("estimator_search_inliers"))
-    return predictors, regimes, searches
+        descriptors[label] = descriptor
+    return predictors, regimes, searches, descriptors
 
 
 def load_datasets(test, real, *, pairs: int | None = None, figure_pairs: int = 2, max_features: int = 8000,
-                  matcher: str = "nn") -> dict[str, list[EssentialPair]]:
+                  matcher: str = "nn", rootsift: bool = False) -> dict[str, list[EssentialPair]]:
     """The synthetic test split (``test`` npz, '' to skip) and the real dev pairs (``real`` root, '' to skip),
-    matched with ``max_features`` SIFT keypoints and ``matcher``; the real ones split by ``gt_suspect``."""
+    matched with ``max_features`` SIFT (or, with ``rootsift``, RootSIFT) keypoints and ``matcher``; the real ones
+    split by ``gt_suspect``."""
     datasets = {}
     if test:
         synthetic = load_pairs(test)[:pairs]
@@ -425,5 +460,6 @@ def load_datasets(test, real, *, pairs: int | None = None, figure_pairs: int = 2
                 synthetic[i] = EssentialPair(**{**pair.__dict__, "image1": rendered.image1, "image2": rendered.image2})
         datasets["synthetic test"] = synthetic
     if real:
-        datasets.update(split_suspect(load_real_pairs(real, max_features=max_features, matcher=matcher), "real pairs2d"))
+        datasets.update(split_suspect(load_real_pairs(real, max_features=max_features, matcher=matcher,
+                                                      rootsift=rootsift), "real pairs2d"))
     return datasets

@@ -78,14 +78,15 @@ __all__ = [
 ]
 
 DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
-# /v1/essential/images defaults: mutual nearest neighbours of up to 8,000 SIFT keypoints (tasks.DEFAULT_MATCHER),
-# the net trained on them (PREFERRED_MODELS), PROSAC at p >= 0.05. On the 30 held-out training pairs 770-799
-# (docs/results/essential_nn.md, "Update 3") the hybrid-kernel essential-mnn-sc-hybrid scores AUC@10 0.697, against
-# 0.690 for the all-cube essential-mnn-sc (about 1.5x its forward time), 0.671 for the all-cross
-# essential-mnn-sc-cross and 0.678 for the ratio test + PoseLib.
+# /v1/essential/images defaults: mutual nearest neighbours of up to 8,000 RootSIFT keypoints (tasks.DEFAULT_MATCHER;
+# the descriptor is the served net's metadata), the net trained on them (PREFERRED_MODELS), PROSAC at p >= 0.05. On
+# the 130 validation pairs 770-899 (docs/results/essential_nn.md, "Update 5"; mean of 3 PoseLib seeds) the RootSIFT
+# essential-mnn-sc-hybrid-rootsift scores AUC@10 0.593 (a second training seed 0.582), against 0.569 for the SIFT
+# essential-mnn-sc-hybrid, which had beaten the all-cube essential-mnn-sc (about 1.5x its forward time) and the
+# all-cross essential-mnn-sc-cross on pairs 770-799 ("Update 3").
 DEFAULT_IMAGE_FEATURES = 8000
 PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
-                    "mutual_nn": "essential-mnn-sc-hybrid", "top2": "essential-nn-sc"}
+                    "mutual_nn": "essential-mnn-sc-hybrid-rootsift", "top2": "essential-nn-sc"}
 # /v1/essential/correspondences without a model: the client's own matches, of unknown regime, and often no SIFT
 # ratios; Ours+SC (trained on ratio-test matches, 4 inputs) scores above plain Ours on validation (AUC@10 0.554
 # against 0.498 with PROSAC).
@@ -424,7 +425,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
 
 def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ratio: float = DEFAULT_RATIO,
                  mutual: bool = False, matcher: str | None = None,
-                 contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD, return_ratios: bool = False
+                 contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD, return_ratios: bool = False,
+                 rootsift: bool = False,
                  ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SIFT keypoints and nearest-neighbour matches between two images.
 
@@ -437,6 +439,8 @@ def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ra
             None: the ratio test at ``ratio``, mutual if ``mutual``.
         contrast_threshold: SIFT's contrast threshold (> 0; lower finds more keypoints on low texture).
         return_ratios: also return the matches' SIFT ratios (a network feature, ``correspondence_input``).
+        rootsift: match RootSIFT descriptors (L1-normalized SIFT, square root: Hellinger distances) instead of SIFT's;
+            the keypoints are the same, the ratios those of the RootSIFT distances.
 
     Returns:
         ``(points1, points2)``: float64 [N, 2] pixel coordinates, row i of each one match; with
@@ -448,7 +452,8 @@ def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ra
     if int(max_features) != max_features or not 1 <= max_features <= MAX_FEATURES_LIMIT:
         raise ValueError(f"max_features must be an integer in [1, {MAX_FEATURES_LIMIT}], got {max_features}")
     options = matcher_options(matcher, ratio) if matcher is not None else {"ratio": ratio, "mutual": mutual}
-    matches = match_sift(image1, image2, max_features, contrast_threshold=contrast_threshold, **options)
+    matches = match_sift(image1, image2, max_features, contrast_threshold=contrast_threshold, rootsift=rootsift,
+                         **options)
     if return_ratios:
         return matches.points1, matches.points2, matches.ratios
     return matches.points1, matches.points2

@@ -250,6 +250,7 @@ async def images(
         name = PREFERRED_MODELS[options.matcher]  # the net trained for this regime's matches
     model = registry.select(TASK, name=name, field="params.model")
     threshold = options.threshold_for(model.meta)
+    descriptor = options.descriptor_for(model.meta)
     data1, data2 = await image1.read(), await image2.read()
     gray1 = await common.run_in_worker(request, decode_image, data1, "image1", settings.max_image_pixels)
     gray2 = await common.run_in_worker(request, decode_image, data2, "image2", settings.max_image_pixels)
@@ -260,6 +261,7 @@ async def images(
         matched = await common.run_in_worker(
             request, match_images, gray1, gray2, options.max_features, ratio=options.ratio,
             matcher=options.matcher, contrast_threshold=options.contrast_threshold, return_ratios=True,
+            rootsift=descriptor == "rootsift",
         )
     points1, points2, ratios = cast(tuple[np.ndarray, np.ndarray, np.ndarray], matched)  # return_ratios=True
     timer.mark("matching")
@@ -289,6 +291,7 @@ async def images(
         **fields,
         timing_ms=timer.done(),
         num_correspondences=len(pixels.points1),
+        descriptor=descriptor,
         points1=encode_array(pixels.points1, encoding),
         points2=encode_array(pixels.points2, encoding),
         image_scale=[scale1, scale2],

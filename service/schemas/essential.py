@@ -19,7 +19,13 @@ from hdcore.pipelines.essential import (
     default_search_inliers,
     default_threshold,
 )
-from hdcore.tasks import DEFAULT_ESSENTIAL_ESTIMATOR, DEFAULT_MATCHER, ESSENTIAL_ESTIMATORS, MATCHERS
+from hdcore.tasks import (
+    DEFAULT_ESSENTIAL_ESTIMATOR,
+    DEFAULT_MATCHER,
+    DESCRIPTORS,
+    ESSENTIAL_ESTIMATORS,
+    MATCHERS,
+)
 from service.arrays import Array1D, Array2D, ArrayOut
 from service.schemas.common import (
     EncodingField,
@@ -45,9 +51,11 @@ __all__ = [
 if TYPE_CHECKING:
     EssentialEstimator = str
     EssentialMatcher = str
+    EssentialDescriptor = str
 else:
     EssentialEstimator = Literal[ESSENTIAL_ESTIMATORS]
     EssentialMatcher = Literal[MATCHERS]
+    EssentialDescriptor = Literal[DESCRIPTORS]
 _ESTIMATOR_HELP = (
     "weighted eight-point on the probabilities, MAGSAC++ on the inliers, RANSAC, PoseLib LO-RANSAC, or "
     "PoseLib with PROSAC sampling in order of decreasing probability (the default, the measured best; default "
@@ -153,14 +161,27 @@ class EssentialImagesParams(_Cameras):
     contrast_threshold: float = Field(
         default=DEFAULT_CONTRAST_THRESHOLD, gt=0.0, le=1.0,
         description="SIFT's contrast threshold in (0, 1]; lower values find more keypoints on low-texture images")
+    descriptor: EssentialDescriptor | None = Field(
+        default=None,
+        description="keypoint descriptors to match: 'sift' or 'rootsift' (L1-normalized SIFT, square root); default "
+                    "the one the served network was trained on (its `descriptor` on /v1/models), else 'sift'")
     model: ModelName = None
     array_encoding: EncodingField = "list"
+
+    def descriptor_for(self, model_meta: Mapping[str, Any]) -> str:
+        """The descriptor to match with: the request's, else the served model's training descriptor (its
+        ``descriptor`` metadata), else ``"sift"``."""
+        if self.descriptor is not None:
+            return self.descriptor
+        trained = model_meta.get("descriptor")
+        return trained if trained in DESCRIPTORS else DESCRIPTORS[0]
 
 
 class EssentialImagesResponse(EssentialCorrespondencesResponse):
     """As for correspondences, plus the SIFT matches the estimate was computed from."""
 
     num_correspondences: int
+    descriptor: str = Field(default="sift", description="the keypoint descriptors that were matched")
     points1: ArrayOut = Field(description="float [N, 2], matched keypoints in image 1, pixels")
     points2: ArrayOut = Field(description="float [N, 2], matched keypoints in image 2, pixels")
     image_scale: list[float] = Field(

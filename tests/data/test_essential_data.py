@@ -117,6 +117,14 @@ class TestGeneratePairs:
         (pair,) = generate_pairs("test", 1, start=7)
         assert pair.name == "test_00007" and len(pair) >= MIN_MATCHES and pair.labels.sum() >= 15
 
+    def test_rootsift_matches_the_same_scene_with_unit_norm_descriptors(self):
+        (sift,) = generate_pairs("test", 1, start=7, matcher="nn")
+        (root,) = generate_pairs("test", 1, start=7, matcher="nn", rootsift=True)
+        # Same draw (scene and pose); RootSIFT descriptors have unit L2 norm, so their distances are at most sqrt(2),
+        # where SIFT's (norm ~512) are in the hundreds.
+        np.testing.assert_array_equal(root.R, sift.R)
+        assert root.distances.max() <= np.sqrt(2) + 1e-5 and np.median(sift.distances) > 10
+
     def test_rejects_an_unknown_split(self):
         with pytest.raises(ValueError, match="split must be one of"):
             generate_pairs("validation", 1)

@@ -67,6 +67,34 @@ def test_rows_report_auc_and_map_and_a_ratio_network_sees_the_ratios(tmp_path):
     assert "AUC@10°" in text and "verified F1" in text
 
 
+def test_a_rootsift_network_runs_on_the_rootsift_matches_of_the_same_pairs(tmp_path):
+    pairs = [scene_pair(f"p{i}", 20 + i) for i in range(2)]
+    # The "RootSIFT" matches of the same pairs carry other ratios: the outliers' are low here, so a network that
+    # ran on them would call the outliers inliers (precision 0) where on the SIFT ratios it is exact.
+    flipped = [dataclasses.replace(p, ratios=np.where(p.labels, 0.95, 0.5).astype(np.float32)) for p in pairs]
+    results = evaluate({"synthetic": pairs}, {"sift net": FivePredictor(), "root net": FivePredictor()}, tmp_path,
+                       descriptors={"root net": "rootsift"}, alternates={"rootsift": {"synthetic": flipped}})
+    rows = {row["method"]: row for row in results["datasets"]["synthetic"]["rows"]}
+    assert rows["SIFT NN + sift net + PoseLib"]["precision"] == pytest.approx(1.0)
+    assert rows["RootSIFT NN + root net + PoseLib"]["precision"] == pytest.approx(0.0)
+    assert {"RootSIFT ratio + PoseLib", "RootSIFT mutual NN + PoseLib"} <= set(rows)
+    with pytest.raises(ValueError, match="alternates"):
+        evaluate({"synthetic": pairs}, {"root net": FivePredictor()}, tmp_path, descriptors={"root net": "rootsift"})
+    with pytest.raises(ValueError, match="must hold"):
+        evaluate({"synthetic": pairs}, {}, tmp_path, alternates={"rootsift": {"synthetic": flipped[:1]}})
+
+
+def test_a_checkpoints_descriptor_reaches_its_label(tmp_path):
+    architecture = {**default_architecture("ours-sc"), "channels": [8, 8]}
+    meta = {"task": "essential", "dimension": 4, "method": "ours-sc", "matcher": "mutual_nn"}
+    paths = [save_checkpoint(build_model(architecture), {**meta, "descriptor": "rootsift"}, tmp_path, "root"),
+             save_checkpoint(build_model(architecture), {**meta, "descriptor": "surf"}, tmp_path, "bad")]
+    _, _, _, descriptors = load_predictors(paths[:1])
+    assert descriptors == {"Ours+SC (mutual NN) (RootSIFT)": "rootsift"}
+    with pytest.raises(ValueError, match="descriptor"):
+        load_predictors(paths[1:])
+
+
 @pytest.mark.parametrize(("matcher", "regime", "label"), [("ratio", "ratio", "Ours+SC"), ("nn", "nn", "Ours+SC (NN)"),
                                                           ("top2", "nn", "Ours+SC (NN)"),
                                                           ("mutual_nn", "mutual_nn", "Ours+SC (mutual NN)")])
@@ -74,8 +102,9 @@ def test_a_network_gets_the_regime_it_was_trained_on(tmp_path, matcher, regime, 
     architecture = {**default_architecture("ours-sc"), "channels": [8, 8]}
     meta = {"task": "essential", "dimension": 4, "method": "ours-sc", "matcher": matcher}
     path = save_checkpoint(build_model(architecture), meta, tmp_path, "net")
-    predictors, regimes, searches = load_predictors([path])
+    predictors, regimes, searches, descriptors = load_predictors([path])
     assert list(predictors) == [label] and regimes == {label: regime} and searches == {label: None}
+    assert descriptors == {label: "sift"}
 
 
 def test_two_checkpoints_of_one_method_and_regime_get_distinct_labels_naming_the_second(tmp_path):
@@ -84,6 +113,6 @@ def test_two_checkpoints_of_one_method_and_regime_get_distinct_labels_naming_the
     searched = {**meta, "estimator_search_inliers": {"poselib_prosac": 256}}
     paths = [save_checkpoint(build_model(architecture), m, tmp_path, name)
              for m, name in ((searched, "first"), (meta, "second"))]
-    predictors, _, searches = load_predictors(paths)
+    predictors, _, searches, _ = load_predictors(paths)
     assert list(predictors) == ["Ours+SC", "Ours+SC [second]"]
     assert searches == {"Ours+SC": 256, "Ours+SC [second]": None}

@@ -1,4 +1,5 @@
-"""/v1/essential/images request fields (matcher, ratio, max_features, contrast_threshold) and the defaults."""
+"""/v1/essential/images request fields (matcher, ratio, max_features, contrast_threshold, descriptor) and the
+defaults."""
 
 from __future__ import annotations
 
@@ -49,6 +50,7 @@ class TestDefaults:
     def test_images_default_to_poselib_prosac(self, client):
         result = post_images(client, *shifted_pair(), max_features=300).json()
         assert result["estimator"] == "poselib_prosac"
+        assert result["descriptor"] == "sift"  # a model whose metadata names no descriptor: SIFT
 
 
 class TestMatchers:
@@ -100,8 +102,10 @@ class TestMatchers:
     ({"ratio": 1.01}, "params.ratio"),
     ({"ratio": "x"}, "params.ratio"),
     ({"contrast_threshold": 0.0}, "params.contrast_threshold"),
+    ({"descriptor": "surf"}, "params.descriptor"),
+    ({"descriptor": 1}, "params.descriptor"),
 ], ids=["features-7", "features-over-limit", "features-float", "matcher", "ratio-0", "ratio-above-1", "ratio-str",
-        "contrast-0"])
+        "contrast-0", "descriptor-unknown", "descriptor-int"])
 def test_bad_image_params_get_422_naming_the_field(client, params, field):
     response = post_images(client, *shifted_pair(), **params)
     assert response.status_code == 422, response.text
@@ -111,7 +115,8 @@ def test_bad_image_params_get_422_naming_the_field(client, params, field):
 def test_the_openapi_description_lists_the_fields(client):
     schema = client.get("/openapi.json").json()
     text = json.dumps(schema)
-    for name in ("max_features", "matcher", "ratio", "contrast_threshold", "poselib_prosac", "mutual_nn", "top2"):
+    for name in ("max_features", "matcher", "ratio", "contrast_threshold", "poselib_prosac", "mutual_nn", "top2",
+                 "descriptor", "rootsift"):
         assert name in text
     assert f"<= {MAX_FEATURES_LIMIT}" in text
 
@@ -126,6 +131,7 @@ def ratio_server(tmp_path_factory):
     meta = json.loads(meta_path.read_text())
     meta["estimator_thresholds"] = {"poselib_prosac": 0.999}  # a per-model default (far from 0.05)
     meta["estimator_search_inliers"] = {"poselib_prosac": 16}  # small enough for a subset search on 400 rows
+    meta["descriptor"] = "rootsift"  # trained on RootSIFT matches: /images computes those for it
     meta_path.write_text(json.dumps(meta))
     running = start(tmp_path_factory.mktemp("ratio-logs"), directory)
     yield running
@@ -151,6 +157,18 @@ class TestRatioFeatureModels:
         assert response.status_code == 200, response.text
         assert response.json()["num_correspondences"] == len(response.json()["inlier_probability"]) > 0
 
+    def test_images_match_the_models_descriptor_unless_the_request_names_one(self, ratio_server):
+        with ratio_server.client() as http:
+            listed = {m["name"]: m for m in http.get("/v1/models").json()["models"]}["essential-ratio-test"]
+            default = post_images(http, *shifted_pair(4), max_features=300, matcher="nn").json()
+            sift = post_images(http, *shifted_pair(4), max_features=300, matcher="nn", descriptor="sift").json()
+        assert listed["descriptor"] == "rootsift"
+        assert default["descriptor"] == "rootsift" and sift["descriptor"] == "sift"
+        # The same keypoints, one nearest neighbour each; RootSIFT's ratios are not SIFT's, and the fifth channel
+        # carries them into the network.
+        assert default["num_correspondences"] == sift["num_correspondences"] > 0
+        assert not np.allclose(default["inlier_probability"], sift["inlier_probability"])
+
     def test_the_models_own_threshold_applies_unless_the_request_gives_one(self, ratio_server):
         scene = essential_scene(seed=6, n=120)
         with ratio_server.client() as http:
@@ -167,7 +185,7 @@ def named_server(tmp_path_factory):
     """A server with the bundled essential models' names (small untrained nets): the defaults pick by name."""
     models = {"essential": ("essential", 4, 4), "essential-sc": ("essential", 4, 4),
               "essential-nn-sc": ("essential", 4, 5), "essential-mnn-sc": ("essential", 4, 5),
-              "essential-mnn-sc-hybrid": ("essential", 4, 5)}
+              "essential-mnn-sc-hybrid": ("essential", 4, 5), "essential-mnn-sc-hybrid-rootsift": ("essential", 4, 5)}
     running = start(tmp_path_factory.mktemp("named-logs"),
                     write_checkpoints(tmp_path_factory.mktemp("named-checkpoints"), models))
     yield running
@@ -179,7 +197,7 @@ class TestDefaultModels:
         with named_server.client() as client:
             result = post_images(client, *shifted_pair(2), max_features=300)
             assert result.status_code == 200, result.text
-            assert result.json()["model"] == PREFERRED_MODELS[DEFAULT_MATCHER] == "essential-mnn-sc-hybrid"
+            assert result.json()["model"] == PREFERRED_MODELS[DEFAULT_MATCHER] == "essential-mnn-sc-hybrid-rootsift"
             for matcher in ("ratio", "nn", "mutual_nn"):
                 chosen = post_images(client, *shifted_pair(2), max_features=300, matcher=matcher).json()["model"]
                 assert chosen == PREFERRED_MODELS[matcher], matcher

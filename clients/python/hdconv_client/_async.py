@@ -179,6 +179,7 @@ class AsyncClient(BaseClient[httpx.AsyncBaseTransport]):
         matcher: str | None = None,
         ratio: float | None = None,
         contrast_threshold: float | None = None,
+        descriptor: str | None = None,
     ) -> EssentialResult:
         """POST /v1/essential/images; see :meth:`Client.essential_images`.
 
@@ -191,7 +192,7 @@ class AsyncClient(BaseClient[httpx.AsyncBaseTransport]):
         return await self._send(_requests.build_essential_images(
             first, second, K1=K1, K2=K2, dist1=dist1, dist2=dist2, max_features=max_features, estimator=estimator,
             threshold=threshold, model=model, encoding=self.array_encoding, matcher=matcher, ratio=ratio,
-            contrast_threshold=contrast_threshold))
+            contrast_threshold=contrast_threshold, descriptor=descriptor))
 
     async def subspace_detect(
         self, points: np.ndarray, *, kind: str, threshold: float | None = None, model: str | None = None

@@ -260,6 +260,7 @@ def build_essential_images(
     matcher: str | None = None,
     ratio: float | None = None,
     contrast_threshold: float | None = None,
+    descriptor: str | None = None,
 ) -> RequestSpec[EssentialResult]:
     """POST /v1/essential/images (multipart: ``image1``, ``image2`` and the JSON string ``params``).
 
@@ -272,6 +273,7 @@ def build_essential_images(
             name), or None for the server's default.
         ratio: Lowe's ratio threshold in (0, 1], or None.
         contrast_threshold: SIFT contrast threshold (> 0), or None.
+        descriptor: ``"sift"`` or ``"rootsift"`` (the server checks the name), or None for the served network's own.
     """
     # EssentialPair validates K / dist / threshold the same way as the correspondence route.
     empty = np.zeros((0, 2))
@@ -288,7 +290,8 @@ def build_essential_images(
     if contrast_threshold is not None:
         check_positive(contrast_threshold, "contrast_threshold")
     params.update(_body({"max_features": max_features, "matcher": check_option(matcher, "matcher"), "ratio": ratio,
-                         "contrast_threshold": contrast_threshold}, encoding))
+                         "contrast_threshold": contrast_threshold,
+                         "descriptor": check_option(descriptor, "descriptor")}, encoding))
     return RequestSpec(
         "POST",
         "/v1/essential/images",

@@ -106,6 +106,13 @@ def _int_or_none(value: Any) -> int | None:
     return None if value is None else int(value)
 
 
+def _optional_str(value: Any, name: str) -> str | None:
+    """``value`` if it is a string or None, else ValueError naming ``name`` (a field the contract types)."""
+    if value is not None and not isinstance(value, str):
+        raise ValueError(f"{name} must be a string, got {type(value).__name__}")
+    return value
+
+
 def _require_mapping(reply: Reply) -> Mapping[str, Any]:
     if not isinstance(reply.body, Mapping):
         raise TypeError(f"expected a JSON object, got {type(reply.body).__name__}")
@@ -165,6 +172,7 @@ def parse_essential(reply: Reply | Mapping[str, Any]) -> EssentialResult:
         points1=_optional(body, "points1", np.float64),
         points2=_optional(body, "points2", np.float64),
         verified_inliers=_optional(body, "verified_inliers", np.int64),
+        descriptor=_optional_str(body.get("descriptor"), "descriptor"),
         **common,
     )
 
@@ -213,6 +221,7 @@ def parse_models(reply: Reply) -> list[ModelInfo]:
                 metrics=_freeze(item.get("metrics")),
                 estimator_thresholds=_freeze_numbers(item, "estimator_thresholds", float),
                 estimator_search_inliers=_freeze_numbers(item, "estimator_search_inliers", int),
+                descriptor=_optional_str(item.get("descriptor"), "descriptor"),
                 extra=_extra(item, _MODEL_KEYS | {"parameter_count"}),
             )
         )

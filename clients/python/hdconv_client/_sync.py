@@ -272,6 +272,7 @@ class Client(BaseClient[httpx.BaseTransport]):
         matcher: str | None = None,
         ratio: float | None = None,
         contrast_threshold: float | None = None,
+        descriptor: str | None = None,
     ) -> EssentialResult:
         """Relative pose from two images: SIFT, match, filter, estimate (on the server).
 
@@ -285,6 +286,8 @@ class Client(BaseClient[httpx.BaseTransport]):
             ratio: Lowe's ratio threshold in (0, 1] of the ratio matchers; None: the server's default (0.8).
             contrast_threshold: SIFT contrast threshold (> 0; lower finds more keypoints on low texture); None:
                 the server's default (0.04).
+            descriptor: ``"sift"`` or ``"rootsift"``; None: the one the served network was trained on (the
+                server's default network: RootSIFT).
 
         Returns:
             The estimate plus ``num_correspondences`` and the matches used, ``points1`` / ``points2``
@@ -293,7 +296,8 @@ class Client(BaseClient[httpx.BaseTransport]):
         return self._send(_requests.build_essential_images(
             encode_image(image1, "image1"), encode_image(image2, "image2"), K1=K1, K2=K2, dist1=dist1, dist2=dist2,
             max_features=max_features, estimator=estimator, threshold=threshold, model=model,
-            encoding=self.array_encoding, matcher=matcher, ratio=ratio, contrast_threshold=contrast_threshold))
+            encoding=self.array_encoding, matcher=matcher, ratio=ratio, contrast_threshold=contrast_threshold,
+            descriptor=descriptor))
 
     # -- subspace -------------------------------------------------------------------------------------------
 

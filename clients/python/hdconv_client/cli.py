@@ -126,10 +126,11 @@ def build_parser() -> argparse.ArgumentParser:
     essential.add_argument("--max-features", type=int, help="SIFT keypoints per image")
     _add_estimate_options(essential, _ESSENTIAL_ESTIMATORS)
     essential.add_argument(
-        "--matcher", help="putative matches: ratio (server default) | nn | mutual_nn | mutual_ratio | top2"
+        "--matcher", help="putative matches: mutual_nn (server default) | ratio | nn | mutual_ratio | top2"
     )
     essential.add_argument("--ratio", type=float, help="Lowe's ratio threshold in (0, 1]")
     essential.add_argument("--contrast-threshold", type=float, help="SIFT contrast threshold (> 0)")
+    essential.add_argument("--descriptor", help="sift | rootsift (default: the served network's own)")
 
     corr = command("correspondences", "filter correspondences from a .npy/.npz file",
                    "registration: [N, 6] (x y z x' y' z', metres); essential: [N, 4] (x1 y1 x2 y2, pixels).")
@@ -299,7 +300,7 @@ def _run(args: argparse.Namespace, client: Client, out: TextIO) -> int:
         return _answer_registration(client.registration_pointclouds(source, target, **options), args, out)
     if args.command == "essential":
         options = _given(args, "max_features", "estimator", "threshold", "model", "matcher", "ratio",
-                         "contrast_threshold")
+                         "contrast_threshold", "descriptor")
         result = client.essential_images(args.image1, args.image2, K1=args.K, K2=args.K2, **options)
         return _answer_essential(result, args, out)
     if args.command == "correspondences":

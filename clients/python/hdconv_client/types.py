@@ -347,6 +347,7 @@ class EssentialResult(_Result):
             classification; None when the server did not send them.
         reason: why the estimate is None (server's text), else None.
         num_correspondences: matches the image route found (None for the correspondence route).
+        descriptor: the keypoint descriptors the image route matched (``"sift"`` or ``"rootsift"``), else None.
         points1, points2: float [C, 2] pixels of the matches the image route used, or None.
         model: name of the checkpoint used.
         timing_ms: milliseconds per stage and ``"total"``.
@@ -362,6 +363,7 @@ class EssentialResult(_Result):
     verified_inliers: np.ndarray | None = None
     reason: str | None = None
     num_correspondences: int | None = None
+    descriptor: str | None = None
     points1: np.ndarray | None = None
     points2: np.ndarray | None = None
     model: str | None = None
@@ -425,6 +427,9 @@ class ModelInfo(_Result):
             uses when a request sends none (empty where the model sets none).
         estimator_search_inliers: essential models: PoseLib estimator name -> inliers E each of the server's two
             subset searches is sized for (empty: one search on every match).
+        descriptor: essential models: the keypoint descriptors of the training matches (``"sift"`` or
+            ``"rootsift"``), which ``/v1/essential/images`` computes for it unless a request names one; None where
+            the metadata names none (SIFT).
         extra: other metadata fields.
     """
 
@@ -439,6 +444,7 @@ class ModelInfo(_Result):
     metrics: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
     estimator_thresholds: Mapping[str, float] = field(default_factory=lambda: _EMPTY)
     estimator_search_inliers: Mapping[str, int] = field(default_factory=lambda: _EMPTY)
+    descriptor: str | None = None
     extra: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
 
 

@@ -130,15 +130,17 @@ class TestBuildEssentialImages:
         spec = _requests.build_essential_images(
             ("a.png", b"", "image/png"), ("b.png", b"", "image/png"), K1=np.eye(3), K2=None, dist1=None,
             dist2=None, max_features=8000, estimator=None, threshold=None, model=None, encoding="list",
-            matcher="nn", ratio=0.9, contrast_threshold=0.01,
+            matcher="nn", ratio=0.9, contrast_threshold=0.01, descriptor="rootsift",
         )
         params = json.loads(spec.data["params"])
         assert (params["matcher"], params["ratio"], params["contrast_threshold"]) == ("nn", 0.9, 0.01)
+        assert params["descriptor"] == "rootsift"
         assert "estimator" not in params  # the server's default (poselib_prosac) applies
 
     @pytest.mark.parametrize("options, field", [
         ({"ratio": 0.0}, "ratio"), ({"ratio": 1.5}, "ratio"), ({"ratio": "x"}, "ratio"),
         ({"contrast_threshold": -1.0}, "contrast_threshold"), ({"matcher": 3}, "matcher"),
+        ({"descriptor": True}, "descriptor"),
     ])
     def test_bad_matcher_options(self, options, field):
         with pytest.raises(ValueError, match=field):

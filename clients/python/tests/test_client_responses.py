@@ -116,6 +116,13 @@ class TestParseModels:
                                                  "estimator_search_inliers": None}]))[0]
         assert dict(nulls.estimator_thresholds) == {} and dict(nulls.estimator_search_inliers) == {}
 
+    def test_the_descriptor_is_typed(self):
+        (model,) = _responses.parse_models(_reply([{"name": "m", "task": "essential", "descriptor": "rootsift"}]))
+        assert model.descriptor == "rootsift" and "descriptor" not in model.extra
+        content = json.dumps({"models": [{"name": "m", "task": "essential", "descriptor": 3}]})
+        with pytest.raises(APIResponseError, match="descriptor"):
+            _responses.handle_response(_requests.build_models(), 200, httpx.Headers(), content.encode())
+
     @pytest.mark.parametrize("value", [[128], {"poselib_prosac": "many"}])
     def test_malformed_estimator_metadata_is_a_response_error(self, value):
         content = json.dumps({"models": [{"name": "m", "task": "essential", "estimator_search_inliers": value}]})

@@ -233,6 +233,15 @@ class TestEssentialImages:
         error = np.linalg.norm(mapped[:, :2] / mapped[:, 2:] - result.points2, axis=1)
         assert np.median(error) < 1.0
         assert result.inlier_probability.shape == (C,)
+        assert result.descriptor in ("sift", "rootsift")
+
+    def test_the_descriptor_option_reaches_the_server(self, client):
+        image1, image2, _ = textured_pair(np.random.default_rng(5))
+        for descriptor in ("sift", "rootsift"):
+            result = client.essential_images(image1, image2, K1=K, max_features=500, descriptor=descriptor)
+            assert result.descriptor == descriptor and result.num_correspondences >= 50
+        with pytest.raises(UnprocessableEntityError, match="descriptor"):
+            client.essential_images(image1, image2, K1=K, max_features=500, descriptor="surf")
 
     def test_bad_image_bytes_rejected_locally(self, client):
         with pytest.raises(ValueError, match="image1"):
