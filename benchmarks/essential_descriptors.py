@@ -1,9 +1,10 @@
 """SIFT against RootSIFT for the ``/v1/essential/images`` pipeline, over PoseLib seeds (not in CI, not a test).
 
 The same pairs matched twice (``hdconv data essential ...`` with and without ``--rootsift``: same scenes, poses and
-keypoints, other descriptors), and the real dev pairs matched both ways. Per descriptor, four rows: the ratio test +
-PoseLib (the issue's classical baseline on SIFT), and mutual NN + that descriptor's network + PoseLib PROSAC at
-p >= 0.05 (the service's default estimator). Each row runs with PoseLib seeds 0 .. ``--seeds``-1 and reports the
+keypoints, other descriptors), and the real dev pairs matched both ways. Rows: per descriptor, the ratio test + PoseLib (the issue's classical
+baseline on SIFT) and mutual NN + that descriptor's network + PoseLib PROSAC at p >= 0.05 (the service's default
+estimator); and the SIFT-trained network on the RootSIFT mutual matches (how much of a difference is the
+descriptor, how much the retraining). Each row runs with PoseLib seeds 0 .. ``--seeds``-1 and reports the
 mean pose AUC@5/10/20 of max(rotation, translation-direction) error, the AUC@10 of every seed and the smallest:
 one seed's AUC moves by up to 6 points on the 19 real pairs, so a single-seed comparison (``hdconv eval essential``
 runs seed 0) can flip.
@@ -88,6 +89,7 @@ def main() -> None:
         rows = [("SIFT + ratio + PoseLib", sift, "ratio", None),
                 ("RootSIFT + ratio + PoseLib", root, "ratio", None),
                 (f"SIFT mutual NN + {models['sift'].name} + PROSAC", sift, "mutual_nn", models["sift"].predictor),
+                (f"RootSIFT mutual NN + {models['sift'].name} + PROSAC", root, "mutual_nn", models["sift"].predictor),
                 (f"RootSIFT mutual NN + {models['rootsift'].name} + PROSAC", root, "mutual_nn",
                  models["rootsift"].predictor)]
         for label, pairs, regime, predictor in tqdm(rows, desc=group, leave=False):
