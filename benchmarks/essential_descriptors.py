@@ -13,6 +13,9 @@ runs seed 0) can flip.
         --rootsift data_cache/essential_nn_rootsift/test.npz --seeds 3          # synthetic test
     python benchmarks/essential_descriptors.py --real --seeds 5                  # real dev pairs, both groups
 
+The RootSIFT matches of the real pairs use ``--rootsift-contrast`` (default ``/v1/essential/images``' SIFT contrast
+threshold), the SIFT ones OpenCV's 0.04; a stored ``--rootsift`` split was matched at the threshold it was made with.
+
 ``--sift`` / ``--rootsift`` take ``PATH[:N]`` (the first N pairs, or the last -N). The networks are
 ``--sift-model`` (default the SIFT hybrid) and ``--rootsift-model`` (default the served RootSIFT hybrid).
 """
@@ -30,7 +33,7 @@ from hdcore.data.essential import load_real_pairs, regime_view
 from hdcore.data.essential_io import load_pairs
 from hdcore.eval.essential import estimate_pose_errors, network_input, split_suspect
 from hdcore.geometry.epipolar import pose_auc
-from hdcore.pipelines.essential import PROSAC_THRESHOLD, estimate_essential
+from hdcore.pipelines.essential import DEFAULT_IMAGE_CONTRAST_THRESHOLD, PROSAC_THRESHOLD, estimate_essential
 
 
 def _pairs(item: str) -> list:
@@ -64,6 +67,9 @@ def main() -> None:
     parser.add_argument("--real", action="store_true", help="the real dev pairs instead (trusted and gt_suspect)")
     parser.add_argument("--sift-model", default="checkpoints/essential-mnn-sc-hybrid.json")
     parser.add_argument("--rootsift-model", default="checkpoints/essential-mnn-sc-hybrid-rootsift.json")
+    parser.add_argument("--rootsift-contrast", type=float, default=DEFAULT_IMAGE_CONTRAST_THRESHOLD,
+                        help="with --real: SIFT contrast threshold of the RootSIFT matches (default /images' own; the "
+                             "SIFT rows keep OpenCV's 0.04)")
     parser.add_argument("--seeds", type=int, default=3, help="PoseLib seeds per row")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
@@ -71,8 +77,9 @@ def main() -> None:
         parser.error("give --sift and --rootsift, or --real")
     torch.set_num_threads(args.threads)
     if args.real:
-        groups = {descriptor: split_suspect(load_real_pairs(matcher="nn", rootsift=descriptor == "rootsift"), "real")
-                  for descriptor in ("sift", "rootsift")}
+        groups = {"sift": split_suspect(load_real_pairs(matcher="nn"), "real"),
+                  "rootsift": split_suspect(load_real_pairs(matcher="nn", rootsift=True,
+                                                            contrast_threshold=args.rootsift_contrast), "real")}
     else:
         groups = {"sift": {"synthetic": _pairs(args.sift)}, "rootsift": {"synthetic": _pairs(args.rootsift)}}
     models = {"sift": load_checkpoint(args.sift_model), "rootsift": load_checkpoint(args.rootsift_model)}

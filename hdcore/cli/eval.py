@@ -15,7 +15,9 @@ from hdcore.eval import essential as essential_eval
 from hdcore.eval import registration as registration_eval
 from hdcore.eval import subspace as subspace_eval
 from hdcore.eval.registration_results import METHODS
+from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD
 from hdcore.inference import Predictor
+from hdcore.pipelines.essential import DEFAULT_IMAGE_CONTRAST_THRESHOLD
 from hdcore.tasks import SUBSPACE_DIMS
 from hdcore.training import essential, registration
 from hdcore.training.plots import plot_training_curves
@@ -114,21 +116,27 @@ def _eval_essential(args: argparse.Namespace) -> None:
     predictors, regimes, searches, descriptors = essential_eval.load_predictors(paths)
     datasets = _essential_datasets(args, test, Path(args.validation) if args.validation else None, rootsift=False)
     # Networks trained on RootSIFT matches run on the same pairs matched with RootSIFT (same scenes and keypoints).
-    alternates = ({"rootsift": _essential_datasets(args, args.rootsift_test or str(data) + "_rootsift/test.npz",
-                                                   Path(args.rootsift_validation) if args.rootsift_validation
-                                                   else None, rootsift=True)}
-                  if "rootsift" in descriptors.values() else {})
+    alternates, labels = {}, {}
+    if "rootsift" in descriptors.values():
+        contrast = args.rootsift_contrast_threshold
+        alternates["rootsift"] = _essential_datasets(
+            args, args.rootsift_test or str(data) + "_rootsift/test.npz",
+            Path(args.rootsift_validation) if args.rootsift_validation else None, rootsift=True, contrast=contrast)
+        labels["rootsift"] = "RootSIFT" if contrast == DEFAULT_CONTRAST_THRESHOLD else f"RootSIFT (contrast {contrast:g})"
     results = essential_eval.evaluate(datasets, predictors, args.out, name=args.name, regimes=regimes,
-                                      search_inliers=searches, descriptors=descriptors, alternates=alternates)
+                                      search_inliers=searches, descriptors=descriptors, alternates=alternates,
+                                      alternate_labels=labels)
     print(Path(results["files"][0]).read_text())
 
 
-def _essential_datasets(args: argparse.Namespace, test: str, validation: Path | None, *, rootsift: bool) -> dict:
+def _essential_datasets(args: argparse.Namespace, test: str, validation: Path | None, *, rootsift: bool,
+                        contrast: float = DEFAULT_CONTRAST_THRESHOLD) -> dict:
     """The evaluated datasets of one descriptor: the synthetic test split (or the held-out training pairs of
-    ``validation`` with ``--validation``) and the real dev pairs, matched with SIFT or RootSIFT."""
+    ``validation`` with ``--validation``) and the real dev pairs, matched with SIFT or RootSIFT at SIFT contrast
+    threshold ``contrast`` (the stored splits were matched when they were made)."""
     datasets = essential_eval.load_datasets("" if args.validation else test, args.real, pairs=args.pairs,
                                             figure_pairs=args.figure_pairs, max_features=args.max_features,
-                                            matcher=args.matcher, rootsift=rootsift)
+                                            matcher=args.matcher, rootsift=rootsift, contrast_threshold=contrast)
     if args.validation:
         if validation is None:
             raise SystemExit("hdconv eval essential: --validation with a RootSIFT network needs "
@@ -198,6 +206,9 @@ def _add_essential(sub: argparse._SubParsersAction) -> None:
                              "<data>_rootsift/test.npz: hdconv data essential ... --rootsift)")
     parser.add_argument("--rootsift-validation", default=None,
                         help="with --validation: the RootSIFT training data folder of those networks")
+    parser.add_argument("--rootsift-contrast-threshold", type=float, default=DEFAULT_IMAGE_CONTRAST_THRESHOLD,
+                        help="SIFT contrast threshold of the RootSIFT matches (default: /v1/essential/images' "
+                             "default; pass a --rootsift-test split made with it)")
     parser.add_argument("--figure-pairs", type=int, default=2, help="synthetic test pairs re-rendered for the figure")
     parser.add_argument("--out", default="docs/results")
     parser.add_argument("--name", default="essential", help="output file stem")

@@ -51,7 +51,7 @@ from hdcore.data.essential import REGIMES, SPLITS, EssentialPair, load_real_pair
 from hdcore.data.essential_io import load_pairs
 from hdcore.data.image_pairs import render_pair
 from hdcore.geometry.epipolar import pose_auc, pose_errors, pose_map
-from hdcore.geometry.matching import DEFAULT_RATIO
+from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD, DEFAULT_RATIO
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.essential import (
     PROSAC_THRESHOLD,
@@ -205,7 +205,8 @@ def _classical_row(pairs: Sequence[EssentialPair], method: str, estimator: str, 
 
 def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, SupportsPredict], desc: str,
                       regimes: Mapping[str, str], search_inliers: Mapping[str, int | None],
-                      descriptors: Mapping[str, str], alternates: Mapping[str, Sequence[EssentialPair]]):
+                      descriptors: Mapping[str, str], alternates: Mapping[str, Sequence[EssentialPair]],
+                      labels: Mapping[str, str]):
     rows, probabilities = [], {}
     has_nn = any(p.ratios is not None and np.any(p.ratios >= DEFAULT_RATIO) for p in pairs)
     for method, estimator, regime in CLASSICAL:
@@ -214,7 +215,7 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
         rows.append(_classical_row(pairs, method, estimator, regime, desc))
     for descriptor, other in alternates.items():
         for method, estimator, regime in ALTERNATE_CLASSICAL:
-            rows.append(_classical_row(other, f"{DESCRIPTOR_LABELS[descriptor]} {method}", estimator, regime, desc))
+            rows.append(_classical_row(other, f"{labels[descriptor]} {method}", estimator, regime, desc))
     for name, predictor in predictors.items():
         regime = regimes.get(name, "nn" if has_nn else "ratio")
         descriptor = descriptors.get(name, "sift")
@@ -232,7 +233,8 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
         probabilities[name] = outputs
         scores = [classification_scores(p >= PROBABILITY_THRESHOLD, view.labels)
                   for p, view in zip(outputs, views, strict=True)]
-        prefix = DESCRIPTOR_LABELS[descriptor] + {"ratio": " + ratio", "nn": " NN", "mutual_nn": " mutual NN"}[regime]
+        prefix = (labels.get(descriptor) or DESCRIPTOR_LABELS[descriptor]) + {"ratio": " + ratio", "nn": " NN",
+                                                                               "mutual_nn": " mutual NN"}[regime]
         for label, estimator, selection in NETWORK_ESTIMATORS:
             search = search_inliers.get(name) if estimator == "poselib_prosac" else None
             if search is not None:  # the model's subset search, as the service runs it
@@ -355,6 +357,7 @@ def evaluate(
     search_inliers: Mapping[str, int | None] | None = None,
     descriptors: Mapping[str, str] | None = None,
     alternates: Mapping[str, Mapping[str, Sequence[EssentialPair]]] | None = None,
+    alternate_labels: Mapping[str, str] | None = None,
 ) -> dict:
     """Runs every row of Table 4 on every dataset and writes ``<name>.md``, ``<name>.json``, ``<name>_fig7.png``.
 
@@ -372,6 +375,8 @@ def evaluate(
             metadata ``descriptor``); default ``"sift"``. A non-SIFT predictor runs on ``alternates``.
         alternates: ``{descriptor: {dataset name: pairs}}``, the same pairs (same keypoints and scenes, pair for
             pair) matched with another descriptor; each adds that descriptor's ratio-test and mutual-NN PoseLib rows.
+        alternate_labels: ``{descriptor: row label}`` of those rows (default "RootSIFT"), e.g. naming another SIFT
+            contrast threshold the alternate matches were made with.
 
     Returns:
         The JSON-serializable results: ``{"datasets": {name: {"stats", "rows"}}, "machine", "files"}``.
@@ -394,7 +399,9 @@ def evaluate(
                 raise ValueError(f"alternates[{descriptor!r}][{dataset!r}] must hold the dataset's {len(items)} "
                                  f"pairs, got {len(other)}")
         rows, probabilities[dataset] = _evaluate_dataset(items, predictors, dataset, dict(regimes or {}),
-                                                         dict(search_inliers or {}), dict(descriptors or {}), others)
+                                                         dict(search_inliers or {}), dict(descriptors or {}), others,
+                                                         {d: (alternate_labels or {}).get(d) or DESCRIPTOR_LABELS[d]
+                                                          for d in others})
         results["datasets"][dataset] = {
             "stats": _dataset_stats(items),
             "rows": [{**row.__dict__, "map": {str(k): v for k, v in row.map.items()},
@@ -447,10 +454,11 @@ def load_predictors(paths) -> tuple[dict, dict, dict, dict]:
 
 
 def load_datasets(test, real, *, pairs: int | None = None, figure_pairs: int = 2, max_features: int = 8000,
-                  matcher: str = "nn", rootsift: bool = False) -> dict[str, list[EssentialPair]]:
+                  matcher: str = "nn", rootsift: bool = False,
+                  contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD) -> dict[str, list[EssentialPair]]:
     """The synthetic test split (``test`` npz, '' to skip) and the real dev pairs (``real`` root, '' to skip),
-    matched with ``max_features`` SIFT (or, with ``rootsift``, RootSIFT) keypoints and ``matcher``; the real ones
-    split by ``gt_suspect``."""
+    matched with ``max_features`` SIFT (or, with ``rootsift``, RootSIFT) keypoints at ``contrast_threshold`` and
+    ``matcher``; the real ones split by ``gt_suspect``."""
     datasets = {}
     if test:
         synthetic = load_pairs(test)[:pairs]
@@ -461,5 +469,6 @@ def load_datasets(test, real, *, pairs: int | None = None, figure_pairs: int = 2
         datasets["synthetic test"] = synthetic
     if real:
         datasets.update(split_suspect(load_real_pairs(real, max_features=max_features, matcher=matcher,
-                                                      rootsift=rootsift), "real pairs2d"))
+                                                      rootsift=rootsift, contrast_threshold=contrast_threshold),
+                                      "real pairs2d"))
     return datasets

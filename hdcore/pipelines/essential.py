@@ -47,6 +47,7 @@ from hdcore.tasks import ESSENTIAL_ESTIMATORS as ESTIMATORS
 
 __all__ = [
     "DEFAULT_CONTRAST_THRESHOLD",
+    "DEFAULT_IMAGE_CONTRAST_THRESHOLD",
     "DEFAULT_ESTIMATOR",
     "DEFAULT_IMAGE_FEATURES",
     "DEFAULT_MATCHER",
@@ -85,6 +86,11 @@ DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
 # essential-mnn-sc-hybrid, which had beaten the all-cube essential-mnn-sc (about 1.5x its forward time) and the
 # all-cross essential-mnn-sc-cross on pairs 770-799 ("Update 3").
 DEFAULT_IMAGE_FEATURES = 8000
+# SIFT's contrast threshold on /v1/essential/images: 0.01, a quarter of OpenCV's 0.04, about 2.6x the keypoints and
+# 2.8x the mutual matches at nearly the same inlier ratio. On the validation pairs 770-899 (RootSIFT,
+# essential-mnn-sc-hybrid-rootsift, PoseLib seeds 0-2; docs/results/essential_nn.md, "Update 5") AUC@10 0.624 at
+# 0.04 against 0.731 at 0.02 (the 113 pairs drawn alike at both), and 0.688 at 0.02 against 0.709 at 0.01 (127).
+DEFAULT_IMAGE_CONTRAST_THRESHOLD = 0.01
 PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
                     "mutual_nn": "essential-mnn-sc-hybrid-rootsift", "top2": "essential-nn-sc"}
 # /v1/essential/correspondences without a model: the client's own matches, of unknown regime, and often no SIFT

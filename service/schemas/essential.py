@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from pydantic import Field, PrivateAttr, model_validator
 
 from hdcore.pipelines.essential import (
-    DEFAULT_CONTRAST_THRESHOLD,
+    DEFAULT_IMAGE_CONTRAST_THRESHOLD,
     DEFAULT_IMAGE_FEATURES,
     DEFAULT_RATIO,
     MAX_FEATURES_LIMIT,
@@ -159,8 +159,10 @@ class EssentialImagesParams(_Cameras):
     ratio: float = Field(default=DEFAULT_RATIO, gt=0.0, le=1.0,
                          description="Lowe's ratio threshold in (0, 1] of the 'ratio' and 'mutual_ratio' matchers")
     contrast_threshold: float = Field(
-        default=DEFAULT_CONTRAST_THRESHOLD, gt=0.0, le=1.0,
-        description="SIFT's contrast threshold in (0, 1]; lower values find more keypoints on low-texture images")
+        default=DEFAULT_IMAGE_CONTRAST_THRESHOLD, gt=0.0, le=1.0,
+        description=f"SIFT's contrast threshold in (0, 1], default {DEFAULT_IMAGE_CONTRAST_THRESHOLD} (a quarter "
+                    "of OpenCV's 0.04: more keypoints, the measured best); lower values find more keypoints "
+                    "on low-texture images")
     descriptor: EssentialDescriptor | None = Field(
         default=None,
         description="keypoint descriptors to match: 'sift' or 'rootsift' (L1-normalized SIFT, square root); default "

@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 
 from hdcore.geometry.matching import MATCHERS
-from hdcore.pipelines.essential import CORRESPONDENCES_MODEL, MAX_FEATURES_LIMIT, PREFERRED_MODELS
+from hdcore.pipelines.essential import (
+    CORRESPONDENCES_MODEL,
+    DEFAULT_IMAGE_CONTRAST_THRESHOLD,
+    MAX_FEATURES_LIMIT,
+    PREFERRED_MODELS,
+)
 from hdcore.tasks import DEFAULT_MATCHER
 from tests.service.conftest import start, write_checkpoints
 from tests.service.scenes import textured_image
@@ -83,6 +88,15 @@ class TestMatchers:
         default = post_images(client, faint1, faint2, max_features=2000, matcher="nn").json()
         low = post_images(client, faint1, faint2, max_features=2000, matcher="nn", contrast_threshold=0.005).json()
         assert low["num_correspondences"] > default["num_correspondences"]
+
+    def test_the_default_contrast_threshold_is_below_sifts_own(self, client):
+        # DEFAULT_IMAGE_CONTRAST_THRESHOLD (0.01, the measured best) finds more keypoints than OpenCV's 0.04.
+        image1, image2 = shifted_pair(3)
+        faint1, faint2 = (np.uint8(128 + (image.astype(np.float32) - 128) * 0.3) for image in (image1, image2))
+        default = post_images(client, faint1, faint2, max_features=2000, matcher="nn").json()
+        standard = post_images(client, faint1, faint2, max_features=2000, matcher="nn", contrast_threshold=0.04).json()
+        assert DEFAULT_IMAGE_CONTRAST_THRESHOLD < 0.04
+        assert default["num_correspondences"] > standard["num_correspondences"] > 0
 
     def test_images_without_enough_matches_get_200_and_a_reason(self, client):
         blank = np.full((64, 64), 128, np.uint8)

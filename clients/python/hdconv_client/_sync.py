@@ -285,7 +285,7 @@ class Client(BaseClient[httpx.BaseTransport]):
                 network filters), ``"mutual_nn"``, ``"mutual_ratio"`` or ``"top2"``; None: the server's default.
             ratio: Lowe's ratio threshold in (0, 1] of the ratio matchers; None: the server's default (0.8).
             contrast_threshold: SIFT contrast threshold (> 0; lower finds more keypoints on low texture); None:
-                the server's default (0.04).
+                the server's default (0.01).
             descriptor: ``"sift"`` or ``"rootsift"``; None: the one the served network was trained on (the
                 server's default network: RootSIFT).
 
