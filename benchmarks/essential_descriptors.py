@@ -26,6 +26,7 @@ import argparse
 
 import numpy as np
 import torch
+from _common import pairs_item
 from tqdm import tqdm
 
 from hdcore.checkpoints import load_checkpoint
@@ -34,15 +35,6 @@ from hdcore.data.essential_io import load_pairs
 from hdcore.eval.essential import estimate_pose_errors, network_input, split_suspect
 from hdcore.geometry.epipolar import pose_auc
 from hdcore.pipelines.essential import DEFAULT_IMAGE_CONTRAST_THRESHOLD, PROSAC_THRESHOLD, estimate_essential
-
-
-def _pairs(item: str) -> list:
-    path, _, count = item.partition(":")
-    pairs = load_pairs(path)
-    if not count:
-        return pairs
-    n = int(count)
-    return pairs[n:] if n < 0 else pairs[:n]
 
 
 def _aucs(pairs, regime: str, predictor, seeds: int) -> np.ndarray:
@@ -81,7 +73,8 @@ def main() -> None:
                   "rootsift": split_suspect(load_real_pairs(matcher="nn", rootsift=True,
                                                             contrast_threshold=args.rootsift_contrast), "real")}
     else:
-        groups = {"sift": {"synthetic": _pairs(args.sift)}, "rootsift": {"synthetic": _pairs(args.rootsift)}}
+        groups = {"sift": {"synthetic": pairs_item(args.sift, load_pairs)},
+                  "rootsift": {"synthetic": pairs_item(args.rootsift, load_pairs)}}
     models = {"sift": load_checkpoint(args.sift_model), "rootsift": load_checkpoint(args.rootsift_model)}
     for descriptor, model in models.items():
         trained = model.meta.get("descriptor") or "sift"

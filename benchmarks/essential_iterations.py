@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 import torch
+from _common import pairs_item
 from tqdm import tqdm
 
 from hdcore.checkpoints import load_checkpoint
@@ -45,13 +46,7 @@ DEFAULT_BUDGET = BUDGETS[0]  # the pipelines' (PoseLib's minimum, RANSAC_ITERATI
 
 
 def _pairs(items: list[str]) -> list:
-    pairs = []
-    for item in items:
-        path, _, count = item.rpartition(":")
-        n = int(count)
-        loaded = load_pairs(path)
-        pairs += loaded[n:] if n < 0 else loaded[:n]
-    return pairs
+    return [pair for item in items for pair in pairs_item(item, load_pairs)]
 
 
 def main() -> None:

@@ -14,6 +14,7 @@ __all__ = [
     "DEFAULT_ESSENTIAL_ESTIMATOR",
     "DEFAULT_MATCHER",
     "DESCRIPTORS",
+    "DESCRIPTOR_LABELS",
     "DEFAULT_REGISTRATION_ESTIMATOR",
     "ESSENTIAL_DIMENSION",
     "ESSENTIAL_ESTIMATORS",
@@ -74,6 +75,7 @@ DEFAULT_MATCHER = "mutual_nn"
 # Keypoint descriptors of /v1/essential/images: SIFT, or RootSIFT (Arandjelovic & Zisserman 2012). A network's
 # checkpoint names the one its training matches used (metadata ``descriptor``); a request that names none gets it.
 DESCRIPTORS = ("sift", "rootsift")
+DESCRIPTOR_LABELS = {"sift": "SIFT", "rootsift": "RootSIFT"}  # as row labels and data descriptions write them
 
 # ------------------------------------------------------------------------------------------- probabilities
 PROBABILITY_THRESHOLD = 0.5  # inlier probability threshold unless a checkpoint or estimator says otherwise

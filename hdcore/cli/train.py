@@ -21,7 +21,7 @@ from hdcore.checkpoints import (
 from hdcore.data.essential import REGIMES, regime_view
 from hdcore.inference import DEFAULT_SHIFT_SPAN
 from hdcore.models import build_model
-from hdcore.tasks import SUBSPACE_DIMS, TASKS
+from hdcore.tasks import DESCRIPTOR_LABELS, SUBSPACE_DIMS, TASKS
 from hdcore.training import essential, registration
 from hdcore.training.correspondence import fit
 from hdcore.training.loop import TrainConfig, distributed_context, train
@@ -238,7 +238,7 @@ def _train_essential(args: argparse.Namespace) -> None:
     path = fit(task="essential", name=name, dimension=4, architecture=architecture,
                train_pairs=train_pairs, val_samples=val, make_sample=make_sample,
                data_description=(f"{data / 'train*.npz'}: {len(train_pairs)} rendered calibrated image pairs "
-                                 f"(hdcore.data.essential), {config.get('max_features', 2000)} {'RootSIFT' if descriptor == 'rootsift' else 'SIFT'} keypoints, "
+                                 f"(hdcore.data.essential), {config.get('max_features', 2000)} {DESCRIPTOR_LABELS[descriptor]} keypoints, "
                                  f"matcher {stored!r}{subset}, hard fraction {config.get('hard_fraction', 0.0)}, median "
                                  f"inlier ratio {np.median(ratios):.3f}; last {held_out} pairs held out for "
                                  f"validation; at most {max_matches} matches per training sample"),

@@ -60,6 +60,7 @@ from hdcore.pipelines.essential import (
     estimate_essential,
     takes_ratios,
 )
+from hdcore.tasks import DESCRIPTOR_LABELS
 
 __all__ = [
     "REGIMES",
@@ -84,7 +85,6 @@ CLASSICAL = (("SIFT + ratio + MAGSAC", "magsac", "ratio"),
 # The classical rows repeated on another descriptor's matches of the same keypoints (``evaluate(alternates=...)``):
 # the ratio test and mutual NN, each with PoseLib (the strongest classical pipelines on SIFT).
 ALTERNATE_CLASSICAL = (("ratio + PoseLib", "poselib", "ratio"), ("mutual NN + PoseLib", "poselib", "mutual_nn"))
-DESCRIPTOR_LABELS = {"sift": "SIFT", "rootsift": "RootSIFT"}
 # (row label, estimator, probability threshold of the matches it gets)
 NETWORK_ESTIMATORS = (("weighted 8-point", "weighted8pt", PROBABILITY_THRESHOLD), ("MAGSAC", "magsac", PROBABILITY_THRESHOLD),
                       ("PoseLib", "poselib", PROBABILITY_THRESHOLD),
