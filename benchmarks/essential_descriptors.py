@@ -34,11 +34,17 @@ from hdcore.data.essential import load_real_pairs, regime_view
 from hdcore.data.essential_io import load_pairs
 from hdcore.eval.essential import estimate_pose_errors, network_input, split_suspect
 from hdcore.geometry.epipolar import pose_auc
-from hdcore.pipelines.essential import DEFAULT_IMAGE_CONTRAST_THRESHOLD, PROSAC_THRESHOLD, estimate_essential
+from hdcore.pipelines.essential import (
+    DEFAULT_IMAGE_CONTRAST_THRESHOLD,
+    PROSAC_THRESHOLD,
+    estimate_essential,
+    estimator_options,
+)
 
 
-def _aucs(pairs, regime: str, predictor, seeds: int) -> np.ndarray:
-    """[seeds, 3] pose AUC@5/10/20 of one row: PoseLib on the ratio test (no predictor), else PROSAC by p."""
+def _aucs(pairs, regime: str, predictor, seeds: int, options: dict | None = None) -> np.ndarray:
+    """[seeds, 3] pose AUC@5/10/20 of one row: PoseLib on the ratio test (no predictor), else PROSAC by p with the
+    network's measured settings ``options`` (``estimator_options``, as the service runs them)."""
     views = [regime_view(pair, regime) for pair in pairs]
     probabilities = [np.ones(len(v)) if predictor is None else
                      np.asarray(predictor.predict([network_input(predictor, v)])[0], np.float64) for v in views]
@@ -46,7 +52,8 @@ def _aucs(pairs, regime: str, predictor, seeds: int) -> np.ndarray:
     out = []
     for seed in range(seeds):
         errors = [max(estimate_pose_errors(v, estimate_essential(v.x1, v.x2, p, estimator=estimator,
-                                                                 threshold=threshold, seed=seed)))
+                                                                 threshold=threshold, seed=seed,
+                                                                 **(options or {}))))
                   for v, p in zip(views, probabilities, strict=True)]
         out.append([pose_auc(np.asarray(errors), (k,))[k] for k in (5, 10, 20)])
     return np.asarray(out)
@@ -88,12 +95,14 @@ def main() -> None:
             raise SystemExit(f"{group}: {len(sift)} SIFT pairs but {len(root)} RootSIFT pairs")
         rows = [("SIFT + ratio + PoseLib", sift, "ratio", None),
                 ("RootSIFT + ratio + PoseLib", root, "ratio", None),
-                (f"SIFT mutual NN + {models['sift'].name} + PROSAC", sift, "mutual_nn", models["sift"].predictor),
-                (f"RootSIFT mutual NN + {models['sift'].name} + PROSAC", root, "mutual_nn", models["sift"].predictor),
-                (f"RootSIFT mutual NN + {models['rootsift'].name} + PROSAC", root, "mutual_nn",
-                 models["rootsift"].predictor)]
-        for label, pairs, regime, predictor in tqdm(rows, desc=group, leave=False):
-            a = _aucs(pairs, regime, predictor, args.seeds)
+                (f"SIFT mutual NN + {models['sift'].name} + PROSAC", sift, "mutual_nn", models["sift"]),
+                (f"RootSIFT mutual NN + {models['sift'].name} + PROSAC", root, "mutual_nn", models["sift"]),
+                (f"RootSIFT mutual NN + {models['rootsift'].name} + PROSAC", root, "mutual_nn", models["rootsift"])]
+        for label, pairs, regime, model in tqdm(rows, desc=group, leave=False):
+            options = None if model is None else estimator_options("poselib_prosac", model.meta)
+            if options and options["refine_probability"] is not None:
+                label += f", refined on p >= {options['refine_probability']:g}"
+            a = _aucs(pairs, regime, None if model is None else model.predictor, args.seeds, options)
             mean = " / ".join(f"{v:.3f}" for v in a.mean(0))
             print(f"| {group} ({len(sift)}) | {label} | {mean} | {' '.join(f'{v:.3f}' for v in a[:, 1])} | "
                   f"{a[:, 1].min():.3f} |", flush=True)

@@ -15,7 +15,9 @@ with the pipelines' subset search (``estimate_matches(search_inliers=E)``: two i
 the ranking, each expected to hold E inliers, where the probabilities expect at least 2E; ``probability_searches``).
 ``--full-searches K ...`` rows with K searches on every row (PoseLib seeds ``seed + 1000 k``), each refined, the one
 of lowest MSAC cost over the rows kept (``estimate_relative_pose(searches=[range(N)] * K)``): whether more searches
-under the pipeline's own score help. ``--seeds K`` repeats every row with PoseLib seeds S..S+K-1 (``--first-seed
+under the pipeline's own score help. ``--refine-probability P ...`` rows with today's search and a final refinement
+of its pose on the consensus matches with p >= P only (``estimate_matches(refine_probability=P)``,
+``refine_on_rows``). ``--seeds K`` repeats every row with PoseLib seeds S..S+K-1 (``--first-seed
 S``, default 0) and reports the mean (one seed's AUC moves by up to 2 points on 130 pairs).
 
 ``--data`` takes ``PATH:N`` items, the first N pairs (or the last -N) of each file (validation pairs: the 30 that
@@ -38,7 +40,11 @@ from hdcore.data.essential import REGIMES, regime_view
 from hdcore.data.essential_io import load_pairs
 from hdcore.eval.essential import network_input
 from hdcore.geometry.epipolar import pose_auc, pose_errors
-from hdcore.geometry.estimators.poselib_essential import estimate_relative_pose, probability_searches
+from hdcore.geometry.estimators.poselib_essential import (
+    estimate_relative_pose,
+    probability_searches,
+    refine_on_rows,
+)
 from hdcore.pipelines.essential import PROSAC_THRESHOLD, RANSAC_THRESHOLDS
 
 BUDGETS = ((1000, 10000), (100, 10000), (20, 10000), (1000, 2000), (100, 2000), (20, 1000))
@@ -62,6 +68,8 @@ def main() -> None:
                         help="also: today's budget with the pipelines' two-subset search sized for E inliers")
     parser.add_argument("--full-searches", type=int, nargs="*", default=[],
                         help="also: today's budget with K searches on all rows, the lowest MSAC cost kept")
+    parser.add_argument("--refine-probability", type=float, nargs="*", default=[],
+                        help="also: today's budget with a final refinement on the consensus matches at p >= P")
     parser.add_argument("--seeds", type=int, default=1, help="PoseLib seeds per row (mean reported)")
     parser.add_argument("--first-seed", type=int, default=0, help="seeds run: first-seed .. first-seed + seeds - 1")
     parser.add_argument("--budgets", choices=("all", "default"), default="all",
@@ -74,6 +82,7 @@ def main() -> None:
     rows += [(*DEFAULT_BUDGET, "first", m) for m in args.first_rows]
     rows += [(*DEFAULT_BUDGET, "subsets", e) for e in args.search_inliers]
     rows += [(*DEFAULT_BUDGET, "repeat", k) for k in args.full_searches]
+    rows += [(*DEFAULT_BUDGET, "refine", q) for q in args.refine_probability]
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     errors = {(row, seed): [] for row in rows for seed in seeds}
     seconds = {row: [] for row in rows}
@@ -89,9 +98,12 @@ def main() -> None:
                         [np.arange(len(order))] * size if kind == "repeat" and len(order) >= 5 else None)
             for seed in seeds:
                 started = time.perf_counter()
-                R, t, _ = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold, iterations=row[1],
-                                                 progressive=True, min_iterations=row[0], seed=seed,
-                                                 searches=searches)
+                R, t, consensus = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold,
+                                                         iterations=row[1], progressive=True, min_iterations=row[0],
+                                                         seed=seed, searches=searches)
+                if kind == "refine" and R is not None:
+                    R, t = refine_on_rows(pair.x1[order], pair.x2[order], R, t, consensus & (p[order] >= size),
+                                          threshold)
                 seconds[row].append(time.perf_counter() - started)
                 errors[row, seed].append(180.0 if R is None else max(pose_errors(R, t, pair.R, pair.t)))
     print(f"{args.model}, regime {args.regime}, {len(pairs)} pairs, mean of PoseLib seeds {seeds.start}-{seeds.stop - 1}"
@@ -102,7 +114,8 @@ def main() -> None:
         auc = {k: np.mean([pose_auc(np.asarray(errors[row, seed]), (k,))[k] for seed in seeds])
                for k in (5, 10, 20)}
         searched = {"all": "all", "first": f"first {row[3]:,}", "subsets": f"2 subsets of E = {row[3]:,}",
-                    "repeat": f"all, {row[3]} searches, lowest MSAC kept"}[row[2]]
+                    "repeat": f"all, {row[3]} searches, lowest MSAC kept",
+                    "refine": f"all, refined on the consensus at p >= {row[3]:g}"}[row[2]]
         print(f"| {row[0]:,} / {row[1]:,} | {searched} | {auc[5]:.3f} | {auc[10]:.3f} | {auc[20]:.3f} | "
               f"{1e3 * np.mean(seconds[row]):.1f} |")
 

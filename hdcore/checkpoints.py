@@ -73,6 +73,8 @@ class CheckpointMeta(Mapping[str, Any]):
         estimator_thresholds: measured inlier threshold per estimator (essential).
         estimator_search_inliers: measured subset-search size E per PoseLib estimator (essential;
             ``hdcore.pipelines.essential.estimate_matches(search_inliers=...)``).
+        estimator_refine_probability: measured probability of the final refinement's matches per PoseLib estimator
+            (essential; ``hdcore.pipelines.essential.estimate_matches(refine_probability=...)``).
         training: data, steps, seeds and wall time of the run.
         metrics: validation metrics at the end of training.
         reproduce: the command that produced the checkpoint (:func:`reproduce_command`).
@@ -95,6 +97,7 @@ class CheckpointMeta(Mapping[str, Any]):
     input_features: dict[str, Any] | None = None
     estimator_thresholds: dict[str, Any] | None = None
     estimator_search_inliers: dict[str, Any] | None = None
+    estimator_refine_probability: dict[str, Any] | None = None
     training: dict[str, Any] | None = None
     metrics: dict[str, Any] | None = None
     reproduce: str | None = None

@@ -74,6 +74,7 @@ class ServedModel:
             "domain": meta.get("domain"),
             "estimator_thresholds": meta.get("estimator_thresholds"),
             "estimator_search_inliers": meta.get("estimator_search_inliers"),
+            "estimator_refine_probability": meta.get("estimator_refine_probability"),
             "descriptor": meta.get("descriptor"),
         }
 

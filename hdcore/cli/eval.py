@@ -113,7 +113,7 @@ def _eval_essential(args: argparse.Namespace) -> None:
     data = Path(args.data) if args.data else essential.NN_DATA_DIR
     test = str(data / "test.npz") if args.test is None else args.test
     paths = args.checkpoint or _essential_checkpoints(Path(args.checkpoints))
-    predictors, regimes, searches, descriptors = essential_eval.load_predictors(paths)
+    predictors, regimes, settings, descriptors = essential_eval.load_predictors(paths)
     datasets = _essential_datasets(args, test, Path(args.validation) if args.validation else None, rootsift=False)
     # Networks trained on RootSIFT matches run on the same pairs matched with RootSIFT (same scenes and keypoints).
     alternates, labels = {}, {}
@@ -124,7 +124,7 @@ def _eval_essential(args: argparse.Namespace) -> None:
             Path(args.rootsift_validation) if args.rootsift_validation else None, rootsift=True, contrast=contrast)
         labels["rootsift"] = "RootSIFT" if contrast == DEFAULT_CONTRAST_THRESHOLD else f"RootSIFT (contrast {contrast:g})"
     results = essential_eval.evaluate(datasets, predictors, args.out, name=args.name, regimes=regimes,
-                                      search_inliers=searches, descriptors=descriptors, alternates=alternates,
+                                      estimator_settings=settings, descriptors=descriptors, alternates=alternates,
                                       alternate_labels=labels)
     print(Path(results["files"][0]).read_text())
 

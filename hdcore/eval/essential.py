@@ -40,7 +40,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -56,8 +56,8 @@ from hdcore.inference import NetworkInput
 from hdcore.pipelines.essential import (
     PROSAC_THRESHOLD,
     correspondence_input,
-    default_search_inliers,
     estimate_essential,
+    estimator_options,
     takes_ratios,
 )
 from hdcore.tasks import DESCRIPTOR_LABELS
@@ -204,7 +204,7 @@ def _classical_row(pairs: Sequence[EssentialPair], method: str, estimator: str, 
 
 
 def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, SupportsPredict], desc: str,
-                      regimes: Mapping[str, str], search_inliers: Mapping[str, int | None],
+                      regimes: Mapping[str, str], estimator_settings: Mapping[str, Mapping[str, Any]],
                       descriptors: Mapping[str, str], alternates: Mapping[str, Sequence[EssentialPair]],
                       labels: Mapping[str, str]):
     rows, probabilities = [], {}
@@ -236,14 +236,18 @@ def _evaluate_dataset(pairs: Sequence[EssentialPair], predictors: Mapping[str, S
         prefix = (labels.get(descriptor) or DESCRIPTOR_LABELS[descriptor]) + {"ratio": " + ratio", "nn": " NN",
                                                                                "mutual_nn": " mutual NN"}[regime]
         for label, estimator, selection in NETWORK_ESTIMATORS:
-            search = search_inliers.get(name) if estimator == "poselib_prosac" else None
-            if search is not None:  # the model's subset search, as the service runs it
-                label = f"{label}, 2 subset searches of E = {search}"
+            # The model's measured PoseLib settings, as the service runs them.
+            options = {k: v for k, v in (estimator_settings.get(name) or {}).items() if v is not None
+                       } if estimator == "poselib_prosac" else {}
+            if "search_inliers" in options:
+                label = f"{label}, 2 subset searches of E = {options['search_inliers']}"
+            if "refine_probability" in options:
+                label = f"{label}, refined on p >= {options['refine_probability']:g}"
             errors, times, verified = [], [], []
             for view, probability, network_time in zip(views, outputs, network_times, strict=True):
                 started = time.perf_counter()
                 estimate = estimate_essential(view.x1, view.x2, probability, estimator=estimator,
-                                              threshold=selection, search_inliers=search)
+                                              threshold=selection, **options)
                 times.append(network_time + time.perf_counter() - started)
                 errors.append(estimate_pose_errors(view, estimate))
                 verified.append(classification_scores(_mask(estimate.verified_inliers, len(view)), view.labels)[2])
@@ -354,7 +358,7 @@ def evaluate(
     *,
     name: str = "essential",
     regimes: Mapping[str, str] | None = None,
-    search_inliers: Mapping[str, int | None] | None = None,
+    estimator_settings: Mapping[str, Mapping[str, Any]] | None = None,
     descriptors: Mapping[str, str] | None = None,
     alternates: Mapping[str, Mapping[str, Sequence[EssentialPair]]] | None = None,
     alternate_labels: Mapping[str, str] | None = None,
@@ -369,8 +373,9 @@ def evaluate(
         name: file name stem.
         regimes: ``{predictor name: regime}`` (:data:`REGIMES`) of the matches each network gets; default
             ``"nn"`` (all stored) on nearest-neighbour data, ``"ratio"`` on ratio-test data.
-        search_inliers: ``{predictor name: E}``, the PROSAC rows' subset search (a checkpoint's
-            ``estimator_search_inliers`` metadata, as the service runs it); default none (one full search).
+        estimator_settings: ``{predictor name: estimate_essential keyword arguments}`` of the PROSAC rows: the
+            checkpoint's measured ``search_inliers`` / ``refine_probability`` (``estimator_options``, as the
+            service runs them); default none (one full search, no final refinement on the confident matches).
         descriptors: ``{predictor name: descriptor}`` of its training matches (``"sift"`` or ``"rootsift"``;
             metadata ``descriptor``); default ``"sift"``. A non-SIFT predictor runs on ``alternates``.
         alternates: ``{descriptor: {dataset name: pairs}}``, the same pairs (same keypoints and scenes, pair for
@@ -399,7 +404,8 @@ def evaluate(
                 raise ValueError(f"alternates[{descriptor!r}][{dataset!r}] must hold the dataset's {len(items)} "
                                  f"pairs, got {len(other)}")
         rows, probabilities[dataset] = _evaluate_dataset(items, predictors, dataset, dict(regimes or {}),
-                                                         dict(search_inliers or {}), dict(descriptors or {}), others,
+                                                         dict(estimator_settings or {}), dict(descriptors or {}),
+                                                         others,
                                                          {d: (alternate_labels or {}).get(d) or DESCRIPTOR_LABELS[d]
                                                           for d in others})
         results["datasets"][dataset] = {
@@ -420,8 +426,9 @@ _METHOD_LABELS = {"ours": "Ours", "ours-sc": "Ours+SC", "ours-cross": "Ours (cro
 
 
 def load_predictors(paths) -> tuple[dict, dict, dict, dict]:
-    """Checkpoints -> (``{label: predictor}``, ``{label: regime}``, ``{label: PROSAC subset search E or None}``,
-    ``{label: descriptor}``).
+    """Checkpoints -> (``{label: predictor}``, ``{label: regime}``, ``{label: PROSAC settings}``,
+    ``{label: descriptor}``); the settings are the metadata's ``estimator_options("poselib_prosac", meta)``
+    (``search_inliers``, ``refine_probability``; None where unset).
 
     Labels come from the checkpoint's method (Ours, Ours+SC, Yi et al.), with "(NN)" / "(mutual NN)" for networks
     trained on (mutual) nearest-neighbour matches (metadata ``matcher``), which get that regime (``"nn"`` for the
@@ -429,7 +436,7 @@ def load_predictors(paths) -> tuple[dict, dict, dict, dict]:
     name in brackets. The descriptor is the metadata's ``descriptor`` (``"sift"`` where it names none); a RootSIFT
     network's label says so.
     """
-    predictors, regimes, searches, descriptors = {}, {}, {}, {}
+    predictors, regimes, settings, descriptors = {}, {}, {}, {}
     for path in paths:
         loaded = load_checkpoint(path)
         matcher = loaded.meta.get("matcher") or "ratio"
@@ -448,9 +455,9 @@ def load_predictors(paths) -> tuple[dict, dict, dict, dict]:
         while label in predictors:
             label += "'"
         predictors[label], regimes[label] = loaded.predictor, regime
-        searches[label] = default_search_inliers("poselib_prosac", loaded.meta.get("estimator_search_inliers"))
+        settings[label] = estimator_options("poselib_prosac", loaded.meta)
         descriptors[label] = descriptor
-    return predictors, regimes, searches, descriptors
+    return predictors, regimes, settings, descriptors
 
 
 def load_datasets(test, real, *, pairs: int | None = None, figure_pairs: int = 2, max_features: int = 8000,

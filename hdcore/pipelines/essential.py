@@ -12,7 +12,9 @@ estimate: the estimate then has ``essential=None`` and a ``reason``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -31,6 +33,7 @@ from hdcore.geometry.estimators.opencv_essential import find_essential
 from hdcore.geometry.estimators.poselib_essential import (
     estimate_relative_pose,
     probability_searches,
+    refine_on_rows,
     refine_pose,
 )
 from hdcore.geometry.matching import (
@@ -68,8 +71,10 @@ __all__ = [
     "NormalizedMatches",
     "PixelMatches",
     "correspondence_input",
+    "default_refine_probability",
     "default_search_inliers",
     "default_threshold",
+    "estimator_options",
     "estimate_essential",
     "estimate_matches",
     "match_images",
@@ -301,6 +306,24 @@ def default_search_inliers(estimator: str, model_values: dict | None = None) -> 
     return None
 
 
+def default_refine_probability(estimator: str, model_values: dict | None = None) -> float | None:
+    """The ``refine_probability`` an estimator runs with for a model: the checkpoint's
+    ``estimator_refine_probability`` metadata (``{estimator: p}``, measured on validation for that network), else
+    None (no final refinement on the confident matches)."""
+    if model_values and estimator in model_values and model_values[estimator] is not None:
+        return float(model_values[estimator])
+    return None
+
+
+def estimator_options(estimator: str, model_meta: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``estimate_matches`` keyword arguments a model's metadata sets for an estimator, as the service runs
+    them: ``search_inliers`` (``estimator_search_inliers``) and ``refine_probability``
+    (``estimator_refine_probability``); None where the model names none."""
+    return {"search_inliers": default_search_inliers(estimator, model_meta.get("estimator_search_inliers")),
+            "refine_probability": default_refine_probability(estimator,
+                                                             model_meta.get("estimator_refine_probability"))}
+
+
 def estimate_essential(
     x1,
     x2,
@@ -312,6 +335,7 @@ def estimate_essential(
     refine: bool = True,
     seed: int = 0,
     search_inliers: int | None = None,
+    refine_probability: float | None = None,
 ) -> EssentialEstimate:
     """Essential matrix and relative pose from matches and their inlier probabilities.
 
@@ -349,6 +373,13 @@ def estimate_essential(
             each expect E, the better pose over all rows kept (``probability_searches``; a served model's
             ``estimator_search_inliers`` metadata, ``default_search_inliers``). It bounds the search's cost on
             large, clean match sets.
+        refine_probability: PoseLib estimators only: None, or p in [0, 1]: after the search, one more Sampson
+            refinement of the pose on its consensus matches with ``probability >= p`` only (at least 5 of them;
+            ``refine_on_rows``), so the doubtful matches PROSAC was given to rank still count in the search but
+            not in the final fit; the consensus set is then re-selected under the refined pose. A served model's
+            ``estimator_refine_probability`` metadata (``default_refine_probability``) sets it where it measured
+            better on validation (the RootSIFT mutual-NN net: AUC@10 0.694 -> 0.707 and 0.654 -> 0.662 at p = 0.3
+            on two validation sets; docs/results/essential_nn.md, "Update 6"); on ratio-test matches it loses.
 
     Returns:
         EssentialEstimate; ``essential`` is None (with a ``reason``) when too few predicted inliers remain or
@@ -358,12 +389,13 @@ def estimate_essential(
     probability = checks.probabilities(probability, "probability", len(matches.x1))
     return estimate_matches(matches, probability, estimator=estimator, threshold=threshold,
                             ransac_threshold=ransac_threshold, refine=refine, seed=seed,
-                            search_inliers=search_inliers)
+                            search_inliers=search_inliers, refine_probability=refine_probability)
 
 
 def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, estimator: str = DEFAULT_ESTIMATOR,
                      threshold: float | None = None, ransac_threshold: float | None = None, refine: bool = True,
-                     seed: int = 0, search_inliers: int | None = None) -> EssentialEstimate:
+                     seed: int = 0, search_inliers: int | None = None,
+                     refine_probability: float | None = None) -> EssentialEstimate:
     """:func:`estimate_essential` on checked matches: the trusted internal path.
 
     The arrays are not checked again: ``matches`` was checked when it was built and ``probability`` is float [N]
@@ -383,6 +415,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
         raise ValueError(f"ransac_threshold must be > 0, got {ransac_threshold}")
     if search_inliers is not None and search_inliers < MIN_SAMPLE["poselib"]:
         raise ValueError(f"search_inliers must be >= {MIN_SAMPLE['poselib']}, got {search_inliers}")
+    if refine_probability is not None and not 0.0 <= refine_probability <= 1.0:
+        raise ValueError(f"refine_probability must be in [0, 1], got {refine_probability}")
     inliers = np.flatnonzero(probability >= threshold)
 
     def failure(reason: str) -> EssentialEstimate:
@@ -405,6 +439,9 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
             return failure("PoseLib found no relative pose with at least 5 inliers")
         mask = np.zeros(len(inliers), dtype=bool)
         mask[order] = ordered_mask
+        if refine_probability is not None:
+            R, t = refine_on_rows(y1, y2, R, t, mask & (probability[inliers] >= refine_probability), ransac_threshold)
+            mask = sampson_distances(y1, y2, essential_from_pose(R, t)[None])[0] < ransac_threshold**2
         essential = essential_from_pose(R, t)
     else:
         if estimator == "weighted8pt":

@@ -97,7 +97,7 @@ async def _complete(request: Request, prepared: _Prepared, timer: common.StageTi
     with common.pipeline_errors(f"{prepared.prefix}points1"):
         estimate = await common.run_in_worker(
             request, estimate_matches, prepared.matches, result.probability,
-            estimator=body.estimator, threshold=threshold, search_inliers=body.search_inliers_for(prepared.model.meta),
+            estimator=body.estimator, threshold=threshold, **body.estimator_options_for(prepared.model.meta),
         )
     timer.mark("estimate")
     request.app.state.metrics.points.labels("/v1/essential/correspondences").inc(len(prepared.matches.x1))
@@ -282,7 +282,7 @@ async def images(
         with common.pipeline_errors("params"):
             estimate = await common.run_in_worker(
                 request, estimate_matches, matches, result.probability,
-                estimator=options.estimator, threshold=threshold, search_inliers=options.search_inliers_for(model.meta),
+                estimator=options.estimator, threshold=threshold, **options.estimator_options_for(model.meta),
             )
         timer.mark("estimate")
         fields = _estimate_fields(model, result.probability, threshold, estimate, encoding)

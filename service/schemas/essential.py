@@ -16,8 +16,8 @@ from hdcore.pipelines.essential import (
     DEFAULT_IMAGE_FEATURES,
     DEFAULT_RATIO,
     MAX_FEATURES_LIMIT,
-    default_search_inliers,
     default_threshold,
+    estimator_options,
 )
 from hdcore.tasks import (
     DEFAULT_ESSENTIAL_ESTIMATOR,
@@ -96,10 +96,11 @@ class _Estimation(RequestModel):
             return float(self.threshold)
         return default_threshold(self.estimator, model_meta.get("estimator_thresholds"))
 
-    def search_inliers_for(self, model_meta: Mapping[str, Any]) -> int | None:
-        """The served model's measured subset-search size for the estimator (its ``estimator_search_inliers``
-        metadata; ``hdcore.pipelines.essential.estimate_matches(search_inliers=...)``), else None."""
-        return default_search_inliers(self.estimator, model_meta.get("estimator_search_inliers"))
+    def estimator_options_for(self, model_meta: Mapping[str, Any]) -> dict[str, Any]:
+        """The served model's measured settings of the estimator (its ``estimator_search_inliers`` and
+        ``estimator_refine_probability`` metadata), as ``hdcore.pipelines.essential.estimate_matches`` keyword
+        arguments; None where it names none."""
+        return estimator_options(self.estimator, model_meta)
 
 
 class _Cameras(_Estimation):

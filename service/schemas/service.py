@@ -55,6 +55,9 @@ class ModelInfo(ResponseModel):
     estimator_search_inliers: dict[str, int] | None = Field(
         default=None, description="essential: per PoseLib estimator, the inliers E each of two subset searches is "
                                   "sized for where the probabilities expect at least 2E (else one full search)")
+    estimator_refine_probability: dict[str, float] | None = Field(
+        default=None, description="essential: per PoseLib estimator, the probability at or above which the "
+                                  "consensus matches enter a final refinement of the pose (else none)")
     descriptor: str | None = Field(
         default=None, description="essential: the keypoint descriptors of the training matches ('sift' or "
                                   "'rootsift'), which /v1/essential/images computes for this model unless a request "

@@ -102,17 +102,20 @@ def test_a_network_gets_the_regime_it_was_trained_on(tmp_path, matcher, regime, 
     architecture = {**default_architecture("ours-sc"), "channels": [8, 8]}
     meta = {"task": "essential", "dimension": 4, "method": "ours-sc", "matcher": matcher}
     path = save_checkpoint(build_model(architecture), meta, tmp_path, "net")
-    predictors, regimes, searches, descriptors = load_predictors([path])
-    assert list(predictors) == [label] and regimes == {label: regime} and searches == {label: None}
+    predictors, regimes, settings, descriptors = load_predictors([path])
+    assert list(predictors) == [label] and regimes == {label: regime}
+    assert settings == {label: {"search_inliers": None, "refine_probability": None}}
     assert descriptors == {label: "sift"}
 
 
 def test_two_checkpoints_of_one_method_and_regime_get_distinct_labels_naming_the_second(tmp_path):
     architecture = {**default_architecture("ours-sc"), "channels": [8, 8]}
     meta = {"task": "essential", "dimension": 4, "method": "ours-sc", "matcher": "ratio"}
-    searched = {**meta, "estimator_search_inliers": {"poselib_prosac": 256}}
+    searched = {**meta, "estimator_search_inliers": {"poselib_prosac": 256},
+                "estimator_refine_probability": {"poselib_prosac": 0.3, "magsac": 0.9}}
     paths = [save_checkpoint(build_model(architecture), m, tmp_path, name)
              for m, name in ((searched, "first"), (meta, "second"))]
-    predictors, _, searches, _ = load_predictors(paths)
+    predictors, _, settings, _ = load_predictors(paths)
     assert list(predictors) == ["Ours+SC", "Ours+SC [second]"]
-    assert searches == {"Ours+SC": 256, "Ours+SC [second]": None}
+    assert settings == {"Ours+SC": {"search_inliers": 256, "refine_probability": 0.3},
+                        "Ours+SC [second]": {"search_inliers": None, "refine_probability": None}}

@@ -10,6 +10,7 @@ from hdcore.geometry.epipolar import essential_from_pose, sampson_distances
 from hdcore.geometry.estimators.poselib_essential import (
     estimate_relative_pose,
     probability_searches,
+    refine_on_rows,
     refine_pose,
     spread_rows,
 )
@@ -107,3 +108,23 @@ def test_bad_searches_raise_naming_them():
                 [np.arange(10).reshape(2, 5)]):
         with pytest.raises(ValueError, match=r"searches\[\d\] must be"):
             estimate_relative_pose(scene.x1, scene.x2, THRESHOLD, iterations=100, searches=bad)
+
+
+def test_refine_on_rows_fits_the_given_rows_only():
+    # Exact rows 0-79 and rows 80-199 off by ~1 px: from a pose 0.5 deg away, refining on the exact rows (as a mask
+    # or as indices) lands on the true pose; on fewer than 5 rows the pose is returned untouched.
+    from scipy.spatial.transform import Rotation
+
+    scene = two_view_scene(seed=16, n=200)
+    x2 = scene.x2.copy()
+    x2[80:] += np.random.default_rng(3).normal(0, 0.0012, (120, 2))
+    R0 = Rotation.from_rotvec([0.0, np.deg2rad(0.5), 0.0]).as_matrix() @ scene.R
+    exact = np.arange(200) < 80
+    for rows in (exact, np.flatnonzero(exact)):
+        R, t = refine_on_rows(scene.x1, x2, R0, scene.t, rows, THRESHOLD)
+        np.testing.assert_allclose(R, scene.R, atol=1e-6)
+        np.testing.assert_allclose(t, scene.t, atol=1e-6)
+    R_all, _ = refine_on_rows(scene.x1, x2, R0, scene.t, np.ones(200, bool), THRESHOLD)
+    assert rotation_angle_deg(R_all, scene.R) > 1e-3  # the noisy rows pull the fit away
+    R, t = refine_on_rows(scene.x1, x2, R0, scene.t, np.arange(4), THRESHOLD)
+    assert R is R0 and t is scene.t

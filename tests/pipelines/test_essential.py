@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hdcore.geometry.epipolar import sampson_distances
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.essential import (
     ESTIMATORS,
     PROSAC_THRESHOLD,
+    RANSAC_THRESHOLDS,
     correspondence_input,
     default_threshold,
     estimate_essential,
@@ -119,6 +121,25 @@ class TestEstimateEssential:
         assert np.mean(scene.inlier[subsets.model_inliers]) > 0.95
         assert scene.inlier[subsets.model_inliers].sum() > 0.95 * scene.inlier.sum()
         assert len(np.setxor1d(subsets.model_inliers, full.model_inliers)) < 0.01 * len(full.model_inliers)
+    def test_the_final_refinement_fits_only_the_confident_consensus_matches(self):
+        # 100 exact matches at p = 0.9 and 300 at p = 0.1 with ~1 px of noise in image 2, nearly all inside
+        # PoseLib's threshold: PoseLib fits all 400 (off by ~0.03 deg); refined on p >= 0.5 the pose is the exact one,
+        # and the consensus set is re-selected under it.
+        scene = two_view_scene(seed=31, n=400)
+        x2 = scene.x2.copy()
+        x2[100:] += np.random.default_rng(1).normal(0, 0.0012, (300, 2))
+        probability = np.where(np.arange(400) < 100, 0.9, 0.1)
+        plain = estimate_essential(scene.x1, x2, probability, estimator="poselib_prosac")
+        refined = estimate_essential(scene.x1, x2, probability, estimator="poselib_prosac", refine_probability=0.5)
+        assert rotation_angle_deg(plain.rotation, scene.R) > 5e-3
+        np.testing.assert_allclose(refined.rotation, scene.R, atol=1e-6)
+        np.testing.assert_allclose(refined.translation, scene.t, atol=1e-6)
+        consensus = sampson_distances(scene.x1, x2, refined.essential[None])[0] < RANSAC_THRESHOLDS["poselib_prosac"]**2
+        np.testing.assert_array_equal(refined.model_inliers, np.flatnonzero(consensus))
+        # Fewer than 5 confident consensus matches: nothing to refine on, PoseLib's pose stands.
+        few = estimate_essential(scene.x1, x2, probability, estimator="poselib_prosac", refine_probability=0.95)
+        np.testing.assert_array_equal(few.rotation, plain.rotation)
+
     @pytest.mark.parametrize("estimator", ESTIMATORS)
     def test_without_a_threshold_each_estimator_gets_its_default(self, estimator):
         # PROSAC keeps the doubtful matches (p >= 0.05) and orders them; the others take the hard decision 0.5.
@@ -177,6 +198,8 @@ class TestEstimateEssential:
         ({"threshold": 1.2}, "threshold must be in"),
         ({"ransac_threshold": 0.0}, "ransac_threshold must be > 0"),
         ({"search_inliers": 4}, "search_inliers must be >= 5"),
+        ({"refine_probability": 1.5}, "refine_probability must be in"),
+        ({"refine_probability": -0.1}, "refine_probability must be in"),
         ({"x2": np.zeros((10, 3))}, "x2 must have shape"),
     ])
     def test_bad_input_raises_naming_the_argument(self, arguments, field):

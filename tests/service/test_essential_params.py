@@ -17,6 +17,7 @@ from hdcore.pipelines.essential import (
     PREFERRED_MODELS,
 )
 from hdcore.tasks import DEFAULT_MATCHER
+from service.schemas.essential import EssentialImagesParams
 from tests.service.conftest import start, write_checkpoints
 from tests.service.scenes import textured_image
 from tests.service.test_essential import ROUTE, body, essential_scene
@@ -145,6 +146,7 @@ def ratio_server(tmp_path_factory):
     meta = json.loads(meta_path.read_text())
     meta["estimator_thresholds"] = {"poselib_prosac": 0.999}  # a per-model default (far from 0.05)
     meta["estimator_search_inliers"] = {"poselib_prosac": 16}  # small enough for a subset search on 400 rows
+    meta["estimator_refine_probability"] = {"poselib_prosac": 0.5}  # a final refinement on the p >= 0.5 consensus
     meta["descriptor"] = "rootsift"  # trained on RootSIFT matches: /images computes those for it
     meta_path.write_text(json.dumps(meta))
     running = start(tmp_path_factory.mktemp("ratio-logs"), directory)
@@ -234,6 +236,17 @@ def test_the_models_search_size_is_listed_and_served(ratio_server):
         listed = {m["name"]: m for m in http.get("/v1/models").json()["models"]}["essential-ratio-test"]
         response = http.post(ROUTE, json=body(scene, ratios=[0.5] * 400, threshold=0.0))
     assert listed["estimator_search_inliers"] == {"poselib_prosac": 16}
+    assert listed["estimator_refine_probability"] == {"poselib_prosac": 0.5}
     assert listed["estimator_thresholds"] == {"poselib_prosac": 0.999}
     assert response.status_code == 200, response.text
     assert response.json()["essential"] is not None and len(response.json()["inliers"]) == 400
+
+
+def test_a_models_estimator_settings_apply_to_its_own_estimator_only():
+    # What the routes pass to estimate_matches: the model's measured settings for the requested estimator.
+    meta = {"estimator_search_inliers": {"poselib_prosac": 128}, "estimator_refine_probability": {"poselib_prosac": 0.3}}
+    prosac = EssentialImagesParams(K1=np.eye(3).tolist())
+    assert prosac.estimator_options_for(meta) == {"search_inliers": 128, "refine_probability": 0.3}
+    magsac = EssentialImagesParams(K1=np.eye(3).tolist(), estimator="magsac")
+    assert magsac.estimator_options_for(meta) == {"search_inliers": None, "refine_probability": None}
+    assert prosac.estimator_options_for({}) == {"search_inliers": None, "refine_probability": None}

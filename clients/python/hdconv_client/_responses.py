@@ -221,6 +221,7 @@ def parse_models(reply: Reply) -> list[ModelInfo]:
                 metrics=_freeze(item.get("metrics")),
                 estimator_thresholds=_freeze_numbers(item, "estimator_thresholds", float),
                 estimator_search_inliers=_freeze_numbers(item, "estimator_search_inliers", int),
+                estimator_refine_probability=_freeze_numbers(item, "estimator_refine_probability", float),
                 descriptor=_optional_str(item.get("descriptor"), "descriptor"),
                 extra=_extra(item, _MODEL_KEYS | {"parameter_count"}),
             )

@@ -427,6 +427,8 @@ class ModelInfo(_Result):
             uses when a request sends none (empty where the model sets none).
         estimator_search_inliers: essential models: PoseLib estimator name -> inliers E each of the server's two
             subset searches is sized for (empty: one search on every match).
+        estimator_refine_probability: essential models: PoseLib estimator name -> the inlier probability at or
+            above which the consensus matches enter the server's final refinement of the pose (empty: none).
         descriptor: essential models: the keypoint descriptors of the training matches (``"sift"`` or
             ``"rootsift"``), which ``/v1/essential/images`` computes for it unless a request names one; None where
             the metadata names none (SIFT).
@@ -444,6 +446,7 @@ class ModelInfo(_Result):
     metrics: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
     estimator_thresholds: Mapping[str, float] = field(default_factory=lambda: _EMPTY)
     estimator_search_inliers: Mapping[str, int] = field(default_factory=lambda: _EMPTY)
+    estimator_refine_probability: Mapping[str, float] = field(default_factory=lambda: _EMPTY)
     descriptor: str | None = None
     extra: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
 

@@ -105,12 +105,14 @@ class TestParseModels:
             "task": "essential",
             "estimator_thresholds": {"poselib_prosac": 0.05, "magsac": 0.5},
             "estimator_search_inliers": {"poselib_prosac": 128},
+            "estimator_refine_probability": {"poselib_prosac": 0.3},
             "domain": None,
         }
         (model,) = _responses.parse_models(_reply({"models": [item]}))
         assert dict(model.estimator_thresholds) == {"poselib_prosac": 0.05, "magsac": 0.5}
         assert dict(model.estimator_search_inliers) == {"poselib_prosac": 128}
         assert isinstance(model.estimator_search_inliers["poselib_prosac"], int)
+        assert dict(model.estimator_refine_probability) == {"poselib_prosac": 0.3}
         assert set(model.extra) == {"domain"}
         nulls = _responses.parse_models(_reply([{**item, "estimator_thresholds": None,
                                                  "estimator_search_inliers": None}]))[0]

@@ -16,7 +16,8 @@ import poselib
 from hdcore.geometry.epipolar import essential_from_pose, sampson_distances
 
 __all__ = ["IDENTITY_CAMERA", "MIN_INLIERS", "REFINE_ITERATIONS", "REFINE_ROUNDS", "SEARCH_SEED_STRIDE",
-           "SUCCESS_PROBABILITY", "estimate_relative_pose", "probability_searches", "refine_pose", "spread_rows"]
+           "SUCCESS_PROBABILITY", "estimate_relative_pose", "probability_searches", "refine_on_rows", "refine_pose",
+           "spread_rows"]
 
 # A pinhole camera with f = 1 and the principal point at 0: PoseLib then works on normalized coordinates.
 IDENTITY_CAMERA = {"model": "PINHOLE", "width": 2, "height": 2, "params": [1.0, 1.0, 0.0, 0.0]}
@@ -33,6 +34,45 @@ def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
 
 def _msac_cost(x1: np.ndarray, x2: np.ndarray, essential: np.ndarray, threshold: float) -> float:
     return float(np.minimum(_sampson(x1, x2, essential), threshold**2).sum())
+
+
+def _refine_once(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray,
+                 threshold: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """One Levenberg-Marquardt Sampson refinement (Cauchy loss at ``threshold``) on the given rows; None where
+    it degenerates (a non-finite or zero translation)."""
+    pose = poselib.CameraPose()
+    pose.R, pose.t = R, t
+    refined, _ = poselib.refine_relative_pose(
+        x1, x2, pose, IDENTITY_CAMERA, IDENTITY_CAMERA,
+        {"loss_type": "CAUCHY", "loss_scale": threshold, "max_iterations": REFINE_ITERATIONS})
+    R_new, t_new = np.array(refined.R, float), np.array(refined.t, float)
+    if not np.all(np.isfinite(R_new)) or not np.all(np.isfinite(t_new)) or np.linalg.norm(t_new) == 0:
+        return None
+    return R_new, t_new / np.linalg.norm(t_new)
+
+
+def refine_on_rows(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray, rows: np.ndarray,
+                   threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """A final Sampson refinement of a pose on chosen rows only, e.g. the consensus matches a network is
+    confident about (``hdcore.pipelines.essential.estimate_matches(refine_probability=...)``).
+
+    Unlike :func:`refine_pose` there is no MSAC guard: the cost over all rows is what the search already
+    minimised, and this refinement deliberately trades it for the fit to the chosen rows.
+
+    Args:
+        x1, x2: float64 [N, 2] normalized coordinates.
+        R, t: the pose to refine (float64 [3, 3], unit [3]).
+        rows: int64 [M] (M >= 5) or bool [N], the rows the refinement fits.
+        threshold: Sampson-distance threshold in normalized units (the Cauchy loss scale).
+
+    Returns:
+        ``(R, t)`` with unit ``t``; the input pose where the refinement degenerates or fewer than 5 rows are given.
+    """
+    x1, x2 = x1[rows], x2[rows]
+    if len(x1) < MIN_INLIERS:
+        return R, t
+    refined = _refine_once(x1, x2, R, t, threshold)
+    return (R, t) if refined is None else refined
 
 
 def refine_pose(
@@ -57,15 +97,10 @@ def refine_pose(
     """
     best = _msac_cost(x1, x2, essential_from_pose(R, t), threshold)
     for _ in range(REFINE_ROUNDS):  # refine, re-select the consensus set, refine again
-        pose = poselib.CameraPose()
-        pose.R, pose.t = R, t
-        refined, _ = poselib.refine_relative_pose(
-            x1[inliers], x2[inliers], pose, IDENTITY_CAMERA, IDENTITY_CAMERA,
-            {"loss_type": "CAUCHY", "loss_scale": threshold, "max_iterations": REFINE_ITERATIONS})
-        R_new, t_new = np.asarray(refined.R, float), np.asarray(refined.t, float)
-        if not np.all(np.isfinite(t_new)) or np.linalg.norm(t_new) == 0:
+        refined = _refine_once(x1[inliers], x2[inliers], R, t, threshold)
+        if refined is None:
             break
-        t_new = t_new / np.linalg.norm(t_new)
+        R_new, t_new = refined
         essential = essential_from_pose(R_new, t_new)
         cost = _msac_cost(x1, x2, essential, threshold)
         if cost >= best:
