@@ -282,9 +282,13 @@ def build_kernel_map(
             def query_rows(positions: Tensor, ks: Tensor = k_tensor) -> Tensor:
                 return unit_out[positions % num_out] + unit_offsets[ks[positions // num_out]]
         found = table.lookup_keys(query_keys, rows=query_rows).reshape(len(ks), num_out)
-        for j, k in enumerate(ks):
-            hit = (found[j] >= 0).nonzero().squeeze(1)
-            ins[k], outs[k] = found[j][hit], hit
+        # One nonzero over the chunk instead of one per offset: hits come row-major, so grouped by offset with
+        # output rows ascending, and the split views are each offset's pairs in the order a per-offset pass gives.
+        hits = (found >= 0).nonzero()
+        counts = torch.bincount(hits[:, 0], minlength=len(ks)).tolist()
+        for k, found_in, hit in zip(ks, torch.split(found[hits[:, 0], hits[:, 1]], counts),
+                                    torch.split(hits[:, 1], counts), strict=True):
+            ins[k], outs[k] = found_in, hit
     if mirror is not None:
         for k in range(volume):
             if ins[k] is None:
