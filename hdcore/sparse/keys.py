@@ -93,6 +93,10 @@ class KeyEncoder:
         return (offsets * self.multipliers).sum(1)
 
 
+# Slots a table may take beyond 4 per row (1 MB of int64 keys): see CoordinateHashTable.__init__.
+_SMALL_TABLE_SLOTS = 1 << 17
+
+
 class CoordinateHashTable:
     """Open-addressing (linear probing) table from coordinate rows to their row index.
 
@@ -107,8 +111,12 @@ class CoordinateHashTable:
         self.coordinates = coordinates
         self.encoder = encoder
         n = coordinates.shape[0]
-        # Load factor <= 1/4: a miss (the common case in high D) then ends after ~1.4 probes on average.
-        self.bits = max(4, int(4 * max(n, 1) - 1).bit_length())
+        # Load factor <= 1/4: a miss (the common case in high D) then ends after ~1.4 probes on average. The lookup
+        # runs one vectorized round per probe of its longest chain, so small tables get up to 16 slots per row
+        # (at most _SMALL_TABLE_SLOTS): at 1,900 rows and 75,000 queries 4 rounds instead of 10, init + lookup 3.3
+        # against 4.3 ms; at 200,000 rows the larger table costs more in cache misses than it saves in rounds.
+        slots = min(16 * max(n, 1), max(4 * max(n, 1), _SMALL_TABLE_SLOTS))
+        self.bits = max(4, int(slots - 1).bit_length())
         size = 1 << self.bits
         self.mask = size - 1
         device = coordinates.device
