@@ -115,8 +115,8 @@ class CoordinateHashTable:
         # runs one vectorized round per probe of its longest chain, so small tables get up to 16 slots per row
         # (at most _SMALL_TABLE_SLOTS): at 1,900 rows and 75,000 queries 4 rounds instead of 10, init + lookup 3.3
         # against 4.3 ms; at 200,000 rows the larger table costs more in cache misses than it saves in rounds.
-        slots = min(16 * max(n, 1), max(4 * max(n, 1), _SMALL_TABLE_SLOTS))
-        self.bits = max(4, int(slots - 1).bit_length())
+        capacity = min(16 * max(n, 1), max(4 * max(n, 1), _SMALL_TABLE_SLOTS))
+        self.bits = max(4, int(capacity - 1).bit_length())
         size = 1 << self.bits
         self.mask = size - 1
         device = coordinates.device
