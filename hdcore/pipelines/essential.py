@@ -298,21 +298,24 @@ def default_threshold(estimator: str, model_thresholds: dict | None = None) -> f
     return PROSAC_THRESHOLD if estimator == "poselib_prosac" else 0.5
 
 
+def _model_setting(estimator: str, model_values: dict | None, kind: type) -> Any:
+    """``kind(model_values[estimator])``: a checkpoint's measured per-estimator setting, else None."""
+    if model_values and estimator in model_values and model_values[estimator] is not None:
+        return kind(model_values[estimator])
+    return None
+
+
 def default_search_inliers(estimator: str, model_values: dict | None = None) -> int | None:
     """The ``search_inliers`` an estimator runs with for a model: the checkpoint's ``estimator_search_inliers``
     metadata (``{estimator: E}``, measured on validation for that network), else None (one full search)."""
-    if model_values and estimator in model_values and model_values[estimator] is not None:
-        return int(model_values[estimator])
-    return None
+    return _model_setting(estimator, model_values, int)
 
 
 def default_refine_probability(estimator: str, model_values: dict | None = None) -> float | None:
     """The ``refine_probability`` an estimator runs with for a model: the checkpoint's
     ``estimator_refine_probability`` metadata (``{estimator: p}``, measured on validation for that network), else
     None (no final refinement on the confident matches)."""
-    if model_values and estimator in model_values and model_values[estimator] is not None:
-        return float(model_values[estimator])
-    return None
+    return _model_setting(estimator, model_values, float)
 
 
 def estimator_options(estimator: str, model_meta: Mapping[str, Any]) -> dict[str, Any]:
@@ -441,8 +444,9 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
         mask[order] = ordered_mask
         if refine_probability is not None:
             R, t = refine_on_rows(y1, y2, R, t, mask & (probability[inliers] >= refine_probability), ransac_threshold)
-            mask = sampson_distances(y1, y2, essential_from_pose(R, t)[None])[0] < ransac_threshold**2
         essential = essential_from_pose(R, t)
+        if refine_probability is not None:  # the consensus set of the refined pose
+            mask = sampson_distances(y1, y2, essential[None])[0] < ransac_threshold**2
     else:
         if estimator == "weighted8pt":
             if np.count_nonzero(probability[inliers]) < 8:  # threshold 0 admits zero weights, which carry nothing
