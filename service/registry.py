@@ -224,6 +224,9 @@ def _warmup_input(model: ServedModel, channels: int, rng: np.random.Generator) -
     if model.task == "essential":
         x1, x2 = rng.uniform(-0.5, 0.5, size=(2, n, 2))  # normalized image coordinates
         ratios = rng.uniform(0.3, 1.0, size=n) if essential.takes_ratios(model.predictor) else None
-        return essential.correspondence_input(x1, x2, ratios)
+        changes = None
+        if essential.takes_keypoint_changes(model.predictor):
+            changes = essential.KeypointChanges(rng.uniform(-np.pi, np.pi, size=n), rng.normal(0.0, 0.5, size=n))
+        return essential.correspondence_input(x1, x2, ratios, changes)
     points = rng.uniform(-1.0, 1.0, size=(n, model.dimension))  # line / plane: the cube [-1, 1]^D
     return subspace.subspace_input(points, channels, features=features)

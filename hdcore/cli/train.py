@@ -21,6 +21,7 @@ from hdcore.checkpoints import (
 from hdcore.data.essential import REGIMES, regime_view
 from hdcore.inference import DEFAULT_SHIFT_SPAN
 from hdcore.models import build_model
+from hdcore.pipelines.essential import KEYPOINT_FEATURES
 from hdcore.tasks import DESCRIPTOR_LABELS, SUBSPACE_DIMS, TASKS
 from hdcore.training import essential, registration
 from hdcore.training.correspondence import fit
@@ -208,7 +209,7 @@ def _train_registration(args: argparse.Namespace) -> None:
 
 
 def _train_essential(args: argparse.Namespace) -> None:
-    """``hdconv train essential [--method ours|ours-sc|ours-sc-cross|ours-sc-hybrid|ours-sc-hybrid1|yi] [--data DIR] [--features coords|coords+ratio]
+    """``hdconv train essential [--method ours|ours-sc|ours-sc-cross|ours-sc-hybrid|ours-sc-hybrid1|yi] [--data DIR] [--features coords|coords+ratio|coords+ratio+orientation+scale]
     [--train-points N] [--name NAME]``."""
     data = Path(args.data) if args.data else essential.DATA_DIR
     pairs = essential.load_training_pairs(data)
@@ -221,9 +222,10 @@ def _train_essential(args: argparse.Namespace) -> None:
         raise SystemExit(f"hdconv train essential: --features must be one of {list(essential.FEATURES)}, "
                          f"got {features!r}")
     architecture = essential.default_architecture(args.method, features)
-    with_ratios = architecture.get("in_channels") == 5
+    with_ratios = features != "coords"
     max_matches = args.train_points or essential.MAX_TRAIN_MATCHES
-    make_sample = functools.partial(essential.essential_sample, max_matches=max_matches, with_ratios=with_ratios)
+    make_sample = functools.partial(essential.essential_sample, max_matches=max_matches, with_ratios=with_ratios,
+                                    with_changes=features == KEYPOINT_FEATURES)
     val = [make_sample(p, None) for p in val_pairs]
     name = args.name or essential.CHECKPOINT_NAMES.get(args.method, f"essential-{args.method}")
     ratios = [p.inlier_ratio for p in train_pairs]
@@ -283,8 +285,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     train_parser.add_argument("--features", default=None,
                               choices=sorted(set(essential.FEATURES) | set(registration.FEATURES)),
                               help="registration / essential: network input features (default coords; "
-                                   "coords+ratio adds the SIFT ratio (essential), coords+consistency the pairwise "
-                                   "length-consistency counts (registration))")
+                                   "coords+ratio adds the SIFT ratio and coords+ratio+orientation+scale the "
+                                   "keypoints' SIFT orientation and scale change too (essential), coords+consistency "
+                                   "the pairwise length-consistency counts (registration))")
     train_parser.add_argument("--name", default=None, help="essential: checkpoint name (default from --method)")
     train_parser.add_argument("--regime", default=None, choices=list(REGIMES),
                               help="essential: train on this subset of nearest-neighbour data (mutual_nn: the mutual "

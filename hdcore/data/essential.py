@@ -100,6 +100,9 @@ class EssentialPair:
         ratios: float32 [N] ratio-test values, or None.
         distances: float32 [N] SIFT descriptor distances, or None (files written before they were stored).
         mutual: bool [N] whether the match is a mutual nearest neighbour, or None (likewise).
+        rotations: float32 [N] SIFT orientation change along the match (radians in [-pi, pi)), or None (files
+            written before it was stored); ``log_scales``: float32 [N] log SIFT size ratio, likewise
+            (``hdcore.geometry.matching.keypoint_changes``).
         reprojection_error: float32 [N] pixel distance of points2 from the true image of points1 (rendered depth;
             inf where point 1 is on the sky or occluded in view 2), or None for real pairs.
         image1, image2: uint8 BGR images when kept (real pairs, figures), else None.
@@ -130,6 +133,8 @@ class EssentialPair:
     gt_suspect: bool = False
     distances: np.ndarray | None = None
     mutual: np.ndarray | None = None
+    rotations: np.ndarray | None = None
+    log_scales: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.x1)
@@ -188,7 +193,8 @@ def make_match_pair(
         reprojection_error=reprojection_error(rendered.camera1, rendered.camera2, rendered.depth1, rendered.depth2,
                                               matches.points1, matches.points2),
         image1=rendered.image1 if keep_images else None, image2=rendered.image2 if keep_images else None,
-        seed=rendered.seed, distances=matches.distances, mutual=matches.mutual,
+        seed=rendered.seed, distances=matches.distances, mutual=matches.mutual, rotations=matches.rotations,
+        log_scales=matches.log_scales,
     )
 
 
@@ -304,7 +310,8 @@ def load_real_pairs(
             image_size1=(image1.shape[1], image1.shape[0]), image_size2=(image2.shape[1], image2.shape[0]),
             dist1=dist1, dist2=dist2, ratios=matches.ratios, image1=image1 if keep_images else None,
             image2=image2 if keep_images else None, gt_suspect=bool(meta.get("gt_suspect", False)),
-            distances=matches.distances, mutual=matches.mutual))
+            distances=matches.distances, mutual=matches.mutual, rotations=matches.rotations,
+            log_scales=matches.log_scales))
     return pairs
 
 
@@ -322,7 +329,7 @@ def regime_view(pair: EssentialPair, regime: str) -> EssentialPair:
     keep = pair.ratios < DEFAULT_RATIO if regime == "ratio" else np.asarray(pair.mutual, bool)
     per_match = {key: None if getattr(pair, key) is None else getattr(pair, key)[keep]
                  for key in ("points1", "points2", "x1", "x2", "labels", "epipolar_distance", "ratios",
-                             "reprojection_error", "distances", "mutual")}
+                             "reprojection_error", "distances", "mutual", "rotations", "log_scales")}
     return EssentialPair(**{**pair.__dict__, **per_match})
 
 

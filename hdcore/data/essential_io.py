@@ -16,7 +16,7 @@ FORMAT_VERSION = 1
 
 
 _PER_MATCH = ("points1", "points2", "x1", "x2", "labels", "epipolar_distance", "ratios", "reprojection_error")
-_OPTIONAL_PER_MATCH = ("distances", "mutual")  # stored when every pair has them
+_OPTIONAL_PER_MATCH = ("distances", "mutual", "rotations", "log_scales")  # stored when every pair has them
 
 
 def save_pairs(pairs: list[EssentialPair], path, *, config: dict | None = None) -> Path:
@@ -24,7 +24,8 @@ def save_pairs(pairs: list[EssentialPair], path, *, config: dict | None = None) 
 
     Keys: ``x1``, ``x2`` float64 [M, 2] (normalized), ``points1``, ``points2`` float64 [M, 2] (pixels), ``labels``
     bool [M], ``epipolar_distance`` float64 [M], ``ratios`` float32 [M], ``reprojection_error`` float32 [M] (inf:
-    no true point), ``distances`` float32 [M] and ``mutual`` bool [M] when every pair has them, ``offsets`` int64 [P + 1], ``K1``, ``K2``, ``R`` float64 [P, 3, 3], ``t`` float64 [P, 3] (unit),
+    no true point), ``distances`` float32 [M], ``mutual`` bool [M], ``rotations`` and ``log_scales`` float32 [M] when every pair
+    has them, ``offsets`` int64 [P + 1], ``K1``, ``K2``, ``R`` float64 [P, 3, 3], ``t`` float64 [P, 3] (unit),
     ``image_size1``, ``image_size2`` int64 [P, 2] (width, height), ``pair_ids``, ``kinds`` (str [P]), ``seeds``
     int64 [P], ``format_version``, ``config`` (JSON). Images are not stored (``render_pair(seed)`` remakes them).
     """

@@ -58,9 +58,11 @@ from hdcore.pipelines.essential import (
     correspondence_input,
     estimate_essential,
     estimator_options,
+    takes_keypoint_changes,
     takes_ratios,
 )
 from hdcore.tasks import DESCRIPTOR_LABELS
+from hdcore.training.essential import keypoint_changes
 
 __all__ = [
     "REGIMES",
@@ -77,6 +79,8 @@ __all__ = [
 ]
 
 PROBABILITY_THRESHOLD = 0.5  # predicted inlier: probability >= this (Table 4)
+_FEATURE_LABELS = {"coords+ratio": ", ratio feature)",
+                   "coords+ratio+orientation+scale": ", ratio, orientation and scale features)"}
 MAP_THRESHOLDS = (5, 10, 20)  # degrees
 # (row label, estimator, regime); the ratio rows are the classical pipeline on the same keypoints
 CLASSICAL = (("SIFT + ratio + MAGSAC", "magsac", "ratio"),
@@ -175,11 +179,13 @@ def estimate_pose_errors(pair: EssentialPair, estimate) -> tuple[float, float]:
 
 
 def network_input(predictor, pair: EssentialPair) -> NetworkInput:
-    """The predictor's input for a pair: coordinates, and the SIFT ratio when it takes 5 channels."""
+    """The predictor's input for a pair: coordinates, the SIFT ratio when it takes 5 channels, and the keypoint
+    orientation and scale changes too when it takes 8."""
     if takes_ratios(predictor):
         if pair.ratios is None:
             raise ValueError(f"pair {pair.name}: the network takes SIFT ratios, the pair has none")
-        return correspondence_input(pair.x1, pair.x2, np.clip(pair.ratios, 0, 1))
+        changes = keypoint_changes(pair) if takes_keypoint_changes(predictor) else None
+        return correspondence_input(pair.x1, pair.x2, np.clip(pair.ratios, 0, 1), changes)
     return correspondence_input(pair.x1, pair.x2)
 
 
@@ -446,8 +452,8 @@ def load_predictors(paths) -> tuple[dict, dict, dict, dict]:
             raise ValueError(f"{path}: descriptor must be one of {sorted(DESCRIPTOR_LABELS)}, got {descriptor!r}")
         regime = matcher if matcher in REGIMES else "nn"
         if regime != "ratio":
-            label += (" (mutual NN" if regime == "mutual_nn" else " (NN") + (
-                ", ratio feature)" if loaded.meta.get("features") == "coords+ratio" else ")")
+            label += (" (mutual NN" if regime == "mutual_nn" else " (NN") + _FEATURE_LABELS.get(
+                loaded.meta.get("features"), ")")
         if descriptor != "sift":
             label += f" ({DESCRIPTOR_LABELS[descriptor]})"
         if label in predictors:  # two checkpoints of the same method and regime: name the later one

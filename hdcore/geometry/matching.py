@@ -10,8 +10,8 @@ distance. The named regimes (:data:`MATCHERS`, :func:`matcher_options`):
 - ``"mutual_ratio"``: both checks;
 - ``"top2"``: the two nearest neighbours of every keypoint (more recall, lower inlier ratio).
 
-Every match carries its descriptor distance, its ratio and whether it is mutual, whatever the regime, so a
-network can take them as features.
+Every match carries its descriptor distance, its ratio and whether it is mutual, whatever the regime, and the
+change of its two keypoints' SIFT orientation and scale, so a network can take them as features.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ __all__ = [
     "ImageMatches",
     "Keypoints",
     "detect_sift",
+    "keypoint_changes",
     "match_descriptors",
     "match_sift",
     "matcher_options",
@@ -67,10 +68,15 @@ class Keypoints:
     Attributes:
         points: float64 [M, 2] pixel coordinates (x right, y down, origin at the top-left pixel's centre).
         descriptors: float32 [M, 128] SIFT descriptors.
+        angles: float64 [M] SIFT orientation in radians, [0, 2 pi) (OpenCV's ``KeyPoint.angle``, in image
+            coordinates), or None.
+        sizes: float64 [M] SIFT support diameter in pixels (``KeyPoint.size``), or None.
     """
 
     points: np.ndarray
     descriptors: np.ndarray
+    angles: np.ndarray | None = None
+    sizes: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,9 @@ class ImageMatches:
             keypoint); the same value on both rows of a ``top2`` keypoint.
         mutual: bool [N] whether keypoint ``index1`` is also the nearest neighbour of ``index2`` (None when not
             computed).
+        rotations: float32 [N] orientation of keypoint 2 minus that of keypoint 1, radians wrapped to [-pi, pi)
+            (:func:`keypoint_changes`), or None.
+        log_scales: float32 [N] ``log(size2 / size1)`` of the two keypoints, or None.
     """
 
     points1: np.ndarray
@@ -97,6 +106,8 @@ class ImageMatches:
     distances: np.ndarray
     ratios: np.ndarray
     mutual: np.ndarray | None = None
+    rotations: np.ndarray | None = None
+    log_scales: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points1)
@@ -149,14 +160,38 @@ def detect_sift(
     sift = cv2.SIFT_create(nfeatures=int(max_features), contrastThreshold=float(contrast_threshold))
     keypoints, descriptors = sift.detectAndCompute(gray, None)
     if descriptors is None or len(keypoints) == 0:
-        return Keypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
+        return Keypoints(np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros(0), np.zeros(0))
     # nfeatures keeps the strongest but can return a few more on ties; trim to the budget deterministically.
     order = np.argsort([-kp.response for kp in keypoints], kind="stable")[: int(max_features)]
     points = np.array([keypoints[i].pt for i in order], dtype=np.float64)
+    angles = np.deg2rad(np.array([keypoints[i].angle for i in order], dtype=np.float64)) % (2 * np.pi)
+    sizes = np.array([keypoints[i].size for i in order], dtype=np.float64)
     descriptors = descriptors[order].astype(np.float32)
     if rootsift:
         descriptors = np.sqrt(descriptors / np.maximum(descriptors.sum(axis=1, keepdims=True), 1e-12))
-    return Keypoints(points, descriptors)
+    return Keypoints(points, descriptors, angles, sizes)
+
+
+def keypoint_changes(angles1, sizes1, angles2, sizes2) -> tuple[np.ndarray, np.ndarray]:
+    """How the SIFT frame changes along each match: ``(rotations, log_scales)``.
+
+    Args:
+        angles1, angles2: float [N] keypoint orientations in radians (any range) of the matched keypoints of
+            images 1 and 2.
+        sizes1, sizes2: float [N] keypoint diameters in pixels (> 0).
+
+    Returns:
+        ``rotations`` float32 [N] = ``angle2 - angle1`` wrapped to [-pi, pi): the angle of the rotation in image
+        coordinates (x right, y down; so clockwise on screen) that turns keypoint 1's frame into keypoint 2's,
+        and ``log_scales`` float32 [N] = ``log(size2 / size1)``. Both change sign when the images are swapped. Across the true matches of a
+        rigid scene they vary smoothly (with the in-plane rotation and the depth ratio), across wrong ones at
+        random, which is the cue a network can take from them.
+    """
+    angles1, angles2 = np.asarray(angles1, np.float64), np.asarray(angles2, np.float64)
+    sizes1, sizes2 = np.asarray(sizes1, np.float64), np.asarray(sizes2, np.float64)
+    rotations = (angles2 - angles1 + np.pi) % (2 * np.pi) - np.pi
+    log_scales = np.log(np.maximum(sizes2, 1e-6) / np.maximum(sizes1, 1e-6))
+    return rotations.astype(np.float32), log_scales.astype(np.float32)
 
 
 def _match(d1: np.ndarray, d2: np.ndarray, ratio: float, mutual: bool, neighbours: int):
@@ -244,7 +279,8 @@ def match_sift(
         contrast_threshold, rootsift: as in ``detect_sift``.
 
     Returns:
-        ImageMatches in image-1 keypoint order (strongest keypoints first), ``mutual`` filled in.
+        ImageMatches in image-1 keypoint order (strongest keypoints first), ``mutual``, ``rotations`` and
+        ``log_scales`` filled in.
     """
     options = {"contrast_threshold": contrast_threshold, "rootsift": rootsift}
     keypoints1 = detect_sift(image1, max_features, name="image1", **options)
@@ -253,8 +289,11 @@ def match_sift(
     if len(d1) == 0 or len(d2) == 0:
         empty = np.zeros(0, np.int64)
         return ImageMatches(np.zeros((0, 2)), np.zeros((0, 2)), empty, empty, np.zeros(0, np.float32),
-                            np.zeros(0, np.float32), np.zeros(0, bool))
+                            np.zeros(0, np.float32), np.zeros(0, bool), np.zeros(0, np.float32),
+                            np.zeros(0, np.float32))
     index1, index2, distances, ratios, is_mutual = _match(d1, d2, ratio, mutual, neighbours)
+    rotations, log_scales = keypoint_changes(keypoints1.angles[index1], keypoints1.sizes[index1],
+                                             keypoints2.angles[index2], keypoints2.sizes[index2])
     return ImageMatches(
         points1=keypoints1.points[index1].reshape(-1, 2),
         points2=keypoints2.points[index2].reshape(-1, 2),
@@ -263,4 +302,6 @@ def match_sift(
         distances=distances,
         ratios=ratios,
         mutual=is_mutual,
+        rotations=rotations,
+        log_scales=log_scales,
     )

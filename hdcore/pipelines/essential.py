@@ -41,6 +41,7 @@ from hdcore.geometry.matching import (
     DEFAULT_MAX_FEATURES,
     DEFAULT_RATIO,
     MATCHERS,
+    ImageMatches,
     match_sift,
     matcher_options,
 )
@@ -65,8 +66,12 @@ __all__ = [
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
+    "INPUT_CHANNELS",
+    "KEYPOINT_FEATURES",
     "Cameras",
     "EssentialEstimate",
+    "ImageMatches",
+    "KeypointChanges",
     "NetworkInput",
     "NormalizedMatches",
     "PixelMatches",
@@ -80,6 +85,7 @@ __all__ = [
     "match_images",
     "network_input",
     "normalize_matches",
+    "takes_keypoint_changes",
     "takes_ratios",
 ]
 
@@ -89,7 +95,8 @@ DEFAULT_ESTIMATOR = DEFAULT_ESSENTIAL_ESTIMATOR
 # the 130 validation pairs 770-899 (docs/results/essential_nn.md, "Update 5"; mean of 3 PoseLib seeds) the RootSIFT
 # essential-mnn-sc-hybrid-rootsift scores AUC@10 0.593 (a second training seed 0.582), against 0.569 for the SIFT
 # essential-mnn-sc-hybrid, which had beaten the all-cube essential-mnn-sc (about 1.5x its forward time) and the
-# all-cross essential-mnn-sc-cross on pairs 770-799 ("Update 3").
+# all-cross essential-mnn-sc-cross on pairs 770-799 ("Update 3"). The same net taking each match's SIFT orientation
+# and scale change too (KeypointChanges, "Update 7") gained on validation but not on the test or the real pairs.
 DEFAULT_IMAGE_FEATURES = 8000
 # SIFT's contrast threshold on /v1/essential/images: 0.01, a quarter of OpenCV's 0.04, about 2.6x the keypoints and
 # 2.8x the mutual matches at nearly the same inlier ratio. On the validation pairs 770-899 (RootSIFT,
@@ -105,6 +112,11 @@ CORRESPONDENCES_MODEL = "essential-sc"
 MAX_FEATURES_LIMIT = 20_000  # SIFT keypoints per image at most (a 20k x 20k descriptor distance matrix: 1.6 GB)
 MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
 QUANTIZATION = 0.01  # normalized-coordinate voxel of the 4D network (seed paper, Sec. 4.3)
+# Network input channels per feature set (``hdcore.training.essential.FEATURES``): the 4 normalized coordinates,
+# + the SIFT ratio, + the keypoints' orientation change (cosine, sine) and log scale change (KeypointChanges).
+KEYPOINT_FEATURES = "coords+ratio+orientation+scale"
+INPUT_CHANNELS = {"coords": 4, "coords+ratio": 5, KEYPOINT_FEATURES: 8}
+LOG_SCALE_LIMIT = 3.0  # |log scale change| clipped here (a factor of 20: beyond it SIFT does not match anyway)
 # Sampson-distance thresholds in normalized units (1e-3 ~ 0.5 px at f = 500), per robust estimator: the best
 # pose mAP@10 on 60 synthetic test pairs among MAGSAC {2.5e-4, 5e-4, 1e-3, 2e-3, 4e-3}, RANSAC {5e-4, 1e-3,
 # 2e-3}, PoseLib {1e-3, 2e-3, 4e-3} (OpenCV's MAGSAC marginalizes over noise scales up to its threshold, so
@@ -231,11 +243,66 @@ class PixelMatches:
                                  normalize_checked(self.points2, cameras.K2, cameras.dist2))
 
 
-def network_input(matches: NormalizedMatches, ratios: np.ndarray | None = None) -> NetworkInput:
+@dataclass(frozen=True)
+class KeypointChanges:
+    """How each match's SIFT frame changes from image 1 to image 2 (``hdcore.geometry.matching.keypoint_changes``).
+
+    Attributes:
+        rotations: float64 [N] orientation change, radians (any range: only its cosine and sine are used).
+        log_scales: float64 [N] ``log(s2 / s1)`` of the keypoint sizes in normalized units (pixel sizes over each
+            camera's focal length, :meth:`from_pixels`), so that two cameras of different focal lengths agree.
+    """
+
+    rotations: np.ndarray
+    log_scales: np.ndarray
+
+    @classmethod
+    def checked(cls, rotations, log_scales, count: int, *, names: tuple[str, str] = ("rotations", "log_scales")
+                ) -> KeypointChanges:
+        """Both arrays as finite float64 [count] (``checks.CheckError`` naming the field otherwise)."""
+        return cls(checks.array(rotations, names[0], ndim=1, rows=count),
+                   checks.array(log_scales, names[1], ndim=1, rows=count))
+
+    @classmethod
+    def from_pixels(cls, rotations, pixel_log_scales, K1: np.ndarray, K2: np.ndarray, *,
+                    scale1: float = 1.0, scale2: float = 1.0) -> KeypointChanges:
+        """Pixel-unit SIFT changes (``ImageMatches``) to normalized units.
+
+        Args:
+            rotations: float [N] radians. pixel_log_scales: float [N] ``log(size2 / size1)`` in pixels of the
+                images SIFT saw.
+            K1, K2: 3x3 intrinsics of the full-size images.
+            scale1, scale2: how much SIFT's image was shrunk (its pixels per full-size pixel, <= 1), as
+                ``downscale_for_sift`` reports it.
+        """
+        focal1 = np.sqrt(abs(K1[0, 0] * K1[1, 1]))
+        focal2 = np.sqrt(abs(K2[0, 0] * K2[1, 1]))
+        # size_full = size / scale, and normalized size = size_full / focal.
+        shift = np.log(scale1 * focal1) - np.log(scale2 * focal2)
+        return cls(np.asarray(rotations, np.float64), np.asarray(pixel_log_scales, np.float64) + shift)
+
+    def swapped(self) -> KeypointChanges:
+        """The same matches seen from image 2 to image 1 (both changes negated)."""
+        return KeypointChanges(-self.rotations, -self.log_scales)
+
+    def features(self) -> np.ndarray:
+        """float32 [N, 3]: ``cos``, ``sin`` of the rotation and the log scale clipped to +-:data:`LOG_SCALE_LIMIT`."""
+        log_scales = np.clip(self.log_scales, -LOG_SCALE_LIMIT, LOG_SCALE_LIMIT)
+        return np.stack([np.cos(self.rotations), np.sin(self.rotations), log_scales], axis=1).astype(np.float32)
+
+
+def network_input(matches: NormalizedMatches, ratios: np.ndarray | None = None,
+                  changes: KeypointChanges | None = None) -> NetworkInput:
     """:func:`correspondence_input` of checked matches; ``ratios`` float [N] in [0, 1], checked by the caller
-    (``checks.probabilities``), or None."""
+    (``checks.probabilities``), or None; ``changes`` (checked) the three keypoint features after the ratio, or
+    None."""
     coordinates = np.concatenate([matches.x1, matches.x2], axis=1)
-    features = coordinates if ratios is None else np.concatenate([coordinates, ratios[:, None]], axis=1)
+    columns = [coordinates]
+    if ratios is not None:
+        columns.append(np.asarray(ratios, np.float64)[:, None])
+    if changes is not None:
+        columns.append(changes.features())
+    features = np.concatenate(columns, axis=1) if len(columns) > 1 else coordinates
     return NetworkInput.trusted(coordinates / QUANTIZATION, features.astype(np.float32))
 
 
@@ -265,25 +332,41 @@ def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> 
 
 def takes_ratios(predictor) -> bool:
     """Whether a network takes each match's SIFT ratio beside its 4 coordinates (``in_channels`` 5, the
-    ``coords+ratio`` nets); others take the 4 coordinates only."""
-    return int(getattr(predictor, "in_channels", 4)) == 5
+    ``coords+ratio`` nets, or 8, the ``coords+ratio+orientation+scale`` nets); others take the 4 coordinates only."""
+    return int(getattr(predictor, "in_channels", 4)) in (INPUT_CHANNELS["coords+ratio"],
+                                                         INPUT_CHANNELS[KEYPOINT_FEATURES])
 
 
-def correspondence_input(x1, x2, ratios=None) -> NetworkInput:
-    """The 4D network input of N matches: grid ``(x1, x2) / 0.01`` and the 4 coordinates (+ ratio) as features.
+def takes_keypoint_changes(predictor) -> bool:
+    """Whether a network also takes each match's SIFT orientation and scale change (``in_channels`` 8, the
+    ``coords+ratio+orientation+scale`` nets, :class:`KeypointChanges`)."""
+    return int(getattr(predictor, "in_channels", 4)) == INPUT_CHANNELS[KEYPOINT_FEATURES]
+
+
+def correspondence_input(x1, x2, ratios=None, changes: KeypointChanges | None = None) -> NetworkInput:
+    """The 4D network input of N matches: grid ``(x1, x2) / 0.01`` and the 4 coordinates (+ ratio, + keypoint
+    changes) as features.
 
     Args:
         x1, x2: float [N, 2] normalized coordinates (``normalize_matches``).
         ratios: optional float [N] SIFT ratios (nearest over second-nearest descriptor distance, in [0, 1]) of
-            the matches, a fifth feature for networks trained with it (``in_channels`` 5).
+            the matches, a fifth feature for networks trained with it (``in_channels`` 5 or 8).
+        changes: optional :class:`KeypointChanges` of the matches (needs ``ratios``), three more features for
+            networks trained with them (``in_channels`` 8).
 
     Returns:
         NetworkInput with ``grid_points`` float64 [N, 4] (the predictor floors them into voxels of 0.01
-        normalized units and merges duplicates) and ``features`` float32 [N, 4] = ``(x1, x2)``, or [N, 5] =
-        ``(x1, x2, ratio)``.
+        normalized units and merges duplicates) and ``features`` float32 [N, 4] = ``(x1, x2)``, [N, 5] =
+        ``(x1, x2, ratio)`` or [N, 8] = ``(x1, x2, ratio, cos rotation, sin rotation, log scale)``.
     """
     matches = NormalizedMatches.checked(x1, x2)
-    return network_input(matches, None if ratios is None else checks.probabilities(ratios, "ratios", len(matches.x1)))
+    count = len(matches.x1)
+    if changes is not None and ratios is None:
+        raise ValueError("ratios: the keypoint changes come after the ratio, so ratios are needed with them")
+    ratios = None if ratios is None else checks.probabilities(ratios, "ratios", count)
+    if changes is not None:
+        changes = KeypointChanges.checked(changes.rotations, changes.log_scales, count)
+    return network_input(matches, ratios, changes)
 
 
 def default_threshold(estimator: str, model_thresholds: dict | None = None) -> float:
@@ -473,8 +556,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
 def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ratio: float = DEFAULT_RATIO,
                  mutual: bool = False, matcher: str | None = None,
                  contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD, return_ratios: bool = False,
-                 rootsift: bool = False,
-                 ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 rootsift: bool = False, return_matches: bool = False,
+                 ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray] | ImageMatches:
     """SIFT keypoints and nearest-neighbour matches between two images.
 
     Args:
@@ -488,10 +571,13 @@ def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ra
         return_ratios: also return the matches' SIFT ratios (a network feature, ``correspondence_input``).
         rootsift: match RootSIFT descriptors (L1-normalized SIFT, square root: Hellinger distances) instead of SIFT's;
             the keypoints are the same, the ratios those of the RootSIFT distances.
+        return_matches: return the ``ImageMatches`` themselves (ratios, keypoint orientation and scale
+            changes, descriptor distances), whatever ``return_ratios`` says.
 
     Returns:
         ``(points1, points2)``: float64 [N, 2] pixel coordinates, row i of each one match; with
-        ``return_ratios``, ``(points1, points2, ratios)`` with ratios float32 [N] in [0, 1].
+        ``return_ratios``, ``(points1, points2, ratios)`` with ratios float32 [N] in [0, 1]; with
+        ``return_matches``, the ``ImageMatches``.
 
     Raises:
         ValueError: naming ``max_features``, ``matcher``, ``ratio`` or ``contrast_threshold``.
@@ -501,6 +587,8 @@ def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ra
     options = matcher_options(matcher, ratio) if matcher is not None else {"ratio": ratio, "mutual": mutual}
     matches = match_sift(image1, image2, max_features, contrast_threshold=contrast_threshold, rootsift=rootsift,
                          **options)
+    if return_matches:
+        return matches
     if return_ratios:
         return matches.points1, matches.points2, matches.ratios
     return matches.points1, matches.points2

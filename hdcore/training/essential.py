@@ -16,7 +16,7 @@ import numpy as np
 from ..data.essential import EssentialPair
 from ..data.essential_io import load_pairs
 from ..geometry.epipolar import essential_from_pose
-from ..pipelines.essential import correspondence_input
+from ..pipelines.essential import INPUT_CHANNELS, KeypointChanges, correspondence_input
 from .correspondence import Sample
 
 __all__ = [
@@ -30,6 +30,7 @@ __all__ = [
     "MAX_TRAIN_MATCHES",
     "NN_DATA_DIR",
     "essential_sample",
+    "keypoint_changes",
     "load_training_pairs",
     "split_validation",
 ]
@@ -51,7 +52,9 @@ LEVEL_REGIONS = {"ours-sc-hybrid": HYBRID_LEVEL_REGIONS, "ours-sc-hybrid1": ("cu
 OURS = tuple(CHECKPOINT_NAMES)  # the U-Net methods (the rest are baselines)
 
 
-FEATURES = ("coords", "coords+ratio")  # network input features: the 4 coordinates, and the SIFT ratio beside
+# Network input features: the 4 coordinates; the SIFT ratio beside; and the keypoints' orientation and scale change
+# after it (hdcore.pipelines.essential.KeypointChanges; data written before they were stored lacks them).
+FEATURES = tuple(INPUT_CHANNELS)
 
 
 def default_architecture(method: str = "ours", features: str = "coords") -> dict[str, Any]:
@@ -61,23 +64,35 @@ def default_architecture(method: str = "ours", features: str = "coords") -> dict
     81: the kernel maps and gathers of a forward shrink with them); ``ours-sc-hybrid`` keeps the cube at the two
     finest levels and uses the cross at the two coarsest (:data:`HYBRID_LEVEL_REGIONS`), ``ours-sc-hybrid1`` the
     cube at the finest level only (:data:`LEVEL_REGIONS`). ``features="coords+ratio"``
-    gives the networks a fifth input channel, the SIFT ratio of each match.
+    gives the networks a fifth input channel, the SIFT ratio of each match, and
+    ``"coords+ratio+orientation+scale"`` three more, the keypoints' orientation and scale change (8 channels).
     """
     if features not in FEATURES:
         raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
     if method in OURS:
-        return {"type": "unet", "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4,
+        return {"type": "unet", "dimension": 4, "in_channels": INPUT_CHANNELS[features],
                 "channels": [32, 48, 64, 96], "blocks": 1, "kernel_size": 3,
                 "region": "cross" if method.endswith("-cross") else "cube", "down": "pool", "up": "unpool",
                 "norm": "batch", "context_blocks": 1 if method.startswith("ours-sc") else 0,
                 **({"level_regions": list(LEVEL_REGIONS[method])} if method in LEVEL_REGIONS else {})}
     # Baselines see grid coordinates (normalized / 0.01); 1/100 gives back the normalized coordinates.
-    return {"type": method, "dimension": 4, "in_channels": 5 if features == "coords+ratio" else 4,
-            "coordinate_scale": 0.01}
+    return {"type": method, "dimension": 4, "in_channels": INPUT_CHANNELS[features], "coordinate_scale": 0.01}
+
+
+def keypoint_changes(pair) -> KeypointChanges:
+    """The stored pair's SIFT orientation and scale changes in normalized units (``KeypointChanges.from_pixels``).
+
+    Raises:
+        ValueError: the pair was written before they were stored (regenerate it with ``hdconv data essential``).
+    """
+    if pair.rotations is None or pair.log_scales is None:
+        raise ValueError(f"pair {pair.name}: no keypoint orientations / scales stored (data written before they "
+                         f"were; regenerate it with `hdconv data essential`)")
+    return KeypointChanges.from_pixels(pair.rotations, pair.log_scales, pair.K1, pair.K2)
 
 
 def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = MAX_TRAIN_MATCHES,
-                     with_ratios: bool = False) -> Sample:
+                     with_ratios: bool = False, with_changes: bool = False) -> Sample:
     """Network input + labels of one stored pair; with ``rng``, subsampled and randomly image-swapped.
 
     Args:
@@ -86,20 +101,25 @@ def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = M
         max_matches: matches kept (a random subset) when augmenting.
         with_ratios: the pair's SIFT ratios as a fifth feature (``correspondence_input``). A swap keeps them:
             the ratio is measured from image 1, as the service measures it, so the swap is only approximate.
+        with_changes: also the keypoints' orientation and scale changes (:func:`keypoint_changes`; needs
+            ``with_ratios``), negated by a swap (exact).
     Returns:
         the Sample, with ``epipolar = (x1, x2, E)`` as the network sees them (E transposed when swapped).
     """
     x1, x2, labels = pair.x1, pair.x2, pair.labels
     ratios = np.clip(np.asarray(pair.ratios, np.float64), 0, 1) if with_ratios else None
+    changes = keypoint_changes(pair) if with_changes else None
     E = essential_from_pose(pair.R, pair.t)
     if rng is not None:
         if len(labels) > max_matches:
             keep = rng.choice(len(labels), size=max_matches, replace=False)
             x1, x2, labels = x1[keep], x2[keep], labels[keep]
             ratios = None if ratios is None else ratios[keep]
+            changes = None if changes is None else KeypointChanges(changes.rotations[keep], changes.log_scales[keep])
         if rng.random() < 0.5:
             x1, x2, E = x2, x1, E.T
-    return Sample(correspondence_input(x1, x2, ratios), np.asarray(labels, dtype=bool), (x1, x2, E))
+            changes = None if changes is None else changes.swapped()
+    return Sample(correspondence_input(x1, x2, ratios, changes), np.asarray(labels, dtype=bool), (x1, x2, E))
 
 
 def _load(path: Path) -> list[EssentialPair]:

@@ -23,11 +23,14 @@ from hdcore.pipelines.essential import (
     PREFERRED_MODELS,
     Cameras,
     EssentialEstimate,
+    ImageMatches,
+    KeypointChanges,
     NormalizedMatches,
     PixelMatches,
     estimate_matches,
     match_images,
     network_input,
+    takes_keypoint_changes,
     takes_ratios,
 )
 from service.arrays import ArrayEncoding, encode_array
@@ -77,6 +80,11 @@ def _prepare(body: EssentialCorrespondencesRequest, registry: ModelRegistry, set
     if name is None and CORRESPONDENCES_MODEL in registry.models:
         name = CORRESPONDENCES_MODEL  # the measured best of the nets that need no SIFT ratios
     model = registry.select(TASK, name=name, field=f"{prefix}model")
+    if takes_keypoint_changes(model.predictor):
+        field = f"{prefix}model"
+        raise InputError(f"{field}: model {model.name!r} takes each match's SIFT orientation and scale change, "
+                         f"which only /v1/essential/images computes (from the images); choose another model",
+                         field=field)
     ratios = None
     if takes_ratios(model.predictor):
         field = f"{prefix}ratios"
@@ -260,10 +268,11 @@ async def images(
     with common.pipeline_errors("image1"):
         matched = await common.run_in_worker(
             request, match_images, gray1, gray2, options.max_features, ratio=options.ratio,
-            matcher=options.matcher, contrast_threshold=options.contrast_threshold, return_ratios=True,
-            rootsift=descriptor == "rootsift",
+            matcher=options.matcher, contrast_threshold=options.contrast_threshold, rootsift=descriptor == "rootsift",
+            return_matches=True,
         )
-    points1, points2, ratios = cast(tuple[np.ndarray, np.ndarray, np.ndarray], matched)  # return_ratios=True
+    sift = cast(ImageMatches, matched)  # return_matches=True
+    points1, points2, ratios = sift.points1, sift.points2, sift.ratios
     timer.mark("matching")
     pixels = PixelMatches(_to_full_size(np.asarray(points1, dtype=np.float64).reshape(-1, 2), scale1),
                           _to_full_size(np.asarray(points2, dtype=np.float64).reshape(-1, 2), scale2))  # SIFT's own
@@ -277,7 +286,11 @@ async def images(
     else:
         with common.pipeline_errors("params"):
             matches = pixels.normalized(cameras)
-            item = network_input(matches, np.clip(ratios, 0, 1) if takes_ratios(model.predictor) else None)
+            changes = None
+            if takes_keypoint_changes(model.predictor):  # SIFT's own frames, in normalized units
+                changes = KeypointChanges.from_pixels(sift.rotations, sift.log_scales, cameras.K1, cameras.K2,
+                                                      scale1=scale1, scale2=scale2)
+            item = network_input(matches, np.clip(ratios, 0, 1) if takes_ratios(model.predictor) else None, changes)
         result = await common.run_network(request, model, common.admit(model, item), timer)
         with common.pipeline_errors("params"):
             estimate = await common.run_in_worker(

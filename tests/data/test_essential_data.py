@@ -157,14 +157,17 @@ class TestSaveLoadPairs:
         import dataclasses
 
         pairs = [dataclasses.replace(hand_made_pair(n, 4 + i, i), distances=np.arange(4 + i, dtype=np.float32),
-                                     mutual=np.arange(4 + i) % 2 == 0) for i, n in enumerate("ab")]
+                                     mutual=np.arange(4 + i) % 2 == 0,
+                                     rotations=np.linspace(-3, 3, 4 + i).astype(np.float32),
+                                     log_scales=np.linspace(-1, 1, 4 + i).astype(np.float32))
+                 for i, n in enumerate("ab")]
         loaded = load_pairs(save_pairs(pairs, tmp_path / "nn.npz"))
         for original, copy in zip(pairs, loaded, strict=True):
-            np.testing.assert_array_equal(copy.distances, original.distances)
-            np.testing.assert_array_equal(copy.mutual, original.mutual)
+            for key in ("distances", "mutual", "rotations", "log_scales"):
+                np.testing.assert_array_equal(getattr(copy, key), getattr(original, key))
             assert copy.mutual.dtype == bool
         legacy = load_pairs(save_pairs([hand_made_pair("c", 3, 5)], tmp_path / "ratio.npz"))
-        assert legacy[0].distances is None and legacy[0].mutual is None
+        assert legacy[0].distances is None and legacy[0].mutual is None and legacy[0].rotations is None
 
 
 class TestNearestNeighbourPairs:

@@ -6,7 +6,14 @@ import cv2
 import numpy as np
 import pytest
 
-from hdcore.geometry.matching import MATCHERS, detect_sift, match_descriptors, match_sift, matcher_options
+from hdcore.geometry.matching import (
+    MATCHERS,
+    detect_sift,
+    keypoint_changes,
+    match_descriptors,
+    match_sift,
+    matcher_options,
+)
 
 HOMOGRAPHY = np.array([[0.95, 0.08, 12.0], [-0.06, 1.02, -8.0], [2e-5, -1e-5, 1.0]])
 
@@ -169,3 +176,39 @@ class TestDetectOptions:
         expected = np.sqrt(plain.descriptors / plain.descriptors.sum(axis=1, keepdims=True))
         np.testing.assert_allclose(root.descriptors, expected, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(np.linalg.norm(root.descriptors, axis=1), 1.0, rtol=1e-4)
+
+
+class TestKeypointChanges:
+    """SIFT frames: a similarity warp of known angle and scale shows in the true matches' changes."""
+
+    @pytest.mark.parametrize(("degrees", "scale"), [(30.0, 1.5), (-100.0, 0.7)])
+    def test_true_matches_carry_the_warps_rotation_and_scale(self, degrees, scale):
+        image1 = textured_image(seed=6, size=(480, 480))
+        # getRotationMatrix2D turns counter-clockwise on screen by +degrees: in image coordinates (y down) that
+        # is the rotation by -degrees.
+        warp = cv2.getRotationMatrix2D((240.0, 240.0), degrees, scale)
+        image2 = cv2.warpAffine(image1, warp, (480, 480))
+        matches = match_sift(image1, image2, max_features=1500)
+        true = np.linalg.norm(matches.points1 @ warp[:, :2].T + warp[:, 2] - matches.points2, axis=1) < 2.0
+        assert true.sum() >= 100
+        rotation = np.angle(np.mean(np.exp(1j * matches.rotations[true])))  # circular mean
+        assert abs(np.rad2deg(rotation) + degrees) < 2.0
+        assert abs(np.median(matches.log_scales[true]) - np.log(scale)) < 0.05
+        assert np.all((matches.rotations >= -np.pi) & (matches.rotations < np.pi))
+
+    def test_wraps_the_angle_and_changes_sign_with_the_images(self):
+        angles1, angles2 = np.array([0.1, 6.2, 3.0]), np.array([6.2, 0.1, 3.0])
+        sizes1, sizes2 = np.array([2.0, 4.0, 3.0]), np.array([4.0, 2.0, 3.0])
+        rotations, log_scales = keypoint_changes(angles1, sizes1, angles2, sizes2)
+        np.testing.assert_allclose(rotations, [-(2 * np.pi - 6.1), 2 * np.pi - 6.1, 0.0], atol=1e-6)
+        np.testing.assert_allclose(log_scales, [np.log(2), -np.log(2), 0.0], atol=1e-6)
+        back = keypoint_changes(angles2, sizes2, angles1, sizes1)
+        np.testing.assert_allclose(back[0], -rotations, atol=1e-6)
+        np.testing.assert_allclose(back[1], -log_scales, atol=1e-6)
+
+    def test_detect_sift_reports_one_frame_per_keypoint(self):
+        keypoints = detect_sift(textured_image(seed=7), max_features=200)
+        assert keypoints.angles.shape == keypoints.sizes.shape == (200,)
+        assert np.all((keypoints.angles >= 0) & (keypoints.angles < 2 * np.pi)) and np.all(keypoints.sizes > 0)
+        blank = detect_sift(np.full((64, 64), 128, np.uint8))
+        assert blank.angles.shape == blank.sizes.shape == (0,)

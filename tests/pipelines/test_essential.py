@@ -11,11 +11,13 @@ from hdcore.pipelines.essential import (
     ESTIMATORS,
     PROSAC_THRESHOLD,
     RANSAC_THRESHOLDS,
+    KeypointChanges,
     correspondence_input,
     default_threshold,
     estimate_essential,
     match_images,
     normalize_matches,
+    takes_keypoint_changes,
     takes_ratios,
 )
 from tests.geometry.test_epipolar import (
@@ -250,6 +252,49 @@ def test_correspondence_input_takes_the_ratio_as_a_fifth_feature():
     for bad in (np.ones(5), np.full(6, 1.5), np.full(6, np.nan)):
         with pytest.raises(ValueError, match="ratios"):
             correspondence_input(x1, x2, bad)
+
+
+def test_correspondence_input_takes_the_keypoint_changes_after_the_ratio():
+    rng = np.random.default_rng(4)
+    x1, x2 = rng.normal(size=(2, 6, 2))
+    ratios = np.linspace(0.1, 1.0, 6)
+    changes = KeypointChanges(rng.uniform(-4.0, 4.0, 6), np.array([-5.0, -1.0, 0.0, 0.5, 2.0, 7.0]))
+    item = correspondence_input(x1, x2, ratios, changes)
+    expected = np.column_stack([x1, x2, ratios, np.cos(changes.rotations), np.sin(changes.rotations),
+                                [-3.0, -1.0, 0.0, 0.5, 2.0, 3.0]])  # the log scale clipped at +-3
+    np.testing.assert_allclose(item.features, expected.astype(np.float32), atol=1e-6)
+    swapped = changes.swapped()
+    np.testing.assert_array_equal(swapped.rotations, -changes.rotations)
+    np.testing.assert_array_equal(swapped.log_scales, -changes.log_scales)
+    assert [takes_keypoint_changes(type("P", (), {"in_channels": c})()) for c in (4, 5, 8)] == [False, False, True]
+    assert takes_ratios(type("P", (), {"in_channels": 8})())
+    with pytest.raises(ValueError, match="ratios"):
+        correspondence_input(x1, x2, None, changes)
+    for bad, field in ((KeypointChanges(np.ones(5), np.ones(6)), "rotations"),
+                       (KeypointChanges(np.ones(6), np.full(6, np.nan)), "log_scales")):
+        with pytest.raises(ValueError, match=field):
+            correspondence_input(x1, x2, ratios, bad)
+
+
+def test_keypoint_changes_in_normalized_units_undo_focal_lengths_and_downscaling():
+    K1 = np.array([[400.0, 0, 320], [0, 400.0, 240], [0, 0, 1]])
+    K2 = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    # A keypoint of 10 px in image 1 seen as 20 px by a camera of twice the focal length: the same size in
+    # normalized units (the same depth). Image 2 shrunk by half for SIFT: it reports 10 px there.
+    changes = KeypointChanges.from_pixels([0.3], [np.log(20.0 / 10.0)], K1, K2)
+    np.testing.assert_allclose(changes.log_scales, [0.0], atol=1e-12)
+    np.testing.assert_allclose(changes.rotations, [0.3])
+    shrunk = KeypointChanges.from_pixels([0.3], [np.log(10.0 / 10.0)], K1, K2, scale2=0.5)
+    np.testing.assert_allclose(shrunk.log_scales, [0.0], atol=1e-12)
+
+
+def test_match_images_returns_the_matches_with_their_keypoint_changes():
+    image1, image2 = warped_pair(seed=11)
+    matches = match_images(image1, image2, max_features=400, return_matches=True)
+    points1, points2 = match_images(image1, image2, max_features=400)
+    np.testing.assert_array_equal(matches.points1, points1)
+    np.testing.assert_array_equal(matches.points2, points2)
+    assert matches.rotations.shape == matches.log_scales.shape == (len(points1),)
 
 
 def _point_line_distances_squared(x1, x2, E):

@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from hdcore.data.essential import SPLITS
+from hdcore.data.image_pairs import render_pair
+from hdcore.pipelines.essential import DEFAULT_MATCHER, PREFERRED_MODELS
 from tests.service.conftest import require_task
 from tests.service.scenes import (
     decode,
@@ -200,3 +203,24 @@ class TestCorrespondencesWithBundledModel:
             response = client.post(ROUTE, json=body(scene))  # default estimator, default threshold
         assert response.status_code == 200, response.text
         assert_pose(response.json(), scene)
+
+
+class TestImagesWithBundledModels:
+    def test_defaults_recover_the_pose_of_a_rendered_wide_rotation_pair(self, bundled_server):
+        # A test-split render (unseen textures) of a landmark turned by 44 degrees, about a quarter of whose
+        # mutual matches are true: what a client gets from /v1/essential/images sending only K1 and K2.
+        rendered = render_pair(5656996068184018677, bank=SPLITS["test"])
+        assert rotation_error_deg(rendered.R, np.eye(3)) > 40
+        files = {f"image{i}": (f"{i}.png", cv2.imencode(".png", image)[1].tobytes(), "image/png")
+                 for i, image in ((1, rendered.image1), (2, rendered.image2))}
+        params = {"K1": rendered.camera1.K.tolist(), "K2": rendered.camera2.K.tolist()}
+        with bundled_server.client(timeout=120) as client:
+            require_task(client, "essential")
+            response = client.post("/v1/essential/images", files={**files, "params": (None, json.dumps(params))})
+        assert response.status_code == 200, response.text
+        result = response.json()
+        assert result["model"] == PREFERRED_MODELS[DEFAULT_MATCHER] and result["descriptor"] == "rootsift"
+        assert result["num_correspondences"] > 500
+        # the pipeline gets ~0.3 degrees here at every PoseLib seed; 2 leaves room for BLAS and OpenCV builds
+        assert rotation_error_deg(np.asarray(result["rotation"]), rendered.R) < 2.0
+        assert translation_angle_deg(np.asarray(result["translation"]), rendered.t) < 2.0

@@ -196,12 +196,16 @@ class TestRatioFeatureModels:
         assert explicit["inliers"] == list(range(120))
 
 
+ORIENTATION_MODEL = "essential-mnn-sc-hybrid-rootsift-orientation"
+
+
 @pytest.fixture(scope="module")
 def named_server(tmp_path_factory):
     """A server with the bundled essential models' names (small untrained nets): the defaults pick by name."""
     models = {"essential": ("essential", 4, 4), "essential-sc": ("essential", 4, 4),
               "essential-nn-sc": ("essential", 4, 5), "essential-mnn-sc": ("essential", 4, 5),
-              "essential-mnn-sc-hybrid": ("essential", 4, 5), "essential-mnn-sc-hybrid-rootsift": ("essential", 4, 5)}
+              "essential-mnn-sc-hybrid": ("essential", 4, 5), "essential-mnn-sc-hybrid-rootsift": ("essential", 4, 5),
+              "essential-mnn-sc-hybrid-rootsift-orientation": ("essential", 4, 8)}
     running = start(tmp_path_factory.mktemp("named-logs"),
                     write_checkpoints(tmp_path_factory.mktemp("named-checkpoints"), models))
     yield running
@@ -226,6 +230,28 @@ class TestDefaultModels:
             assert result.json()["model"] == CORRESPONDENCES_MODEL == "essential-sc"
             named = client.post(ROUTE, json={**body(scene), "model": "essential"}).json()
             assert named["model"] == "essential"  # a named model still wins
+
+    def test_images_feed_a_net_the_keypoint_orientation_and_scale_changes_it_takes(self, named_server):
+        # an 8-channel net (coords, ratio, cos / sin of the orientation change, log scale change): the route
+        # computes its features from SIFT's own keypoints
+        with named_server.client() as client:
+            result = post_images(client, *shifted_pair(3), max_features=300, model=ORIENTATION_MODEL)
+        assert result.status_code == 200, result.text
+        assert result.json()["model"] == ORIENTATION_MODEL
+        assert len(result.json()["inlier_probability"]) == result.json()["num_correspondences"] > 20
+
+    def test_correspondences_refuse_a_net_that_needs_keypoint_orientations_naming_the_model(self, named_server):
+        scene = essential_scene(seed=5, n=60)
+        with named_server.client() as client:
+            response = client.post(ROUTE, json={**body(scene, ratios=[0.5] * 60), "model": ORIENTATION_MODEL})
+            batch = client.post("/v1/essential/correspondences/batch", json={"items": [
+                body(scene), {**body(scene, ratios=[0.5] * 60), "model": ORIENTATION_MODEL}]})
+            alive = client.get("/healthz")
+        assert response.status_code == 400, response.text
+        assert response.json()["field"] == "model"
+        assert "orientation" in response.json()["detail"]
+        assert batch.status_code == 400 and batch.json()["field"] == "items.1.model", batch.text
+        assert alive.status_code == 200
 
 
 def test_the_models_search_size_is_listed_and_served(ratio_server):

@@ -18,6 +18,7 @@ from hdcore.training.correspondence import correspondence_batches, epipolar_targ
 from hdcore.training.essential import (
     default_architecture,
     essential_sample,
+    keypoint_changes,
     load_training_pairs,
     split_validation,
 )
@@ -103,6 +104,37 @@ class TestSamplesAndBatches:
             assert d.max() < 1e-20
             swaps += not np.allclose(E, essential_from_pose(pair.R, pair.t))
         assert 0 < swaps < 8
+
+    def test_a_swap_negates_the_keypoint_changes_and_keeps_them_with_their_rows(self):
+        pair = _pair(n=300)
+        rng = np.random.default_rng(5)
+        K = np.diag([500.0, 500.0, 1.0])
+        pair = SimpleNamespace(**vars(pair), name="p", K1=K, K2=K, ratios=rng.uniform(0, 1, 300).astype(np.float32),
+                               rotations=rng.uniform(-np.pi, np.pi, 300).astype(np.float32),
+                               log_scales=rng.normal(0, 0.5, 300).astype(np.float32))
+        # the feature row of each match, found again by its coordinates after subsampling and swapping
+        changes = keypoint_changes(pair)
+        by_point = {tuple(np.round(np.concatenate([a, b]), 9)): (r, s) for a, b, r, s in
+                    zip(pair.x1, pair.x2, changes.rotations, changes.log_scales, strict=True)}
+        swaps = 0
+        for seed in range(8):
+            sample = essential_sample(pair, np.random.default_rng(seed), max_matches=200, with_ratios=True,
+                                      with_changes=True)
+            x1, x2, E = sample.epipolar
+            swapped = not np.allclose(E, essential_from_pose(pair.R, pair.t))
+            swaps += swapped
+            features = sample.network_input.features
+            assert features.shape == (200, 8)
+            for row in range(0, 200, 37):
+                key = tuple(np.round(np.concatenate([x2[row], x1[row]] if swapped else [x1[row], x2[row]]), 9))
+                rotation, log_scale = by_point[key]
+                sign = -1.0 if swapped else 1.0
+                np.testing.assert_allclose(features[row, 5:7], [np.cos(rotation), sign * np.sin(rotation)], atol=1e-6)
+                np.testing.assert_allclose(features[row, 7], sign * np.clip(log_scale, -3, 3), atol=1e-6)
+        assert 0 < swaps < 8
+        legacy = SimpleNamespace(**{**vars(pair), "rotations": None, "log_scales": None})
+        with pytest.raises(ValueError, match="no keypoint orientations"):
+            essential_sample(legacy, None, with_ratios=True, with_changes=True)
 
     def test_voxel_index_points_each_match_at_its_voxel_in_the_batch(self):
         pairs = [_pair(n=150, seed=s) for s in range(3)]
