@@ -133,6 +133,15 @@ def sampson_distances(x1: np.ndarray, x2: np.ndarray, essentials: np.ndarray) ->
     Returns:
         float64 [M, N].
     """
+    if len(essentials) == 1:
+        # The estimators' inner loops score one E at a time: plain 2-D products on the coordinates, with E's last
+        # column (row) added, take half the time of the homogeneous einsums below.
+        E = essentials[0]
+        lines2 = x1 @ E[:, :2].T + E[:, 2]  # E u1 [N, 3]
+        lines1 = x2 @ E[:2, :2] + E[2, :2]  # (E^T u2)[:2] [N, 2]
+        residual = (x2[:, 0] * lines2[:, 0] + x2[:, 1] * lines2[:, 1] + lines2[:, 2])[None]  # u2^T E u1
+        norm = (lines2[:, 0] ** 2 + lines2[:, 1] ** 2 + lines1[:, 0] ** 2 + lines1[:, 1] ** 2)[None]
+        return np.where(residual == 0, 0.0, residual**2 / np.maximum(norm, 1e-300))
     u1, u2 = _homogeneous(x1), _homogeneous(x2)
     lines2 = np.einsum("mij,nj->mni", essentials, u1)  # E u1: epipolar lines in image 2
     lines1 = np.einsum("mji,nj->mni", essentials, u2)  # E^T u2: epipolar lines in image 1
