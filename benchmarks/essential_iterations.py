@@ -12,7 +12,9 @@ costs: for each (min, max) budget, PoseLib PROSAC on the network's p >= 0.05 mat
 ``--first-rows M ...`` adds rows for today's budget with the search on the M most probable matches only and the
 pose refined on all of them (``estimate_relative_pose(searches=[range(M)])``); ``--search-inliers E ...`` rows
 with the pipelines' subset search (``estimate_matches(search_inliers=E)``: two interleaved subsets spread over
-the ranking, each expected to hold E inliers, where the probabilities expect at least 2E; ``probability_searches``).
+the ranking, each expected to hold E inliers, where the probabilities expect at least 2E; ``probability_searches``),
+each search at least ``--subset-min-iterations M ...`` hypotheses (one row per M; default the pipelines'
+``SUBSET_MIN_ITERATIONS``).
 ``--full-searches K ...`` rows with K searches on every row (PoseLib seeds ``seed + 1000 k``), each refined, the one
 of lowest MSAC cost over the rows kept (``estimate_relative_pose(searches=[range(N)] * K)``): whether more searches
 under the pipeline's own score help. ``--refine-probability P ...`` rows with today's search and a final refinement
@@ -45,7 +47,7 @@ from hdcore.geometry.estimators.poselib_essential import (
     probability_searches,
     refine_on_rows,
 )
-from hdcore.pipelines.essential import PROSAC_THRESHOLD, RANSAC_THRESHOLDS
+from hdcore.pipelines.essential import PROSAC_THRESHOLD, RANSAC_THRESHOLDS, SUBSET_MIN_ITERATIONS
 
 BUDGETS = ((1000, 10000), (100, 10000), (20, 10000), (1000, 2000), (100, 2000), (20, 1000))
 DEFAULT_BUDGET = BUDGETS[0]  # the pipelines' (PoseLib's minimum, RANSAC_ITERATIONS)
@@ -64,6 +66,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--first-rows", type=int, nargs="*", default=[],
                         help="also: today's budget with the search on the first M rows (most probable) only")
+    parser.add_argument("--subset-min-iterations", type=int, nargs="+", default=[SUBSET_MIN_ITERATIONS],
+                        help="hypotheses at least per subset search of the --search-inliers rows (one row each; "
+                             "default the pipelines')")
     parser.add_argument("--search-inliers", type=int, nargs="*", default=[],
                         help="also: today's budget with the pipelines' two-subset search sized for E inliers")
     parser.add_argument("--full-searches", type=int, nargs="*", default=[],
@@ -80,7 +85,7 @@ def main() -> None:
     pairs = [regime_view(pair, args.regime) for pair in _pairs(args.data)]
     rows = [(*budget, "all", 0) for budget in (BUDGETS if args.budgets == "all" else [DEFAULT_BUDGET])]
     rows += [(*DEFAULT_BUDGET, "first", m) for m in args.first_rows]
-    rows += [(*DEFAULT_BUDGET, "subsets", e) for e in args.search_inliers]
+    rows += [(m, DEFAULT_BUDGET[1], "subsets", e) for e in args.search_inliers for m in args.subset_min_iterations]
     rows += [(*DEFAULT_BUDGET, "repeat", k) for k in args.full_searches]
     rows += [(*DEFAULT_BUDGET, "refine", q) for q in args.refine_probability]
     seeds = range(args.first_seed, args.first_seed + args.seeds)
@@ -98,8 +103,11 @@ def main() -> None:
                         [np.arange(len(order))] * size if kind == "repeat" and len(order) >= 5 else None)
             for seed in seeds:
                 started = time.perf_counter()
+                # a subsets row's minimum is its subset searches' (a pair left with one full search keeps
+                # PoseLib's, as in the pipelines)
+                least = DEFAULT_BUDGET[0] if kind == "subsets" and searches is None else row[0]
                 R, t, consensus = estimate_relative_pose(pair.x1[order], pair.x2[order], threshold,
-                                                         iterations=row[1], progressive=True, min_iterations=row[0],
+                                                         iterations=row[1], progressive=True, min_iterations=least,
                                                          seed=seed, searches=searches)
                 if kind == "refine" and R is not None:
                     R, t = refine_on_rows(pair.x1[order], pair.x2[order], R, t, consensus & (p[order] >= size),

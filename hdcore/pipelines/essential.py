@@ -66,6 +66,7 @@ __all__ = [
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
     "RANSAC_THRESHOLDS",
+    "SUBSET_MIN_ITERATIONS",
     "INPUT_CHANNELS",
     "KEYPOINT_FEATURES",
     "Cameras",
@@ -128,6 +129,13 @@ RANSAC_THRESHOLDS = {"magsac": 5e-4, "ransac": 2e-3, "poselib": 2e-3, "poselib_p
 VERIFY_THRESHOLD = GT_INLIER_THRESHOLD
 RANSAC_CONFIDENCE = 0.999  # OpenCV's early-exit confidence
 RANSAC_ITERATIONS = 10_000  # hypotheses at most (OpenCV, PoseLib)
+# Hypotheses at least in each of the two subset searches of a model's ``estimator_search_inliers`` (one full search
+# keeps PoseLib's 1,000). Those searches run only where the probabilities expect >= 256 inliers, where PoseLib's own
+# stop comes after a few dozen hypotheses; the minimum was most of their cost. Ratio-test matches + essential-sc,
+# E = 128, PoseLib seeds 0-2 (benchmarks/essential_iterations.py --search-inliers 128 --subset-min-iterations ...):
+# AUC@5/10/20 identical at 1,000 / 500 / 250 / 100 on the 130 validation pairs (23 with subsets) and the 200 test
+# pairs (45), and the test loses at 20 (AUC@10 0.631 against 0.636); 250 keeps a margin (docs/results/sfm.md).
+SUBSET_MIN_ITERATIONS = 250
 
 
 @dataclass(frozen=True)
@@ -520,7 +528,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
                                                                              search_inliers)
         R, t, ordered_mask = estimate_relative_pose(y1[order], y2[order], ransac_threshold,
                                                     iterations=RANSAC_ITERATIONS, progressive=progressive, seed=seed,
-                                                    searches=searches)
+                                                    searches=searches,
+                                                    min_iterations=None if searches is None else SUBSET_MIN_ITERATIONS)
         if R is None:
             return failure("PoseLib found no relative pose with at least 5 inliers")
         mask = np.zeros(len(inliers), dtype=bool)

@@ -11,6 +11,7 @@ from hdcore.pipelines.essential import (
     ESTIMATORS,
     PROSAC_THRESHOLD,
     RANSAC_THRESHOLDS,
+    SUBSET_MIN_ITERATIONS,
     KeypointChanges,
     correspondence_input,
     default_threshold,
@@ -123,6 +124,24 @@ class TestEstimateEssential:
         assert np.mean(scene.inlier[subsets.model_inliers]) > 0.95
         assert scene.inlier[subsets.model_inliers].sum() > 0.95 * scene.inlier.sum()
         assert len(np.setxor1d(subsets.model_inliers, full.model_inliers)) < 0.01 * len(full.model_inliers)
+    def test_subset_searches_run_their_own_minimum_of_hypotheses_and_a_full_search_poselibs(self, monkeypatch):
+        import hdcore.pipelines.essential as pipeline
+
+        calls = []
+        real = pipeline.estimate_relative_pose
+
+        def recording(*args, **kwargs):
+            calls.append((kwargs["searches"] is not None, kwargs["min_iterations"]))
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(pipeline, "estimate_relative_pose", recording)
+        scene = two_view_scene(seed=9, n=2000, outlier_ratio=0.3, noise_px=0.3)
+        probability = np.where(scene.inlier, 0.9, 0.2)
+        estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac", search_inliers=128)
+        estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac")
+        assert calls == [(True, SUBSET_MIN_ITERATIONS), (False, None)]
+        assert 0 < SUBSET_MIN_ITERATIONS < 1000  # PoseLib's own minimum, which one full search keeps
+
     def test_the_final_refinement_fits_only_the_confident_consensus_matches(self):
         # 100 exact matches at p = 0.9 and 300 at p = 0.1 with ~1 px of noise in image 2, nearly all inside
         # PoseLib's threshold: PoseLib fits all 400 (off by ~0.03 deg); refined on p >= 0.5 the pose is the exact one,
