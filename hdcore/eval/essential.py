@@ -54,6 +54,7 @@ from hdcore.geometry.epipolar import pose_auc, pose_errors, pose_map
 from hdcore.geometry.matching import DEFAULT_CONTRAST_THRESHOLD, DEFAULT_RATIO
 from hdcore.inference import NetworkInput
 from hdcore.pipelines.essential import (
+    KEYPOINT_FEATURES,
     PROSAC_THRESHOLD,
     correspondence_input,
     estimate_essential,
@@ -62,7 +63,7 @@ from hdcore.pipelines.essential import (
     takes_ratios,
 )
 from hdcore.tasks import DESCRIPTOR_LABELS
-from hdcore.training.essential import keypoint_changes
+from hdcore.training.essential import stored_keypoint_changes
 
 __all__ = [
     "REGIMES",
@@ -79,8 +80,7 @@ __all__ = [
 ]
 
 PROBABILITY_THRESHOLD = 0.5  # predicted inlier: probability >= this (Table 4)
-_FEATURE_LABELS = {"coords+ratio": ", ratio feature)",
-                   "coords+ratio+orientation+scale": ", ratio, orientation and scale features)"}
+_FEATURE_LABELS = {"coords+ratio": ", ratio feature)", KEYPOINT_FEATURES: ", ratio, orientation and scale features)"}
 MAP_THRESHOLDS = (5, 10, 20)  # degrees
 # (row label, estimator, regime); the ratio rows are the classical pipeline on the same keypoints
 CLASSICAL = (("SIFT + ratio + MAGSAC", "magsac", "ratio"),
@@ -184,7 +184,7 @@ def network_input(predictor, pair: EssentialPair) -> NetworkInput:
     if takes_ratios(predictor):
         if pair.ratios is None:
             raise ValueError(f"pair {pair.name}: the network takes SIFT ratios, the pair has none")
-        changes = keypoint_changes(pair) if takes_keypoint_changes(predictor) else None
+        changes = stored_keypoint_changes(pair) if takes_keypoint_changes(predictor) else None
         return correspondence_input(pair.x1, pair.x2, np.clip(pair.ratios, 0, 1), changes)
     return correspondence_input(pair.x1, pair.x2)
 

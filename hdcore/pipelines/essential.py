@@ -265,11 +265,10 @@ class KeypointChanges:
     log_scales: np.ndarray
 
     @classmethod
-    def checked(cls, rotations, log_scales, count: int, *, names: tuple[str, str] = ("rotations", "log_scales")
-                ) -> KeypointChanges:
-        """Both arrays as finite float64 [count] (``checks.CheckError`` naming the field otherwise)."""
-        return cls(checks.array(rotations, names[0], ndim=1, rows=count),
-                   checks.array(log_scales, names[1], ndim=1, rows=count))
+    def checked(cls, rotations, log_scales, count: int) -> KeypointChanges:
+        """Both arrays as finite float64 [count] (``checks.CheckError`` naming ``rotations`` or ``log_scales``)."""
+        return cls(checks.array(rotations, "rotations", ndim=1, rows=count),
+                   checks.array(log_scales, "log_scales", ndim=1, rows=count))
 
     @classmethod
     def from_pixels(cls, rotations, pixel_log_scales, K1: np.ndarray, K2: np.ndarray, *,
@@ -310,8 +309,7 @@ def network_input(matches: NormalizedMatches, ratios: np.ndarray | None = None,
         columns.append(np.asarray(ratios, np.float64)[:, None])
     if changes is not None:
         columns.append(changes.features())
-    features = np.concatenate(columns, axis=1) if len(columns) > 1 else coordinates
-    return NetworkInput.trusted(coordinates / QUANTIZATION, features.astype(np.float32))
+    return NetworkInput.trusted(coordinates / QUANTIZATION, np.concatenate(columns, axis=1).astype(np.float32))
 
 
 def normalize_matches(points1, points2, K1, K2=None, dist1=None, dist2=None) -> tuple[np.ndarray, np.ndarray]:
@@ -564,9 +562,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
 
 def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ratio: float = DEFAULT_RATIO,
                  mutual: bool = False, matcher: str | None = None,
-                 contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD, return_ratios: bool = False,
-                 rootsift: bool = False, return_matches: bool = False,
-                 ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray] | ImageMatches:
+                 contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD, rootsift: bool = False,
+                 return_matches: bool = False) -> tuple[np.ndarray, np.ndarray] | ImageMatches:
     """SIFT keypoints and nearest-neighbour matches between two images.
 
     Args:
@@ -577,15 +574,13 @@ def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ra
         matcher: one of :data:`MATCHERS` (``"ratio"``, ``"nn"``, ``"mutual_nn"``, ``"mutual_ratio"``, ``"top2"``);
             None: the ratio test at ``ratio``, mutual if ``mutual``.
         contrast_threshold: SIFT's contrast threshold (> 0; lower finds more keypoints on low texture).
-        return_ratios: also return the matches' SIFT ratios (a network feature, ``correspondence_input``).
         rootsift: match RootSIFT descriptors (L1-normalized SIFT, square root: Hellinger distances) instead of SIFT's;
             the keypoints are the same, the ratios those of the RootSIFT distances.
-        return_matches: return the ``ImageMatches`` themselves (ratios, keypoint orientation and scale
-            changes, descriptor distances), whatever ``return_ratios`` says.
+        return_matches: return the ``ImageMatches`` themselves: the pixel coordinates with what a network can
+            take as features (SIFT ratios, keypoint orientation and scale changes, descriptor distances).
 
     Returns:
         ``(points1, points2)``: float64 [N, 2] pixel coordinates, row i of each one match; with
-        ``return_ratios``, ``(points1, points2, ratios)`` with ratios float32 [N] in [0, 1]; with
         ``return_matches``, the ``ImageMatches``.
 
     Raises:
@@ -596,8 +591,4 @@ def match_images(image1, image2, max_features: int = DEFAULT_MAX_FEATURES, *, ra
     options = matcher_options(matcher, ratio) if matcher is not None else {"ratio": ratio, "mutual": mutual}
     matches = match_sift(image1, image2, max_features, contrast_threshold=contrast_threshold, rootsift=rootsift,
                          **options)
-    if return_matches:
-        return matches
-    if return_ratios:
-        return matches.points1, matches.points2, matches.ratios
-    return matches.points1, matches.points2
+    return matches if return_matches else (matches.points1, matches.points2)

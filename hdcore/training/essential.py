@@ -30,7 +30,7 @@ __all__ = [
     "MAX_TRAIN_MATCHES",
     "NN_DATA_DIR",
     "essential_sample",
-    "keypoint_changes",
+    "stored_keypoint_changes",
     "load_training_pairs",
     "split_validation",
 ]
@@ -79,7 +79,7 @@ def default_architecture(method: str = "ours", features: str = "coords") -> dict
     return {"type": method, "dimension": 4, "in_channels": INPUT_CHANNELS[features], "coordinate_scale": 0.01}
 
 
-def keypoint_changes(pair) -> KeypointChanges:
+def stored_keypoint_changes(pair) -> KeypointChanges:
     """The stored pair's SIFT orientation and scale changes in normalized units (``KeypointChanges.from_pixels``).
 
     Raises:
@@ -101,14 +101,14 @@ def essential_sample(pair, rng: np.random.Generator | None, max_matches: int = M
         max_matches: matches kept (a random subset) when augmenting.
         with_ratios: the pair's SIFT ratios as a fifth feature (``correspondence_input``). A swap keeps them:
             the ratio is measured from image 1, as the service measures it, so the swap is only approximate.
-        with_changes: also the keypoints' orientation and scale changes (:func:`keypoint_changes`; needs
+        with_changes: also the keypoints' orientation and scale changes (:func:`stored_keypoint_changes`; needs
             ``with_ratios``), negated by a swap (exact).
     Returns:
         the Sample, with ``epipolar = (x1, x2, E)`` as the network sees them (E transposed when swapped).
     """
     x1, x2, labels = pair.x1, pair.x2, pair.labels
     ratios = np.clip(np.asarray(pair.ratios, np.float64), 0, 1) if with_ratios else None
-    changes = keypoint_changes(pair) if with_changes else None
+    changes = stored_keypoint_changes(pair) if with_changes else None
     E = essential_from_pose(pair.R, pair.t)
     if rng is not None:
         if len(labels) > max_matches:

@@ -18,9 +18,9 @@ from hdcore.training.correspondence import correspondence_batches, epipolar_targ
 from hdcore.training.essential import (
     default_architecture,
     essential_sample,
-    keypoint_changes,
     load_training_pairs,
     split_validation,
+    stored_keypoint_changes,
 )
 from hdcore.training.loop import TrainConfig
 from hdcore.training.losses import BceWithEssentialLoss, EpipolarTarget, balanced_bce, essential_matrix_loss
@@ -113,7 +113,7 @@ class TestSamplesAndBatches:
                                rotations=rng.uniform(-np.pi, np.pi, 300).astype(np.float32),
                                log_scales=rng.normal(0, 0.5, 300).astype(np.float32))
         # the feature row of each match, found again by its coordinates after subsampling and swapping
-        changes = keypoint_changes(pair)
+        changes = stored_keypoint_changes(pair)
         by_point = {tuple(np.round(np.concatenate([a, b]), 9)): (r, s) for a, b, r, s in
                     zip(pair.x1, pair.x2, changes.rotations, changes.log_scales, strict=True)}
         swaps = 0

@@ -32,8 +32,10 @@ def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
     return sampson_distances(x1, x2, E[None])[0]
 
 
-def _msac_cost(x1: np.ndarray, x2: np.ndarray, essential: np.ndarray, threshold: float) -> float:
-    return float(np.minimum(_sampson(x1, x2, essential), threshold**2).sum())
+def _msac_cost(distances: np.ndarray, threshold: float) -> float:
+    """``sum(min(d_sampson, threshold^2))`` of the rows' Sampson distances (computed once by the caller, who also
+    selects the consensus set from them)."""
+    return float(np.minimum(distances, threshold**2).sum())
 
 
 def _refine_once(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, t: np.ndarray,
@@ -95,18 +97,18 @@ def refine_pose(
     Returns:
         ``(R, t)``, the input pose when no refinement lowered the cost.
     """
-    best = _msac_cost(x1, x2, essential_from_pose(R, t), threshold)
+    best = _msac_cost(_sampson(x1, x2, essential_from_pose(R, t)), threshold)
     for _ in range(REFINE_ROUNDS):  # refine, re-select the consensus set, refine again
         refined = _refine_once(x1[inliers], x2[inliers], R, t, threshold)
         if refined is None:
             break
         R_new, t_new = refined
-        essential = essential_from_pose(R_new, t_new)
-        cost = _msac_cost(x1, x2, essential, threshold)
+        distances = _sampson(x1, x2, essential_from_pose(R_new, t_new))
+        cost = _msac_cost(distances, threshold)
         if cost >= best:
             break
         R, t, best = R_new, t_new, cost
-        inliers = _sampson(x1, x2, essential) < threshold**2
+        inliers = distances < threshold**2
         if inliers.sum() < MIN_INLIERS:
             break
     return R, t
@@ -227,15 +229,16 @@ def estimate_relative_pose(
         R, t, _ = _search(x1[rows], x2[rows], threshold, {**options, "seed": seed + k * SEARCH_SEED_STRIDE})
         if R is None:
             continue
-        cost = _msac_cost(x1, x2, essential_from_pose(R, t), threshold)
+        distances = _sampson(x1, x2, essential_from_pose(R, t))
+        cost = _msac_cost(distances, threshold)
         if best is None or cost < best[0]:
-            best = (cost, R, t)
+            best = (cost, R, t, distances)
     if best is None:
         return None, None, None
     # Only the winner is refined: the MSAC cost over all rows already tells two motions apart before the polish
     # (on the 68 validation and test pairs with subsets, refining both and choosing after moves no error by 0.1 deg).
-    _, R, t = best
-    R, t = refine_pose(x1, x2, R, t, _sampson(x1, x2, essential_from_pose(R, t)) < threshold**2, threshold)
+    _, R, t, distances = best
+    R, t = refine_pose(x1, x2, R, t, distances < threshold**2, threshold)
     inliers = _sampson(x1, x2, essential_from_pose(R, t)) < threshold**2
     if inliers.sum() < MIN_INLIERS:
         return None, None, None
