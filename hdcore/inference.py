@@ -152,7 +152,7 @@ class Predictor:
             x, voxels = prepare_batch(shifted, self.device)
             logits = self.model(x).double()
             for b, (logit, v) in enumerate(zip(split(x, logits), voxels, strict=False)):
-                total[b] += logit[v.inverse].cpu().numpy()
+                total[b] += logit.index_select(0, v.inverse).cpu().numpy()
         return [t / len(self.shifts) for t in total]
 
 

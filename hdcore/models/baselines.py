@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from hdcore.nn.functional import instance_norm
 from hdcore.sparse.tensor import SparseTensor
 
 __all__ = [
@@ -124,15 +125,8 @@ def segment_instance_norm(values: Tensor, index: Tensor, size: int, eps: float =
     Returns:
         float [N, C], in the row order of values.
     """
-    if size == 1 and len(values) > 1:
-        # Fast path (single-sample inference): batch-norm statistics over all rows are exactly the one
-        # segment's, and the fused kernel runs ~3x faster than mean / centre / variance / scale.
-        _check_segments(values, index, size)
-        return F.batch_norm(values, None, None, training=True, momentum=0.0, eps=eps)
-    mean = segment_mean(values, index, size)
-    centred = values - expand_segments(mean, index, size)
-    variance = segment_mean(centred * centred, index, size)
-    return centred * expand_segments(torch.rsqrt(variance + eps), index, size)
+    _check_segments(values, index, size)
+    return instance_norm(values, index, size, eps)
 
 
 def expand_segments(per_segment: Tensor, index: Tensor, size: int) -> Tensor:
@@ -142,7 +136,7 @@ def expand_segments(per_segment: Tensor, index: Tensor, size: int) -> Tensor:
     copy costs as much memory traffic as the linear layers around it (measured 4x the linear at
     N = 100k, C = 128 on one CPU thread).
     """
-    return per_segment if size == 1 else per_segment[index]
+    return per_segment if size == 1 else per_segment.index_select(0, index)
 
 
 # --------------------------------------------------------------------------------------------------------

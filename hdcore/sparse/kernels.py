@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import torch
@@ -90,10 +91,30 @@ class KernelRegion:
         return self.size % 2 == 1
 
     def offsets(self, device: torch.device | str = "cpu") -> Tensor:
-        """int64 [K, D] offsets in units of (input stride x dilation), in weight-row order."""
-        return torch.tensor(self._offsets, dtype=torch.int64, device=device).reshape(self.volume, self.dimension)
+        """int64 [K, D] offsets in units of (input stride x dilation), in weight-row order.
+
+        Built once per region and shared by every call (every kernel map asks for it): treat it as read-only.
+        """
+        return self._offset_tensor.to(device)
+
+    @cached_property
+    def _offset_tensor(self) -> Tensor:
+        return torch.tensor(self._offsets, dtype=torch.int64).reshape(self.volume, self.dimension)
 
     def mirror_index(self) -> list[int]:
         """For a symmetric region, index of -o for every offset o (used to halve submanifold map builds)."""
+        return list(self._mirror)
+
+    def zero_index(self) -> int:
+        """Index of the zero offset (the submanifold centre), -1 for a region without one (even sizes)."""
+        return self._zero
+
+    @cached_property
+    def _zero(self) -> int:
+        zero = tuple([0] * self.dimension)
+        return self._offsets.index(zero) if zero in self._offsets else -1
+
+    @cached_property
+    def _mirror(self) -> tuple[int, ...]:
         position = {row: k for k, row in enumerate(self._offsets)}
-        return [position[tuple(-a for a in row)] for row in self._offsets]
+        return tuple(position[tuple(-a for a in row)] for row in self._offsets)

@@ -88,6 +88,10 @@ class KernelMap:
 # Offsets with at least this many pairs run alone (no padding): the per-call overhead of a GEMM of this height is
 # already small next to its gather and scatter. Smaller offsets (high D, 3^6 cubes) share a padded bmm.
 _ALONE_PAIRS = 2048
+# Slabs of at least this many rows share a bucket only with pair counts within 1/8 of each other (else 1/2): there
+# the padding's wasted multiply-adds cost more than another bmm call (a 4-D net's forward on 2,000 matches: 6 %
+# faster than 1/2 everywhere, one thread, calls alternated in one process).
+_TIGHT_ROWS = 64
 
 
 @dataclass(frozen=True)
@@ -95,8 +99,9 @@ class Bucket:
     """Non-identity offsets that run as one GEMM: alone, or padded to one [m, rows, C] batch for ``bmm``.
 
     One batched GEMM per bucket replaces one small GEMM per offset (a 3^6 kernel has 729 offsets); offsets in a
-    padded bucket have pair counts within 2x of each other, so padding stays below half of the batch. Slab j holds
-    offset ``offsets[j]``'s pairs in rows [j * rows, j * rows + count_j), then padding.
+    padded bucket have pair counts within 2x of each other (within 1/8 from ``_TIGHT_ROWS`` rows), so padding
+    stays below half of the batch. Slab j holds offset ``offsets[j]``'s pairs in rows [j * rows, j * rows +
+    count_j), then padding.
 
     Attributes:
         offsets: int64 [m] offset (weight row) of each slab.
@@ -136,6 +141,9 @@ class Reduction:
         slots: buffer rows of the group.
         order: int64 [P_g] buffer rows of the group's real pairs, sorted by output row (padding never listed).
         starts: int64 [M] where each output row's segment starts in ``order``.
+        in_rows: int64 [slots] input row of every buffer row (the members' ``in_rows``, bucket after bucket), so
+            the whole group is gathered at once.
+        offsets: int64 [S] weight row of every slab of the group (the members' ``offsets``, bucket after bucket).
     """
 
     first: int
@@ -143,6 +151,8 @@ class Reduction:
     slots: int
     order: Tensor
     starts: Tensor
+    in_rows: Tensor
+    offsets: Tensor
 
 
 def _plan_reductions(buckets: tuple[Bucket, ...], num_in: int, num_out: int) -> tuple[Reduction, ...]:
@@ -161,10 +171,11 @@ def _plan_reductions(buckets: tuple[Bucket, ...], num_in: int, num_out: int) -> 
             valid[base + b.padding] = False
             base += b.out_rows.numel()
         slot = valid.nonzero().squeeze(1)
-        rows = out_rows[slot]
+        rows = out_rows.index_select(0, slot)
         sort = torch.argsort(rows, stable=True)
         counts = torch.bincount(rows, minlength=num_out)
-        groups.append(Reduction(first, stop, slots, slot[sort], torch.cumsum(counts, 0) - counts))
+        groups.append(Reduction(first, stop, slots, slot.index_select(0, sort), torch.cumsum(counts, 0) - counts,
+                                torch.cat([b.in_rows for b in members]), torch.cat([b.offsets for b in members])))
         first = stop
     return tuple(groups)
 
@@ -181,7 +192,8 @@ def _plan_buckets(in_index: Tensor, out_index: Tensor, bounds: tuple[int, ...],
         rows = sizes[start][0]
         stop = start + 1
         if rows < _ALONE_PAIRS:
-            while stop < len(sizes) and 2 * sizes[stop][0] >= rows:
+            slack = rows // 2 if rows < _TIGHT_ROWS else rows // 8
+            while stop < len(sizes) and sizes[stop][0] + slack >= rows:
                 stop += 1
         group = sizes[start:stop]
         offsets = torch.tensor([k for _, k in group], dtype=torch.int64, device=device)
@@ -196,8 +208,9 @@ def _plan_buckets(in_index: Tensor, out_index: Tensor, bounds: tuple[int, ...],
             valid = within[None, :] < counts[:, None]
             pairs = torch.where(valid, firsts[:, None] + within[None, :], 0).reshape(-1)
             valid = valid.reshape(-1)
-            buckets.append(Bucket(offsets, torch.where(valid, in_index[pairs], 0),
-                                  torch.where(valid, out_index[pairs], 0), (~valid).nonzero().squeeze(1), rows))
+            buckets.append(Bucket(offsets, torch.where(valid, in_index.index_select(0, pairs), 0),
+                                  torch.where(valid, out_index.index_select(0, pairs), 0),
+                                  (~valid).nonzero().squeeze(1), rows))
         start = stop
     return tuple(buckets)
 
@@ -248,8 +261,7 @@ def build_kernel_map(
     deltas = encoder.delta(unit_offsets)
 
     num_out = out_coordinates.shape[0]
-    zero_rows = (region.offsets() == 0).all(1).nonzero().squeeze(1).tolist()
-    zero_row = zero_rows[0] if zero_rows else -1
+    zero_row = region.zero_index()
     mirror = region.mirror_index() if (same_coordinates and region.symmetric) else None
     centre_is_identity = same_coordinates and zero_row >= 0
     ins: list[Tensor | None] = [None] * volume
@@ -271,7 +283,8 @@ def build_kernel_map(
         for c in counts:
             bounds.append(bounds[-1] + c)
         identity = tuple(centre_is_identity and k == zero_row for k in range(volume))
-        return KernelMap(pair_in[order], pair_out[order], tuple(bounds), in_coordinates.shape[0], num_out, identity)
+        return KernelMap(pair_in.index_select(0, order), pair_out.index_select(0, order), tuple(bounds),
+                         in_coordinates.shape[0], num_out, identity)
     per_chunk = max(1, _QUERY_CHUNK // max(num_out, 1))
     for start in range(0, len(todo), per_chunk):
         ks = todo[start:start + per_chunk]
@@ -281,13 +294,14 @@ def build_kernel_map(
         if not encoder.exact:
             def query_rows(positions: Tensor, ks: Tensor = k_tensor) -> Tensor:
                 return unit_out[positions % num_out] + unit_offsets[ks[positions // num_out]]
-        found = table.lookup_keys(query_keys, rows=query_rows).reshape(len(ks), num_out)
-        # One nonzero over the chunk instead of one per offset: hits come row-major, so grouped by offset with
-        # output rows ascending, and the split views are each offset's pairs in the order a per-offset pass gives.
-        hits = (found >= 0).nonzero()
-        counts = torch.bincount(hits[:, 0], minlength=len(ks)).tolist()
-        for k, found_in, hit in zip(ks, torch.split(found[hits[:, 0], hits[:, 1]], counts),
-                                    torch.split(hits[:, 1], counts), strict=True):
+        found = table.lookup_keys(query_keys, rows=query_rows)
+        # One nonzero over the chunk instead of one per offset: hits come in query order, so grouped by offset
+        # with output rows ascending, and the split views are each offset's pairs in the order a per-offset pass
+        # gives.
+        hits = (found >= 0).nonzero().squeeze(1)
+        counts = torch.bincount(hits // num_out, minlength=len(ks)).tolist()
+        for k, found_in, hit in zip(ks, torch.split(found.index_select(0, hits), counts),
+                                    torch.split(hits % num_out, counts), strict=True):
             ins[k], outs[k] = found_in, hit
     if mirror is not None:
         for k in range(volume):
@@ -310,6 +324,12 @@ def build_kernel_map(
         num_out=num_out,
         identity=identity,
     )
+
+
+# The split path runs when its estimated candidates are at most this share of the direct path's queries: its
+# expansion and member checks cost more per candidate than a hash probe (a 4-D net's stride-1 map on 2,000
+# sparse matches, at a share of 0.44: 3.4 ms split, 2.7 ms direct; 6-D cubes sit near 0.15).
+_SPLIT_SHARE = 0.4
 
 
 def _split_cube_pairs(unit_in: Tensor, unit_out: Tensor, region: KernelRegion, *,
@@ -343,7 +363,7 @@ def _split_cube_pairs(unit_in: Tensor, unit_out: Tensor, region: KernelRegion, *
     volume_a = size**a_dims
     estimated = m * volume_a * (1 + n / buckets.shape[0])
     direct = m * region.volume / (2 if region.symmetric else 1)
-    if not force and (estimated > 0.5 * direct or estimated > 4 * _QUERY_CHUNK):
+    if not force and (estimated > _SPLIT_SHARE * direct or estimated > 4 * _QUERY_CHUNK):
         return None
     device = unit_in.device
     axis = torch.tensor(axis_offsets(size), dtype=torch.int64, device=device)

@@ -84,11 +84,12 @@ class TestConvMatchesDense:
         assert_close(up.features, _at(ref, coords.to(device), 1))
 
 
-    @pytest.mark.parametrize("chunk_rows,rows_per_point", [(16384, 4), (500, 1)])
+    @pytest.mark.parametrize("chunk_rows,rows_per_point", [(16384, 4), (500, 1), (1 << 30, 4)])
     def test_large_offsets_match_dense_with_gradients(self, device, monkeypatch, chunk_rows, rows_per_point):
         # ~5.6k of 24^3 voxels: offsets with > 2048 pairs run alone (the path dense 3-D scans take) and the rest share
         # one padded bmm; the forward and both gradients must equal dense conv3d's autograd. The second case gathers
-        # in many row chunks and sums the products in many reduction groups.
+        # in many row chunks and sums the products in many reduction groups; the third gathers every group at once
+        # (the path of small maps).
         conv_module = importlib.import_module("hdcore.nn.functional.conv")  # the package re-exports conv()
         kmap_module = importlib.import_module("hdcore.sparse.kmap")
 

@@ -47,6 +47,34 @@ class TestInstanceNorm:
         f = x.features.clone().requires_grad_(True)
         assert torch.autograd.gradcheck(lambda v: F.instance_norm(v, x.batch_index, 2), (f,))
 
+    def test_rows_in_any_order_match_grouped_rows(self):
+        # collate groups rows by item (each item is then normalized on its own rows); shuffled rows take the
+        # segment path, which must give every row the same value.
+        x = _batch()
+        grouped = F.instance_norm(x.features, x.batch_index, 2)
+        order = torch.randperm(len(x.features), generator=torch.Generator().manual_seed(4))
+        shuffled = F.instance_norm(x.features[order], x.batch_index[order], 2)
+        assert_close(shuffled, grouped[order])
+
+    def test_batched_item_is_the_item_alone_to_the_bit(self):
+        # A near-constant channel divides by ~sqrt(eps): any change of summation order between a batched and a
+        # lone item would grow layer after layer, so the two must be equal, not just close.
+        g = torch.Generator().manual_seed(5)
+        a = torch.randn(300, 8, generator=g) * 1e-4 + 1
+        b = torch.randn(200, 8, generator=g)
+        index = torch.cat([torch.zeros(300, dtype=torch.long), torch.ones(200, dtype=torch.long)])
+        together = F.instance_norm(torch.cat([a, b]), index, 2)
+        assert torch.equal(together[:300], F.instance_norm(a, torch.zeros(300, dtype=torch.long), 1))
+        assert torch.equal(together[300:], F.instance_norm(b, torch.zeros(200, dtype=torch.long), 1))
+
+    def test_one_row_and_empty_items(self):
+        f = torch.randn(5, 3, dtype=torch.float64)
+        index = torch.tensor([0, 2, 2, 2, 2])  # item 1 empty, item 0 a single row
+        y = F.instance_norm(f, index, 3)
+        assert_close(y[0], torch.zeros(3, dtype=torch.float64))
+        assert_close(y[1:], F.instance_norm(f[1:], torch.zeros(4, dtype=torch.long), 1))
+        assert F.instance_norm(f[:1], torch.zeros(1, dtype=torch.long), 1).abs().max() == 0
+
 
 class TestBatchNorm:
     def test_matches_batchnorm1d(self):

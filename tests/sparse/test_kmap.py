@@ -124,6 +124,33 @@ class TestBuildKernelMap:
             seen += list(zip(slot_in[group.order].tolist(), rows.tolist(), strict=False))
         real = [(int(i), int(o)) for k in range(kmap.volume) if not kmap.identity[k] for i, o in zip(*kmap.pairs(k), strict=False)]
         assert sorted(seen) == sorted(real)
+        for group in kmap.reductions:
+            members = kmap.buckets[group.first:group.stop]
+            assert torch.equal(group.in_rows, torch.cat([b.in_rows for b in members]))
+            assert torch.equal(group.offsets, torch.cat([b.offsets for b in members]))
+
+    @pytest.mark.parametrize("seed", [3, 4])
+    def test_padded_buckets_keep_pair_counts_close(self, seed):
+        # A padded bmm wastes the rows between a slab's pair count and the bucket's height: counts stay within
+        # 1/2 of the height, and within 1/8 of it from _TIGHT_ROWS rows (where a GEMM call costs less than that).
+        # A thin 2-D slab of a 4-D grid beside a sparse cloud: in-plane offsets have many pairs, the rest few.
+        kmap_module = importlib.import_module("hdcore.sparse.kmap")
+        g = torch.Generator().manual_seed(seed)
+        plane = torch.cartesian_prod(torch.arange(40), torch.arange(40))
+        thickness = torch.randint(0, 3, (len(plane), 2), generator=g) * (torch.rand(len(plane), 1, generator=g) < 0.5)
+        slab = torch.cat([torch.zeros(len(plane), 1, dtype=torch.int64), plane, thickness], 1)
+        sparse = random_coordinates(300, 4, 30, seed=seed)
+        sparse[:, 1:] += 60
+        coords, _, _ = unique_coordinates(torch.cat([slab, sparse]))
+        kmap = build_kernel_map(coords, coords, KernelRegion.cube(4, 3), 1, same_coordinates=True)
+        heights = []
+        for b in kmap.buckets:
+            counts = [hi - lo for lo, hi in (kmap.bounds[k:k + 2] for k in b.offsets.tolist())]
+            assert max(counts) == b.rows and sum(counts) == b.in_rows.numel() - b.padding.numel()
+            slack = b.rows // 2 if b.rows < kmap_module._TIGHT_ROWS else b.rows // 8
+            assert min(counts) >= b.rows - slack
+            heights.append(b.rows)
+        assert min(heights) < kmap_module._TIGHT_ROWS <= max(heights)
 
     def test_empty_and_single(self):
         region = KernelRegion.cube(3, 3)

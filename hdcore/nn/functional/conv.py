@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ...sparse.kernels import KernelRegion
-from ...sparse.kmap import KernelMap
+from ...sparse.kmap import Bucket, KernelMap, Reduction
 from ...sparse.tensor import SparseTensor
 
 __all__ = ["conv", "conv_transpose", "kernel_map_gemm"]
@@ -73,11 +73,20 @@ def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, tran
     buckets = kmap.buckets
     for group in kmap.reductions:
         products = _scratch_buffer("products", group.slots, c_out, features)
+        members = buckets[group.first:group.stop]
+        if group.slots <= _CHUNK_ROWS:
+            # Small buckets (all of a 4-D correspondence net's): one gather of the group's rows and of its weight
+            # slabs, then one GEMM per bucket on views. Per-bucket gathers were ~20 % of such a net's forward in
+            # call overhead alone.
+            _group_gemm(features, weight, members, group, products, transpose_weight)
+            summed = F.embedding_bag(group.order, products, group.starts, mode="sum")
+            out = summed if out is None else out.add_(summed)
+            continue
         row = 0
-        for bucket in buckets[group.first:group.stop]:
+        for bucket in members:
             slabs, size = bucket.offsets.numel(), bucket.in_rows.numel()
             if slabs == 1:
-                w = weight[bucket.offsets][0]  # tensor indexing: no host sync on CUDA
+                w = torch.index_select(weight, 0, bucket.offsets)[0]  # a tensor index: no host sync on CUDA
                 w = w.t() if transpose_weight else w
                 gathered = _scratch_buffer("gathered", min(size, _CHUNK_ROWS), c_in, features)
                 for lo in range(0, size, _CHUNK_ROWS):
@@ -85,7 +94,7 @@ def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, tran
                     x = torch.index_select(features, 0, bucket.in_rows[lo:hi], out=gathered[:hi - lo])
                     torch.mm(x, w, out=products[row + lo:row + hi])
             else:
-                w = weight[bucket.offsets]
+                w = torch.index_select(weight, 0, bucket.offsets)
                 w = w.transpose(1, 2) if transpose_weight else w
                 x = torch.index_select(features, 0, bucket.in_rows,
                                        out=_scratch_buffer("gathered", size, c_in, features))
@@ -101,6 +110,25 @@ def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, tran
     if out is None:
         out = features.new_zeros(kmap.num_out, c_out)
     return out
+
+
+def _group_gemm(features: Tensor, weight: Tensor, members: tuple[Bucket, ...], group: Reduction, products: Tensor,
+                transpose_weight: bool) -> None:
+    """Fill ``products`` [group.slots, C_out] with every slot's ``x[in] @ W_k`` for the buckets of one group."""
+    c_in = features.shape[1]
+    x = torch.index_select(features, 0, group.in_rows, out=_scratch_buffer("gathered", group.slots, c_in, features))
+    w = torch.index_select(weight, 0, group.offsets)
+    w = w.transpose(1, 2) if transpose_weight else w
+    row = slab = 0
+    for bucket in members:
+        slabs, size = bucket.offsets.numel(), bucket.in_rows.numel()
+        if slabs == 1:
+            torch.mm(x[row:row + size], w[slab], out=products[row:row + size])
+        else:
+            torch.bmm(x[row:row + size].view(slabs, bucket.rows, c_in), w[slab:slab + slabs],
+                      out=products[row:row + size].view(slabs, bucket.rows, -1))
+        row += size
+        slab += slabs
 
 
 class _KernelMapGemm(torch.autograd.Function):

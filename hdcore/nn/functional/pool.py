@@ -66,7 +66,7 @@ def unpool(x: SparseTensor, stride: int) -> SparseTensor:
     if fine_stride not in x.cache.coordinates:
         raise ValueError(f"no coordinate set at stride {fine_stride} in this tensor's cache")
     _, inverse = x.cache.coarsen(fine_stride, x.stride)
-    return SparseTensor(x.features[inverse], x.cache.coordinates[fine_stride], fine_stride, x.cache)
+    return SparseTensor(x.features.index_select(0, inverse), x.cache.coordinates[fine_stride], fine_stride, x.cache)
 
 
 def global_pool(x: SparseTensor, mode: Mode = "avg") -> Tensor:
