@@ -32,7 +32,6 @@ from types import MappingProxyType
 from typing import Any, ClassVar, Protocol
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hdcore.nn.functional import instance_norm
