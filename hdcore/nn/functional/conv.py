@@ -60,47 +60,31 @@ def _scratch_buffer(name: str, rows: int, cols: int, like: Tensor) -> Tensor:
 def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, transpose_weight: bool) -> Tensor:
     """sum_k scatter(out_k, gather(in_k, features) @ W_k) over offsets; W_k^T when ``transpose_weight``.
 
-    Every non-identity bucket is gathered (``index_select``) and multiplied (``mm`` in row chunks for a bucket of
-    one offset, ``bmm`` over the padded slabs otherwise) into a products buffer; each reduction group of buckets
-    is then summed into the output rows by one ``embedding_bag`` over its pre-sorted segments, and the identity
-    offset is one ``addmm_`` on top. That replaced one ``index_add_`` per bucket, which sorts its indices on every
-    call on CPU (the sum is 3-4x faster on 3-D scans); the buffer holds at most a few rows per point
-    (``kmap.reductions``), so memory stays O(N * C) floats.
+    The buckets of each reduction group are gathered (``index_select``) and multiplied (``mm`` for a bucket of one
+    offset, ``bmm`` over the padded slabs otherwise) into a products buffer, in runs of consecutive buckets of at
+    most ``_CHUNK_ROWS`` rows: one gather of a run's rows and one of its weight slabs, so small buckets do not pay
+    a gather each, and a run's rows are still in cache when its GEMMs read them (a larger bucket of one offset is
+    gathered in row chunks). Each group is then summed into the output rows by one ``embedding_bag`` over its
+    pre-sorted segments, and the identity offset is one ``addmm_`` on top. That replaced one ``index_add_`` per
+    bucket, which sorts its indices on every call on CPU (the sum is 3-4x faster on 3-D scans); the buffer holds at
+    most a few rows per point (``kmap.reductions``), so memory stays O(N * C) floats.
     """
-    c_in = features.shape[1]
     c_out = weight.shape[1] if transpose_weight else weight.shape[2]
     out = None
     buckets = kmap.buckets
     for group in kmap.reductions:
         products = _scratch_buffer("products", group.slots, c_out, features)
         members = buckets[group.first:group.stop]
-        if group.slots <= _CHUNK_ROWS:
-            # Small buckets (all of a 4-D correspondence net's): one gather of the group's rows and of its weight
-            # slabs, then one GEMM per bucket on views. Per-bucket gathers were ~20 % of such a net's forward in
-            # call overhead alone.
-            _group_gemm(features, weight, members, group, products, transpose_weight)
-            summed = F.embedding_bag(group.order, products, group.starts, mode="sum")
-            out = summed if out is None else out.add_(summed)
-            continue
-        row = 0
-        for bucket in members:
-            slabs, size = bucket.offsets.numel(), bucket.in_rows.numel()
-            if slabs == 1:
-                w = torch.index_select(weight, 0, bucket.offsets)[0]  # a tensor index: no host sync on CUDA
-                w = w.t() if transpose_weight else w
-                gathered = _scratch_buffer("gathered", min(size, _CHUNK_ROWS), c_in, features)
-                for lo in range(0, size, _CHUNK_ROWS):
-                    hi = min(size, lo + _CHUNK_ROWS)
-                    x = torch.index_select(features, 0, bucket.in_rows[lo:hi], out=gathered[:hi - lo])
-                    torch.mm(x, w, out=products[row + lo:row + hi])
-            else:
-                w = torch.index_select(weight, 0, bucket.offsets)
-                w = w.transpose(1, 2) if transpose_weight else w
-                x = torch.index_select(features, 0, bucket.in_rows,
-                                       out=_scratch_buffer("gathered", size, c_in, features))
-                torch.bmm(x.view(slabs, bucket.rows, c_in), w,
-                          out=products[row:row + size].view(slabs, bucket.rows, c_out))
+        first = row = slab = first_row = first_slab = 0
+        for b, bucket in enumerate(members):
+            size = bucket.in_rows.numel()
+            if b > first and row + size - first_row > _CHUNK_ROWS:
+                _run_products(features, weight, members[first:b], group, first_row, first_slab, products,
+                              transpose_weight)
+                first, first_row, first_slab = b, row, slab
             row += size
+            slab += bucket.offsets.numel()
+        _run_products(features, weight, members[first:], group, first_row, first_slab, products, transpose_weight)
         summed = F.embedding_bag(group.order, products, group.starts, mode="sum")
         out = summed if out is None else out.add_(summed)
     for k in range(kmap.volume):
@@ -112,23 +96,35 @@ def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap, tran
     return out
 
 
-def _group_gemm(features: Tensor, weight: Tensor, members: tuple[Bucket, ...], group: Reduction, products: Tensor,
-                transpose_weight: bool) -> None:
-    """Fill ``products`` [group.slots, C_out] with every slot's ``x[in] @ W_k`` for the buckets of one group."""
+def _run_products(features: Tensor, weight: Tensor, run: tuple[Bucket, ...], group: Reduction, row: int, slab: int,
+                  products: Tensor, transpose_weight: bool) -> None:
+    """Fill ``products`` from row ``row`` on with every slot's ``x[in] @ W_k`` for consecutive buckets ``run`` of
+    ``group``, whose first slab is the group's slab ``slab``."""
     c_in = features.shape[1]
-    x = torch.index_select(features, 0, group.in_rows, out=_scratch_buffer("gathered", group.slots, c_in, features))
-    w = torch.index_select(weight, 0, group.offsets)
+    size = sum(b.in_rows.numel() for b in run)
+    slabs = sum(b.offsets.numel() for b in run)
+    w = torch.index_select(weight, 0, group.offsets[slab:slab + slabs])
     w = w.transpose(1, 2) if transpose_weight else w
-    row = slab = 0
-    for bucket in members:
-        slabs, size = bucket.offsets.numel(), bucket.in_rows.numel()
-        if slabs == 1:
-            torch.mm(x[row:row + size], w[slab], out=products[row:row + size])
+    in_rows = group.in_rows[row:row + size]
+    if len(run) == 1 and slabs == 1 and size > _CHUNK_ROWS:
+        gathered = _scratch_buffer("gathered", _CHUNK_ROWS, c_in, features)
+        for lo in range(0, size, _CHUNK_ROWS):
+            hi = min(size, lo + _CHUNK_ROWS)
+            x = torch.index_select(features, 0, in_rows[lo:hi], out=gathered[:hi - lo])
+            torch.mm(x, w[0], out=products[row + lo:row + hi])
+        return
+    x = torch.index_select(features, 0, in_rows, out=_scratch_buffer("gathered", size, c_in, features))
+    at = slab_at = 0
+    for bucket in run:
+        count, height = bucket.offsets.numel(), bucket.rows
+        rows = count * height
+        if count == 1:
+            torch.mm(x[at:at + rows], w[slab_at], out=products[row + at:row + at + rows])
         else:
-            torch.bmm(x[row:row + size].view(slabs, bucket.rows, c_in), w[slab:slab + slabs],
-                      out=products[row:row + size].view(slabs, bucket.rows, -1))
-        row += size
-        slab += slabs
+            torch.bmm(x[at:at + rows].view(count, height, c_in), w[slab_at:slab_at + count],
+                      out=products[row + at:row + at + rows].view(count, height, -1))
+        at += rows
+        slab_at += count
 
 
 class _KernelMapGemm(torch.autograd.Function):
