@@ -2,7 +2,8 @@
 
 Lifespan, in order:
 
-1. set the torch thread count (HDCONV_THREADS) and start the model thread and the estimator threads;
+1. set the torch thread count (HDCONV_THREADS) and start the model threads (HDCONV_MODEL_THREADS) and the
+   estimator threads;
 2. load and sha256-verify every checkpoint of HDCONV_CHECKPOINT_DIR. A missing or corrupt one raises
    :class:`~service.registry.StartupError`, which uvicorn reports as a startup failure: the server never
    listens, so it cannot fail at the first request instead;
@@ -32,7 +33,7 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
 from hdcore.inference import NetworkInput
-from service.batcher import Admission, DynamicBatcher
+from service.batcher import Admission, DynamicBatcher, ForwardThreads
 from service.errors import JsonResponse, install_error_handlers
 from service.guard import TIMEOUT_HEADER, InFlight, RequestGuard
 from service.observability import REQUEST_ID_HEADER, Metrics, RequestContextMiddleware
@@ -73,8 +74,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.threads is not None:
             torch.set_num_threads(settings.threads)
-        # One model thread: forwards of different models serialize rather than fight over the cores.
-        model_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hdconv-model")
+        # model_threads forwards at once, of any models together: the next batch starts while the last one's
+        # estimators run, and overlapping forwards share the intra-op threads (ForwardThreads).
+        model_executor = ThreadPoolExecutor(max_workers=settings.model_threads, thread_name_prefix="hdconv-model")
+        forward_threads = ForwardThreads(settings.threads or torch.get_num_threads())
         estimator_executor = ThreadPoolExecutor(settings.estimator_threads, thread_name_prefix="hdconv-estimate")
         loop = asyncio.get_running_loop()
         registry = ModelRegistry(settings.checkpoint_dir, settings.device)
@@ -89,9 +92,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             name: DynamicBatcher(
                 # The routes check every item once, when its request arrives (routers.common.admit): the forward
                 # runs it unchecked.
-                name, functools.partial(model.predictor.predict, validated=True), model_executor,
-                max_batch=settings.max_batch, delay_s=settings.batch_delay_ms / 1e3,
+                name, forward_threads.wrap(functools.partial(model.predictor.predict, validated=True)),
+                model_executor, max_batch=settings.max_batch, delay_s=settings.batch_delay_ms / 1e3,
                 max_queue=settings.max_queue, metrics=metrics, size=_rows, max_batch_points=settings.max_batch_points,
+                concurrency=settings.model_threads,
             )
             for name, model in registry.models.items()
         }

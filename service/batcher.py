@@ -2,7 +2,9 @@
 
 A request's item waits in a bounded queue until ``max_batch`` items are queued or the oldest item has waited
 ``delay_s``; then up to ``max_batch`` items run as one ``predict(items)`` call (batch index = position in the
-list) on the model thread, off the event loop, and each result goes back to its request. ``Predictor.predict``
+list) on a model thread, off the event loop, and each result goes back to its request. Up to ``concurrency``
+forwards run at once: while one batch is on the model, the next can start on a second thread, so the cores do not
+idle between a forward and the estimators that follow it. ``Predictor.predict``
 guarantees items never influence each other, so a batched result equals the result of running the item alone.
 
 The queue bound turns overload into an immediate :class:`~service.errors.Unavailable` (503 + Retry-After) rather
@@ -13,8 +15,9 @@ Each item is checked by ``validate`` when it is submitted, so an item the model 
 (400) and never joins, fails and reruns a batch of other requests' items. A batch also stops at
 ``max_batch_points`` rows, so the cost of one forward is bounded whatever mix of items is queued.
 
-The worker is supervised: if it dies (a bug), the batch it held fails, it is restarted, and ``alive`` is False
-until it is (``/readyz`` reports 503 meanwhile).
+The worker is supervised: if it dies (a bug), it is restarted, and ``alive`` is False until it is (``/readyz``
+reports 503 meanwhile); forwards it had started still deliver their results, and a forward that fails outside
+``predict`` (a bug) fails only its own items.
 """
 
 from __future__ import annotations
@@ -22,18 +25,20 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from hdcore.inference import NetworkInput
 from service.errors import DeadlineExceeded, Unavailable
 from service.observability import Metrics
 
-__all__ = ["Admission", "BatchResult", "DynamicBatcher"]
+__all__ = ["Admission", "BatchResult", "DynamicBatcher", "ForwardThreads"]
 
 logger = logging.getLogger("hdconv.batcher")
 
@@ -79,6 +84,8 @@ class DynamicBatcher:
         max_batch_points: most rows of one forward (HDCONV_MAX_BATCH_POINTS); an item larger on its own still
             runs, alone.
         restart_delay_s: pause before a dead worker is restarted, seconds.
+        concurrency: most forwards of this model at once (HDCONV_MODEL_THREADS), >= 1; ``executor`` needs as many
+            threads for them to overlap.
     """
 
     def __init__(
@@ -95,6 +102,7 @@ class DynamicBatcher:
         size: Callable[[NetworkInput], int] | None = None,
         max_batch_points: int | None = None,
         restart_delay_s: float = 0.1,
+        concurrency: int = 1,
     ) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
@@ -102,6 +110,8 @@ class DynamicBatcher:
             raise ValueError(f"delay_s must be >= 0, got {delay_s}")
         if max_queue < 1:
             raise ValueError(f"max_queue must be >= 1, got {max_queue}")
+        if concurrency < 1:
+            raise ValueError(f"concurrency must be >= 1, got {concurrency}")
         self.name = name
         self._predict = predict
         self._executor = executor
@@ -113,11 +123,13 @@ class DynamicBatcher:
         self._size = size
         self.max_batch_points = max_batch_points
         self.restart_delay_s = restart_delay_s
+        self.concurrency = concurrency
         self._queue: deque[_Pending] = deque()
         self._wakeup = asyncio.Event()
         self._worker: asyncio.Task | None = None
         self._forward_s = 0.05  # running estimate of one forward, seconds, for Retry-After
-        self._batch: list[_Pending] = []  # the items of the forward in progress
+        self._forwards: dict[asyncio.Task, list[_Pending]] = {}  # forwards in progress -> their items
+        self._slot_free = asyncio.Event()  # set whenever a forward ends
         self._carry = False  # the last batch was cut at max_batch_points: the queue's head is ready
         self.alive = False  # the worker loop is running (False before start, while restarting, after stop)
         self.restarts = 0
@@ -143,11 +155,8 @@ class DynamicBatcher:
             except Exception:  # noqa: BLE001 - a bug in the loop: fail its batch, restart, keep serving
                 self.alive = False
                 self.restarts += 1
+                # Forwards already started are tasks of their own: they still deliver their results.
                 logger.exception("batcher %s worker died; restarting (restart %d)", self.name, self.restarts)
-                for pending in self._batch:
-                    if not pending.future.done():
-                        pending.future.set_exception(Unavailable("the model worker failed; retry", retry_after_s=1.0))
-                self._batch = []
                 await asyncio.sleep(self.restart_delay_s)
 
     async def stop(self) -> None:
@@ -160,7 +169,18 @@ class DynamicBatcher:
                 pass
             self._worker = None
         self.alive = False
+        self._fail_forwards(Unavailable("server is shutting down"))
         self.fail_queued("server is shutting down")
+
+    def _fail_forwards(self, error: Exception) -> None:
+        # Cancel the forwards in progress (a running predict finishes on its thread, its results unused) and fail
+        # the items they held, so no request waits for a result that will not come.
+        for task, batch in list(self._forwards.items()):
+            task.cancel()
+            for pending in batch:
+                if not pending.future.done():
+                    pending.future.set_exception(error)
+        self._forwards.clear()
 
     def fail_queued(self, reason: str) -> int:
         """Fail every item still waiting with ``Unavailable(reason)``; returns how many."""
@@ -174,8 +194,9 @@ class DynamicBatcher:
         return failed
 
     def retry_after_s(self) -> float:
-        """Seconds after which the queue has likely drained: (depth / max_batch + 1) forwards."""
-        return (self.depth / self.max_batch + 1) * self._forward_s
+        """Seconds after which the queue has likely drained: (depth / max_batch + 1) forwards, ``concurrency`` at
+        a time."""
+        return (self.depth / self.max_batch + 1) * self._forward_s / self.concurrency
 
     async def submit(self, item: NetworkInput, *, timeout_s: float) -> BatchResult:
         """Queue one item and wait for its probabilities.
@@ -242,11 +263,25 @@ class DynamicBatcher:
                     await asyncio.wait_for(self._wakeup.wait(), flush_at - loop.time())
                 except TimeoutError:
                     break
+            while len(self._forwards) >= self.concurrency:
+                self._slot_free.clear()
+                await self._slot_free.wait()
             batch = self._take(loop.time())
             if batch:
-                self._batch = batch
-                await self._forward(loop, batch)
-                self._batch = []
+                task = loop.create_task(self._forward(loop, batch), name=f"forward-{self.name}")
+                self._forwards[task] = batch
+                task.add_done_callback(self._forward_done)
+
+    def _forward_done(self, task: asyncio.Task) -> None:
+        batch = self._forwards.pop(task, [])
+        self._slot_free.set()
+        if not task.cancelled() and task.exception() is not None:
+            # _forward delivers every error of predict to its items; anything left is a bug here: log it and fail
+            # the items it held, and the worker goes on with the next batch.
+            logger.error("batcher %s: a forward failed", self.name, exc_info=task.exception())
+            for pending in batch:
+                if not pending.future.done():
+                    pending.future.set_exception(Unavailable("the model worker failed; retry", retry_after_s=1.0))
 
     def _take(self, now: float) -> list[_Pending]:
         batch: list[_Pending] = []
@@ -308,6 +343,43 @@ class DynamicBatcher:
     def _set_depth(self) -> None:
         if self._metrics is not None:
             self._metrics.queue_depth.labels(self.name).set(len(self._queue))
+
+
+class ForwardThreads:
+    """Intra-op threads of each forward: all ``threads`` for a forward that runs alone, an equal share (at least
+    one) for forwards that overlap on several model threads.
+
+    A lone request keeps the latency of every core; under load two one-thread forwards beside the estimators cost
+    less CPU per item than two-thread forwards fighting them for the cores (``docs/results/sfm.md``, 2026-12-25).
+    torch's intra-op count is per calling thread (its OpenMP and MKL settings are thread-local), so each forward
+    sets its own as it starts.
+
+    Args:
+        threads: intra-op threads of a lone forward (HDCONV_THREADS, else torch's default), >= 1.
+    """
+
+    def __init__(self, threads: int) -> None:
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        self.threads = threads
+        self._running = 0
+        self._lock = threading.Lock()
+
+    def wrap(self, predict: Callable[[list[NetworkInput]], Sequence[np.ndarray]]
+             ) -> Callable[[list[NetworkInput]], Sequence[np.ndarray]]:
+        """``predict`` run with this policy's thread count (call it on a model thread)."""
+        def run(items: list[NetworkInput]) -> Sequence[np.ndarray]:
+            with self._lock:
+                self._running += 1
+                share = max(1, self.threads // self._running)
+            torch.set_num_threads(share)
+            try:
+                return predict(items)
+            finally:
+                with self._lock:
+                    self._running -= 1
+
+        return run
 
 
 class Admission:

@@ -65,6 +65,9 @@ class Settings(BaseSettings):
     api_key: SecretStr | None = None  # unset: no auth; set: bearer token or X-API-Key on every non-health route
     threads: int | None = Field(default=None, ge=1)  # torch intra-op threads; None keeps torch's default
     estimator_threads: int = Field(default=2, ge=1)  # worker threads for estimators (RANSAC, ICP, SIFT)
+    # Forwards at once (model threads); overlapping ones share the intra-op threads. 2: the next batch's forward
+    # runs beside the last one's estimators (colmap verify on 2 cores: docs/results/sfm.md, 2026-12-25).
+    model_threads: int = Field(default=2, ge=1)
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)  # empty: no CORS headers at all
 
     warmup_delay_ms: float = Field(default=0.0, ge=0)  # extra wait after warm-up before /readyz turns 200, ms

@@ -15,7 +15,7 @@ import torch
 
 from hdcore.inference import NetworkInput, Predictor
 from hdcore.models import build_model
-from service.batcher import Admission, DynamicBatcher
+from service.batcher import Admission, DynamicBatcher, ForwardThreads
 from service.errors import DeadlineExceeded, Unavailable
 
 
@@ -248,12 +248,95 @@ class TestDynamicBatcherSubmit:
 
         run(body())
 
+    def test_forwards_overlap_up_to_concurrency(self):
+        # Two one-item batches whose predict calls wait for each other: they finish only if both run at once.
+        barrier = threading.Barrier(2, timeout=10)
+        running, peak, lock = [0], [0], threading.Lock()
+
+        def predict(items):
+            with lock:
+                running[0] += 1
+                peak[0] = max(peak[0], running[0])
+            barrier.wait()
+            with lock:
+                running[0] -= 1
+            return [np.full(item.size, item.value, dtype=np.float32) for item in items]
+
+        async def body():
+            with ThreadPoolExecutor(3, thread_name_prefix="test-model") as executor:
+                batcher = DynamicBatcher("m", predict, executor, max_batch=1, delay_s=0.0, max_queue=8, concurrency=2)
+                batcher.start()
+                try:
+                    return await asyncio.gather(*(batcher.submit(Item(v), timeout_s=30) for v in (1.0, 2.0, 3.0, 4.0)))
+                finally:
+                    await batcher.stop()
+
+        results = run(body())
+        assert [r.probability[0] for r in results] == [1.0, 2.0, 3.0, 4.0]
+        assert peak[0] == 2  # never a third forward beside two, though the executor has three threads
+
+    def test_stop_fails_the_items_of_a_forward_in_progress(self):
+        started, release = threading.Event(), threading.Event()
+
+        def predict(items):
+            started.set()
+            release.wait(10)
+            return [np.zeros(item.size, dtype=np.float32) for item in items]
+
+        async def body(batcher):
+            item = asyncio.create_task(batcher.submit(Item(1.0), timeout_s=30))
+            while not started.is_set():
+                await asyncio.sleep(0.01)
+            await batcher.stop()
+            release.set()
+            return await asyncio.gather(item, return_exceptions=True)
+
+        (outcome,) = run(_with_batcher(predict, body, max_batch=1, delay_s=0.0))
+        assert isinstance(outcome, Unavailable) and "shutting down" in str(outcome)
+
     @pytest.mark.parametrize("kwargs, name", [({"max_batch": 0}, "max_batch"), ({"delay_s": -1}, "delay_s"),
-                                              ({"max_queue": 0}, "max_queue")])
+                                              ({"max_queue": 0}, "max_queue"), ({"concurrency": 0}, "concurrency")])
     def test_invalid_configuration_raises_value_error(self, kwargs, name):
         options = {"max_batch": 1, "delay_s": 0.0, "max_queue": 1} | kwargs
         with pytest.raises(ValueError, match=name):
             DynamicBatcher("m", RecordingPredict(), None, **options)
+
+
+class TestForwardThreads:
+    def test_a_lone_forward_gets_every_thread_overlapping_ones_share(self, monkeypatch):
+        counts = []
+        monkeypatch.setattr(torch, "set_num_threads", counts.append)
+        barrier = threading.Barrier(2, timeout=10)
+        started = threading.Event()
+
+        def first(items):
+            started.set()
+            barrier.wait()  # still running while the second starts
+            return items
+
+        def second(items):
+            barrier.wait()
+            return items
+
+        policy = ForwardThreads(2)
+        assert policy.wrap(lambda items: items)([1]) == [1]
+        with ThreadPoolExecutor(2) as pool:
+            a = pool.submit(policy.wrap(first), [])
+            started.wait(10)
+            b = pool.submit(policy.wrap(second), [])
+            a.result(), b.result()
+        policy.wrap(lambda items: items)([])
+        assert counts == [2, 2, 1, 2]
+
+    def test_at_least_one_thread_each(self, monkeypatch):
+        counts = []
+        monkeypatch.setattr(torch, "set_num_threads", counts.append)
+        policy = ForwardThreads(1)
+        policy._running = 3  # three forwards already running
+        policy.wrap(lambda items: items)([])
+        assert counts == [1] and policy._running == 3
+        with pytest.raises(ValueError, match="threads"):
+            ForwardThreads(0)
 
 
 class TestAdmission:

@@ -63,6 +63,9 @@ COLMAP_MIN_INLIERS = 15  # COLMAP's TwoViewGeometryOptions.min_num_inliers
 # gave a broken reconstruction (relative-rotation error 39 deg) and 8 px 0.038 deg (COLMAP 0.052); docs/results/sfm.md.
 COLMAP_MAX_ERROR = 8.0
 COLMAP_BATCH_SIZE = 8  # pairs per /batch request: one batched network forward on the server
-COLMAP_MAX_PAIRS_IN_FLIGHT = 16  # two batch requests at once: one computing while the next is being sent
+# Three batch requests at once: with the service's two model threads, one forward per request can run while the
+# third request is sent and answered (colmap verify of the 35 overlapping throughput pairs, alternated runs: medians
+# 18.9 / 24.5 / 22.5 pairs/s at 16 / 24 / 32; docs/results/sfm.md, 2026-12-25).
+COLMAP_MAX_PAIRS_IN_FLIGHT = 24
 
 VERSION = "0.1.0"  # of this client package; sent in User-Agent

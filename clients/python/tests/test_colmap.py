@@ -253,4 +253,4 @@ def test_the_command_line_defaults_are_the_library_defaults():
     args = build_parser().parse_args(["colmap", "verify", "database.db"])
     assert args.max_error == colmap.DEFAULT_MAX_ERROR == 8.0
     assert (args.min_inliers, args.max_pairs_in_flight, args.batch_size) == (
-        colmap.DEFAULT_MIN_INLIERS, colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT, colmap.DEFAULT_BATCH_SIZE) == (15, 16, 8)
+        colmap.DEFAULT_MIN_INLIERS, colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT, colmap.DEFAULT_BATCH_SIZE) == (15, 24, 8)
