@@ -27,7 +27,7 @@ import contextlib
 import logging
 import threading
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
 
@@ -152,7 +152,7 @@ class DynamicBatcher:
             except asyncio.CancelledError:
                 self.alive = False
                 raise
-            except Exception:  # noqa: BLE001 - a bug in the loop: fail its batch, restart, keep serving
+            except Exception:  # noqa: BLE001 - a bug in the loop: restart it, keep serving
                 self.alive = False
                 self.restarts += 1
                 # Forwards already started are tasks of their own: they still deliver their results.
@@ -169,27 +169,18 @@ class DynamicBatcher:
                 pass
             self._worker = None
         self.alive = False
-        self._fail_forwards(Unavailable("server is shutting down"))
-        self.fail_queued("server is shutting down")
-
-    def _fail_forwards(self, error: Exception) -> None:
         # Cancel the forwards in progress (a running predict finishes on its thread, its results unused) and fail
         # the items they held, so no request waits for a result that will not come.
         for task, batch in list(self._forwards.items()):
             task.cancel()
-            for pending in batch:
-                if not pending.future.done():
-                    pending.future.set_exception(error)
+            _fail(batch, lambda: Unavailable("server is shutting down"))
         self._forwards.clear()
+        self.fail_queued("server is shutting down")
 
     def fail_queued(self, reason: str) -> int:
         """Fail every item still waiting with ``Unavailable(reason)``; returns how many."""
-        failed = 0
-        while self._queue:
-            pending = self._queue.popleft()
-            if not pending.future.done():
-                pending.future.set_exception(Unavailable(reason))
-                failed += 1
+        failed = _fail(self._queue, lambda: Unavailable(reason))
+        self._queue.clear()
         self._set_depth()
         return failed
 
@@ -279,9 +270,7 @@ class DynamicBatcher:
             # _forward delivers every error of predict to its items; anything left is a bug here: log it and fail
             # the items it held, and the worker goes on with the next batch.
             logger.error("batcher %s: a forward failed", self.name, exc_info=task.exception())
-            for pending in batch:
-                if not pending.future.done():
-                    pending.future.set_exception(Unavailable("the model worker failed; retry", retry_after_s=1.0))
+            _fail(batch, lambda: Unavailable("the model worker failed; retry", retry_after_s=1.0))
 
     def _take(self, now: float) -> list[_Pending]:
         batch: list[_Pending] = []
@@ -343,6 +332,17 @@ class DynamicBatcher:
     def _set_depth(self) -> None:
         if self._metrics is not None:
             self._metrics.queue_depth.labels(self.name).set(len(self._queue))
+
+
+def _fail(items: Iterable[_Pending], error: Callable[[], Exception]) -> int:
+    """Set a fresh ``error()`` (one exception object per request) on every item still waiting for its result;
+    returns how many."""
+    failed = 0
+    for pending in items:
+        if not pending.future.done():
+            pending.future.set_exception(error())
+            failed += 1
+    return failed
 
 
 class ForwardThreads:
