@@ -14,7 +14,7 @@ the effect. Databases, from ``WORK/synthetic_raw.db`` (written by ``benchmarks/s
 
 A setting is ``default`` (no variable: the service sets its own), a number (``GOMP_SPINCOUNT``) or ``PASSIVE``
 (``OMP_WAIT_POLICY=PASSIVE``); or ``search:E`` / ``search:none``, the service's own OpenMP setting with a copy of
-``checkpoints/`` in which the verifying model (``essential-sc``) has ``estimator_search_inliers`` set to E or removed
+``checkpoints/`` in which the verifying model (``essential-sc-wide``) has ``estimator_search_inliers`` set to E or removed
 (one PoseLib search on every row)::
 
     python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings search:none search:128 search:256
@@ -43,7 +43,7 @@ from hdcore.cli.bench_service import Server
 from hdcore.openmp import SPIN_COUNT
 
 REPO = Path(__file__).resolve().parents[1]
-VERIFY_MODEL = "essential-sc"  # the net the service picks for COLMAP's ratio-test matches (PREFERRED_MODELS)
+VERIFY_MODEL = "essential-sc-wide"  # the net colmap verify gets (CORRESPONDENCES_MODEL)
 WORKLOADS = {"padded": 0, "overlapping": 1000}  # name -> least raw matches a pair needs to be kept
 
 

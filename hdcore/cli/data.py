@@ -76,7 +76,8 @@ def _essential_command(args: argparse.Namespace) -> str:
     words = ["hdconv", "data", "essential", "--split", args.split, "--pairs", str(args.pairs), "--out", str(args.out),
              "--seed", str(args.seed), "--start", str(args.start), "--max-features", str(args.max_features),
              "--ratio", str(args.ratio), "--contrast-threshold", str(args.contrast_threshold),
-             "--hard-fraction", str(args.hard_fraction), "--threads", str(args.threads)]
+             "--hard-fraction", str(args.hard_fraction), "--wide-fraction", str(args.wide_fraction),
+             "--threads", str(args.threads)]
     if args.matcher is not None:
         words += ["--matcher", args.matcher]
     if args.rootsift:
@@ -91,13 +92,13 @@ def _essential(args: argparse.Namespace) -> None:
     pairs = generate_pairs(args.split, args.pairs, base_seed=args.seed, start=args.start,
                            max_features=args.max_features, ratio=args.ratio, progress=True, matcher=args.matcher,
                            contrast_threshold=args.contrast_threshold, hard_fraction=args.hard_fraction,
-                           rootsift=args.rootsift)
+                           rootsift=args.rootsift, wide_fraction=args.wide_fraction)
     seconds = time.perf_counter() - started
     name = args.split if args.start == 0 else f"{args.split}_{args.start:05d}"
     config = {"split": args.split, "pairs": args.pairs, "seed": args.seed, "start": args.start,
               "max_features": args.max_features, "ratio": args.ratio, "matcher": args.matcher,
               "contrast_threshold": args.contrast_threshold, "hard_fraction": args.hard_fraction,
-              "rootsift": args.rootsift, "seconds": round(seconds, 1), "command": _essential_command(args)}
+              "wide_fraction": args.wide_fraction, "rootsift": args.rootsift, "seconds": round(seconds, 1), "command": _essential_command(args)}
     path = essential_io.save_pairs(pairs, args.out / f"{name}.npz", config=config)
     summary = summarize(pairs)
     (args.out / f"{name}_summary.json").write_text(json.dumps({**config, "summary": summary}, indent=1))
@@ -136,6 +137,8 @@ def add_parser(subparsers) -> None:
                            "default: the ratio test at --ratio")
     essential.add_argument("--contrast-threshold", type=float, default=DEFAULT_CONTRAST_THRESHOLD)
     essential.add_argument("--hard-fraction", type=float, default=0.0, help="fraction of hard pairs, in [0, 1]")
+    essential.add_argument("--wide-fraction", type=float, default=0.0,
+                           help="fraction of wide pairs (35-180 degrees around an orbiting scene), in [0, 1]")
     essential.add_argument("--rootsift", action="store_true", help="RootSIFT descriptors (L1-normalized, square root)")
     essential.add_argument("--threads", type=int, default=1, help="CPU threads for torch / OpenCV")
     essential.set_defaults(run=_essential)

@@ -98,9 +98,9 @@ def _eval_registration(args: argparse.Namespace) -> None:
 
 
 def _essential_checkpoints(checkpoints: Path) -> list[Path]:
-    """The checkpoints Table 4 compares: ours, ours + SC, Yi et al., and every (mutual) nearest-neighbour-trained
-    net, the service's image default among them."""
-    names = ["essential", "essential-sc", "baselines/essential-yi"]
+    """The checkpoints Table 4 compares: ours, ours + SC (and its wide-trained version, the correspondence
+    default), Yi et al., and every (mutual) nearest-neighbour-trained net, the service's image default among them."""
+    names = ["essential", "essential-sc", "essential-sc-wide", "baselines/essential-yi"]
     for pattern in ("essential-nn*.json", "essential-mnn*.json"):
         names += sorted(p.stem for p in checkpoints.glob(pattern))
         names += sorted(f"baselines/{p.stem}" for p in (checkpoints / "baselines").glob(pattern))

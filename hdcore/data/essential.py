@@ -20,6 +20,10 @@ The substitute for YFCC100M in the seed paper's Sec. 4.3 (no download is possibl
   30-95 degrees, exposure changes of up to 2x, more blur (some of it motion blur), contrast reduced down to
   35 % (low texture) and JPEG quality 30-90. Its draws come from a generator of their own, so the default
   pairs of a seed are unchanged.
+- ``wide=True`` (``render_pair``, ``--wide-fraction``) orbits the second camera 35-180 degrees of azimuth around
+  the centre of a landmark or objects scene: the loop closures of an orbiting sequence (``benchmarks/sfm.py``),
+  80-180 degrees apart, which nets trained on the default pairs (relative rotations under about 55 degrees) score
+  near zero (``docs/results/sfm.md``, 2026-12-25 13:00).
 
 ``make_match_pair`` runs SIFT + a matcher (the ratio test by default; ``hdcore.geometry.matching.MATCHERS``),
 normalizes the points and labels ground-truth inliers by the squared symmetric epipolar distance < 1e-4 (seed
@@ -222,6 +226,7 @@ def generate_pairs(
     contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
     hard_fraction: float = 0.0,
     rootsift: bool = False,
+    wide_fraction: float = 0.0,
 ) -> list[EssentialPair]:
     """Renders and matches ``num_pairs`` pairs of a split; deterministic in its arguments.
 
@@ -238,6 +243,8 @@ def generate_pairs(
         matcher, contrast_threshold, rootsift: as in ``make_match_pair``.
         hard_fraction: fraction of the pairs rendered with ``hard=True``, in [0, 1] (which ones is a pure
             function of the pair's index, so chunks agree with one long run).
+        wide_fraction: fraction of the pairs rendered with ``wide=True`` (35-180 degrees around an orbiting
+            scene's centre), in [0, 1]; chosen by the pair's index as for ``hard_fraction``, half a period apart.
 
     Returns:
         list of EssentialPair named ``<split>_<index:05d>``.
@@ -246,12 +253,16 @@ def generate_pairs(
         raise ValueError(f"num_pairs must be a non-negative integer, got {num_pairs}")
     if not 0.0 <= hard_fraction <= 1.0:
         raise ValueError(f"hard_fraction must be in [0, 1], got {hard_fraction}")
+    if not 0.0 <= wide_fraction <= 1.0:
+        raise ValueError(f"wide_fraction must be in [0, 1], got {wide_fraction}")
     pairs = []
     for index in tqdm(range(start, start + num_pairs), desc=f"essential {split}", disable=not progress):
         # Low-discrepancy choice of the hard pairs: index i is hard when floor((i+1) f) > floor(i f).
         hard = np.floor((index + 1) * hard_fraction) > np.floor(index * hard_fraction)
+        wide = np.floor((index + 1) * wide_fraction + 0.5) > np.floor(index * wide_fraction + 0.5)
         for attempt in range(1000):
-            rendered = render_pair(_pair_seed(split, index, attempt, base_seed), bank=SPLITS[split], hard=bool(hard))
+            rendered = render_pair(_pair_seed(split, index, attempt, base_seed), bank=SPLITS[split], hard=bool(hard),
+                                   wide=bool(wide))
             pair = make_match_pair(rendered, name=f"{split}_{index:05d}", max_features=max_features, ratio=ratio,
                                    matcher=matcher, contrast_threshold=contrast_threshold, rootsift=rootsift)
             if len(pair) >= MIN_MATCHES and pair.labels.sum() >= MIN_GT_INLIERS:

@@ -3,8 +3,11 @@
 ``render_pair(seed)`` builds a scene (``hdcore.data.scene_kinds``), draws two cameras that see at least
 ``MIN_COVISIBLE`` of each other's image, adds objects seen in one view only and objects that moved between the
 views, and renders each view (``hdcore.data.shading``) through the camera response of ``hdcore.data.noise``.
-``hard=True`` widens the pair toward hard real pairs (see ``hdcore.data.essential``); its draws come from a
-generator of their own, so the default pairs of a seed are unchanged.
+``hard=True`` widens the pair toward hard real pairs (see ``hdcore.data.essential``); ``wide=True`` puts the
+second camera ``WIDE_ORBIT_DEG`` degrees of azimuth around the scene's centre from the first (an orbiting scene
+kind, ``hdcore.data.scene_kinds.ORBIT_KINDS``): the relative rotations of loop closures in a sequence or of photos
+taken around a landmark, which the default pairs (3-40 degrees apart) never show. Both draw from generators of their
+own, so the default pairs of a seed are unchanged.
 
 Pose convention (``../shared/DESIGN.md``): ``x_cam2 = R @ x_cam1 + t``, ``t`` of unit norm.
 """
@@ -28,14 +31,17 @@ from hdcore.data.cameras import (
 )
 from hdcore.data.image_scene import Scene, box_mesh, cylinder_mesh, sphere_mesh, yaw_matrix
 from hdcore.data.noise import develop
-from hdcore.data.scene_kinds import SCENE_BUILDERS, SCENE_KINDS, SCENE_WEIGHTS
+from hdcore.data.scene_kinds import ORBIT_KINDS, SCENE_BUILDERS, SCENE_KINDS, SCENE_WEIGHTS
 from hdcore.data.shading import draw_lighting, shade
 from hdcore.data.textures import DEFAULT_BASE_SEED, random_material, texture_volume
 
-__all__ = ["MIN_COVISIBLE", "RenderedPair", "render_pair"]
+__all__ = ["MIN_COVISIBLE", "WIDE_ORBIT_DEG", "RenderedPair", "render_pair"]
 
 
 MIN_COVISIBLE = 0.3  # fraction of each image's pixels seen (unoccluded) by the other camera
+# Azimuth step of a wide pair around the scene's centre (degrees, either sense). The default samplers stop at
+# 35-40; an orbiting sequence closes its loop across up to 180 (benchmarks/sfm.py's frames 0 and 12-23).
+WIDE_ORBIT_DEG = (35.0, 180.0)
 
 
 @dataclass(frozen=True)
@@ -98,11 +104,14 @@ def _harden(poses, hard_rng):
     return [(center1, rotation1), (center2, rotation2)]
 
 
-def _draw_cameras(scene: Scene, raycaster, camera_sampler, rng, max_tries: int = 60, hard_rng=None):
+def _draw_cameras(scene: Scene, raycaster, camera_sampler, rng, max_tries: int = 60, hard_rng=None, wide_rng=None):
     same_camera = scene.outdoor is False and rng.random() < 0.7
     fov = HARD_FOV_DEG if hard_rng is not None else (35.0, 80.0)
     for _ in range(max_tries):
-        poses = camera_sampler(rng)
+        if wide_rng is not None:
+            poses = camera_sampler(rng, delta_deg=wide_rng.uniform(*WIDE_ORBIT_DEG) * wide_rng.choice([-1, 1]))
+        else:
+            poses = camera_sampler(rng)
         if hard_rng is not None:
             poses = _harden(poses, hard_rng)
         if not all(scene.free(center) for center, _ in poses):
@@ -122,28 +131,41 @@ def _draw_cameras(scene: Scene, raycaster, camera_sampler, rng, max_tries: int =
     return None
 
 
-def render_pair(seed: int, *, bank: int = 0, kind: str | None = None, hard: bool = False) -> RenderedPair:
+def render_pair(seed: int, *, bank: int = 0, kind: str | None = None, hard: bool = False,
+                wide: bool = False) -> RenderedPair:
     """Renders one calibrated image pair; a pure function of its arguments.
 
     Args:
         seed: pair seed (any non-negative integer).
         bank: texture volume index (train 0, test 1) so that test textures are unseen.
-        kind: scene kind, or None to draw one with probabilities ``SCENE_WEIGHTS``.
+        kind: scene kind, or None to draw one with probabilities ``SCENE_WEIGHTS`` (for a wide pair: one of
+            ``ORBIT_KINDS``, with the same weights).
         hard: widen the pair toward hard real pairs (module docstring); its draws come from a generator of its
             own, so ``hard=False`` pairs are the same as before it existed.
+        wide: the second camera ``WIDE_ORBIT_DEG`` degrees of azimuth around the scene's centre from the first
+            (relative rotations of about 35-180 degrees); a generator of its own, as for ``hard``.
 
     Returns:
         RenderedPair whose cameras see at least ``MIN_COVISIBLE`` of each other's image.
+
+    Raises:
+        ValueError: an unknown ``kind``, or ``wide=True`` with a kind whose cameras do not orbit a centre.
     """
     if kind is not None and kind not in SCENE_KINDS:
         raise ValueError(f"kind must be one of {SCENE_KINDS}, got {kind!r}")
+    if wide and kind is not None and kind not in ORBIT_KINDS:
+        raise ValueError(f"a wide pair needs an orbiting scene kind ({', '.join(ORBIT_KINDS)}), got {kind!r}")
     rng = np.random.default_rng([DEFAULT_BASE_SEED, 11, seed])
     hard_rng = np.random.default_rng([DEFAULT_BASE_SEED, 12, seed]) if hard else None
+    wide_rng = np.random.default_rng([DEFAULT_BASE_SEED, 13, seed]) if wide else None
     kind = kind or str(rng.choice(SCENE_KINDS, p=SCENE_WEIGHTS))
+    if wide_rng is not None and kind not in ORBIT_KINDS:
+        weights = np.array([SCENE_WEIGHTS[SCENE_KINDS.index(name)] for name in ORBIT_KINDS])
+        kind = str(wide_rng.choice(ORBIT_KINDS, p=weights / weights.sum()))
     while True:
         scene, camera_sampler = SCENE_BUILDERS[kind](rng)
         raycaster = scene.raycasting_scene()
-        drawn = _draw_cameras(scene, raycaster, camera_sampler, rng, hard_rng=hard_rng)
+        drawn = _draw_cameras(scene, raycaster, camera_sampler, rng, hard_rng=hard_rng, wide_rng=wide_rng)
         if drawn is not None:
             break
     (camera1, camera2), covisible = drawn

@@ -7,7 +7,9 @@
 - ``objects`` (boxes, spheres and cylinders on a textured floor, orbiting cameras);
 
 drawn with probabilities ``SCENE_WEIGHTS`` (mostly outdoor, as YFCC100M). Each builder ``SCENE_BUILDERS[kind](rng)``
-returns ``(scene, cameras)`` where ``cameras(rng)`` draws two ``(center, R_cw)`` poses.
+returns ``(scene, cameras)`` where ``cameras(rng)`` draws two ``(center, R_cw)`` poses. The orbiting kinds
+(``ORBIT_KINDS``) also take ``cameras(rng, delta_deg=a)``: the second camera ``a`` degrees of azimuth from the first
+around the scene's centre (wide pairs, ``hdcore.data.image_pairs.render_pair(wide=True)``).
 """
 
 from __future__ import annotations
@@ -37,12 +39,13 @@ from hdcore.data.textures import (
     random_material,
 )
 
-__all__ = ["SCENE_BUILDERS", "SCENE_KINDS", "SCENE_WEIGHTS", "indoor_scene", "landmark_scene", "objects_scene",
+__all__ = ["ORBIT_KINDS", "SCENE_BUILDERS", "SCENE_KINDS", "SCENE_WEIGHTS", "indoor_scene", "landmark_scene", "objects_scene",
            "street_scene"]
 
 
 SCENE_KINDS = ("landmark", "street", "indoor", "objects")
 SCENE_WEIGHTS = (0.45, 0.25, 0.18, 0.12)  # mostly YFCC-like outdoor photos
+ORBIT_KINDS = ("landmark", "objects")  # kinds whose cameras orbit a centre: cameras(rng, delta_deg=...) works
 
 
 def landmark_scene(rng):
@@ -78,9 +81,11 @@ def landmark_scene(rng):
         x, y = r * np.cos(a), r * np.sin(a)
         add_tree(scene, trees[rng.integers(len(trees))], x, y, height(x, y))
 
-    def cameras(rng):
+    def cameras(rng, delta_deg=None):
         azimuth, distance = rng.uniform(0, 2 * np.pi), rng.uniform(30, 90)
         delta = np.deg2rad(rng.uniform(3, 35)) * rng.choice([-1, 1])
+        if delta_deg is not None:  # a wide pair (render_pair(wide=True)) sets the orbit step itself
+            delta = np.deg2rad(delta_deg)
         poses = []
         for a, dist in ((azimuth, distance), (azimuth + delta, distance * rng.uniform(0.65, 1.4))):
             x, y = dist * np.cos(a), dist * np.sin(a)
@@ -210,9 +215,11 @@ def objects_scene(rng):
         else:
             scene.add(cylinder_mesh(size[0] / 2.5, size[2], (x, y, 0)), material, anchor=np.array([x, y, 0.0]))
 
-    def cameras(rng):
+    def cameras(rng, delta_deg=None):
         azimuth, elevation, distance = rng.uniform(0, 2 * np.pi), rng.uniform(15, 50), rng.uniform(3, 8)
         delta = rng.uniform(5, 40) * rng.choice([-1, 1])
+        if delta_deg is not None:  # a wide pair (render_pair(wide=True)) sets the orbit step itself
+            delta = delta_deg
         poses = []
         for a, e, dist in ((azimuth, elevation, distance),
                            (azimuth + np.deg2rad(delta), elevation + rng.uniform(-10, 10), distance * rng.uniform(0.7, 1.3))):

@@ -104,12 +104,18 @@ DEFAULT_IMAGE_FEATURES = 8000
 # essential-mnn-sc-hybrid-rootsift, PoseLib seeds 0-2; docs/results/essential_nn.md, "Update 5") AUC@10 0.624 at
 # 0.04 against 0.731 at 0.02 (the 113 pairs drawn alike at both), and 0.688 at 0.02 against 0.709 at 0.01 (127).
 DEFAULT_IMAGE_CONTRAST_THRESHOLD = 0.01
-PREFERRED_MODELS = {"ratio": "essential-sc", "mutual_ratio": "essential-sc", "nn": "essential-nn-sc",
+PREFERRED_MODELS = {"ratio": "essential-sc-wide", "mutual_ratio": "essential-sc-wide", "nn": "essential-nn-sc",
                     "mutual_nn": "essential-mnn-sc-hybrid-rootsift", "top2": "essential-nn-sc"}
 # /v1/essential/correspondences without a model: the client's own matches, of unknown regime, and often no SIFT
 # ratios; Ours+SC (trained on ratio-test matches, 4 inputs) scores above plain Ours on validation (AUC@10 0.554
-# against 0.498 with PROSAC).
-CORRESPONDENCES_MODEL = "essential-sc"
+# against 0.498 with PROSAC). Its -wide version is Ours+SC trained with a quarter of its pairs 35-180 degrees
+# around an orbiting scene (hdcore.data.image_pairs, wide=True): essential-sc scores the true matches of pairs
+# 80-180 degrees apart near p = 0 (loop closures of an orbiting sequence: colmap verify dropped them, and one
+# sequence's reconstruction broke), the -wide net near 1. Same AUC@5/10/20 on the 200 synthetic test pairs (0.571
+# / 0.631 / 0.687 against 0.576 / 0.636 / 0.692, PoseLib seeds 0-2) and the 130 validation pairs (0.485 / 0.535 /
+# 0.578 against 0.488 / 0.537 / 0.584); 0.179 / 0.229 / 0.294 against 0.146 / 0.184 / 0.235 on 60 wide test pairs
+# (docs/results/sfm.md, 2026-12-25 13:00).
+CORRESPONDENCES_MODEL = "essential-sc-wide"
 MAX_FEATURES_LIMIT = 20_000  # SIFT keypoints per image at most (a 20k x 20k descriptor distance matrix: 1.6 GB)
 MIN_SAMPLE = {"weighted8pt": 8, "magsac": 5, "ransac": 5, "poselib": 5, "poselib_prosac": 5}  # minimal matches
 QUANTIZATION = 0.01  # normalized-coordinate voxel of the 4D network (seed paper, Sec. 4.3)

@@ -203,6 +203,7 @@ ORIENTATION_MODEL = "essential-mnn-sc-hybrid-rootsift-orientation"
 def named_server(tmp_path_factory):
     """A server with the bundled essential models' names (small untrained nets): the defaults pick by name."""
     models = {"essential": ("essential", 4, 4), "essential-sc": ("essential", 4, 4),
+              "essential-sc-wide": ("essential", 4, 4),
               "essential-nn-sc": ("essential", 4, 5), "essential-mnn-sc": ("essential", 4, 5),
               "essential-mnn-sc-hybrid": ("essential", 4, 5), "essential-mnn-sc-hybrid-rootsift": ("essential", 4, 5),
               "essential-mnn-sc-hybrid-rootsift-orientation": ("essential", 4, 8)}
@@ -227,7 +228,7 @@ class TestDefaultModels:
         with named_server.client() as client:
             result = client.post(ROUTE, json=body(scene))
             assert result.status_code == 200, result.text
-            assert result.json()["model"] == CORRESPONDENCES_MODEL == "essential-sc"
+            assert result.json()["model"] == CORRESPONDENCES_MODEL == "essential-sc-wide"
             named = client.post(ROUTE, json={**body(scene), "model": "essential"}).json()
             assert named["model"] == "essential"  # a named model still wins
 
