@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from hdcore.data.essential import SPLITS
+from hdcore.data.essential import SPLITS, generate_pairs
 from hdcore.data.image_pairs import render_pair
-from hdcore.pipelines.essential import DEFAULT_MATCHER, PREFERRED_MODELS
+from hdcore.pipelines.essential import CORRESPONDENCES_MODEL, DEFAULT_MATCHER, PREFERRED_MODELS
 from tests.service.conftest import require_task
 from tests.service.scenes import (
     decode,
@@ -203,6 +203,26 @@ class TestCorrespondencesWithBundledModel:
             response = client.post(ROUTE, json=body(scene))  # default estimator, default threshold
         assert response.status_code == 200, response.text
         assert_pose(response.json(), scene)
+
+    def test_default_keeps_the_true_matches_of_a_pair_152_degrees_around_an_object(self, bundled_server):
+        # A test-split wide pair (unseen textures): cameras on opposite sides of an objects scene, 89 ratio-test
+        # matches of which 34 are true; what an orbiting sequence's loop closure looks like. essential-sc, trained
+        # on pairs under ~55 degrees apart, kept 6 % of the true matches here (rotation off by 158 degrees); the
+        # default (essential-sc-wide) keeps 97 % and gets the rotation within about 6 degrees.
+        (pair,) = generate_pairs("test", 1, start=5, wide_fraction=1.0)
+        assert rotation_error_deg(pair.R, np.eye(3)) > 140 and pair.labels.sum() >= 20
+        payload = {"points1": pair.points1.tolist(), "points2": pair.points2.tolist(), "K1": pair.K1.tolist(),
+                   "K2": pair.K2.tolist()}
+        with bundled_server.client() as client:
+            require_task(client, "essential")
+            response = client.post(ROUTE, json=payload)
+        assert response.status_code == 200, response.text
+        result = response.json()
+        assert result["model"] == CORRESPONDENCES_MODEL
+        kept = np.zeros(len(pair.labels), bool)
+        kept[result["inliers"]] = True
+        assert kept[pair.labels].mean() > 0.8
+        assert rotation_error_deg(np.asarray(result["rotation"]), pair.R) < 15.0
 
 
 class TestImagesWithBundledModels:
