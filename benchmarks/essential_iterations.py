@@ -19,8 +19,10 @@ each search at least ``--subset-min-iterations M ...`` hypotheses (one row per M
 of lowest MSAC cost over the rows kept (``estimate_relative_pose(searches=[range(N)] * K)``): whether more searches
 under the pipeline's own score help. ``--refine-probability P ...`` rows with today's search and a final refinement
 of its pose on the consensus matches with p >= P only (``estimate_matches(refine_probability=P)``,
-``refine_on_rows``). ``--seeds K`` repeats every row with PoseLib seeds S..S+K-1 (``--first-seed
-S``, default 0) and reports the mean (one seed's AUC moves by up to 2 points on 130 pairs).
+``refine_on_rows``). ``--prosac-threshold P`` changes the probability a match needs to reach PoseLib (default
+the pipelines' 0.05; a checkpoint's ``estimator_thresholds`` sets it in the service). ``--seeds K`` repeats every
+row with PoseLib seeds S..S+K-1 (``--first-seed S``, default 0) and reports the mean (one seed's AUC moves by up to
+2 points on 130 pairs).
 
 ``--data`` takes ``PATH:N`` items, the first N pairs (or the last -N) of each file (validation pairs: the 30 that
 training holds out and the 100 of ``hdconv data essential --split train --start 800 --pairs 100 --out
@@ -75,6 +77,8 @@ def main() -> None:
                         help="also: today's budget with K searches on all rows, the lowest MSAC cost kept")
     parser.add_argument("--refine-probability", type=float, nargs="*", default=[],
                         help="also: today's budget with a final refinement on the consensus matches at p >= P")
+    parser.add_argument("--prosac-threshold", type=float, default=PROSAC_THRESHOLD,
+                        help="network probability a match needs to reach PROSAC (default the pipelines')")
     parser.add_argument("--seeds", type=int, default=1, help="PoseLib seeds per row (mean reported)")
     parser.add_argument("--first-seed", type=int, default=0, help="seeds run: first-seed .. first-seed + seeds - 1")
     parser.add_argument("--budgets", choices=("all", "default"), default="all",
@@ -94,7 +98,7 @@ def main() -> None:
     threshold = RANSAC_THRESHOLDS["poselib_prosac"]
     for pair in tqdm(pairs, desc="pairs"):
         p = np.asarray(predictor.predict([network_input(predictor, pair)])[0], np.float64)
-        kept = np.flatnonzero(p >= PROSAC_THRESHOLD)
+        kept = np.flatnonzero(p >= args.prosac_threshold)
         order = kept[np.argsort(-p[kept], kind="stable")]
         for row in rows:
             kind, size = row[2], row[3]
