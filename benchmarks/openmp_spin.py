@@ -14,8 +14,8 @@ the effect. Databases, from ``WORK/synthetic_raw.db`` (written by ``benchmarks/s
 
 A setting is ``default`` (no variable: the service sets its own), a number (``GOMP_SPINCOUNT``) or ``PASSIVE``
 (``OMP_WAIT_POLICY=PASSIVE``); or ``search:E`` / ``search:none``, the service's own OpenMP setting with a copy of
-``checkpoints/`` in which the verifying model (``essential-sc-wide``) has ``estimator_search_inliers`` set to E or removed
-(one PoseLib search on every row)::
+``checkpoints/`` in which the verifying model (``essential-sc-wide``) has ``estimator_search_inliers`` set to E or
+removed (one PoseLib search on every row)::
 
     python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings search:none search:128 search:256
 

@@ -98,7 +98,8 @@ def _essential(args: argparse.Namespace) -> None:
     config = {"split": args.split, "pairs": args.pairs, "seed": args.seed, "start": args.start,
               "max_features": args.max_features, "ratio": args.ratio, "matcher": args.matcher,
               "contrast_threshold": args.contrast_threshold, "hard_fraction": args.hard_fraction,
-              "wide_fraction": args.wide_fraction, "rootsift": args.rootsift, "seconds": round(seconds, 1), "command": _essential_command(args)}
+              "wide_fraction": args.wide_fraction, "rootsift": args.rootsift, "seconds": round(seconds, 1),
+              "command": _essential_command(args)}
     path = essential_io.save_pairs(pairs, args.out / f"{name}.npz", config=config)
     summary = summarize(pairs)
     (args.out / f"{name}_summary.json").write_text(json.dumps({**config, "summary": summary}, indent=1))

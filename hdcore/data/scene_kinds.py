@@ -39,8 +39,8 @@ from hdcore.data.textures import (
     random_material,
 )
 
-__all__ = ["ORBIT_KINDS", "SCENE_BUILDERS", "SCENE_KINDS", "SCENE_WEIGHTS", "indoor_scene", "landmark_scene", "objects_scene",
-           "street_scene"]
+__all__ = ["ORBIT_KINDS", "SCENE_BUILDERS", "SCENE_KINDS", "SCENE_WEIGHTS", "indoor_scene", "landmark_scene",
+           "objects_scene", "street_scene"]
 
 
 SCENE_KINDS = ("landmark", "street", "indoor", "objects")
@@ -84,8 +84,8 @@ def landmark_scene(rng):
     def cameras(rng, delta_deg=None):
         azimuth, distance = rng.uniform(0, 2 * np.pi), rng.uniform(30, 90)
         delta = np.deg2rad(rng.uniform(3, 35)) * rng.choice([-1, 1])
-        if delta_deg is not None:  # a wide pair (render_pair(wide=True)) sets the orbit step itself
-            delta = np.deg2rad(delta_deg)
+        if delta_deg is not None:  # a wide pair sets the step; the default one is drawn anyway, so that the
+            delta = np.deg2rad(delta_deg)  # rest of the draws (distances, heights, targets) stay the default pair's
         poses = []
         for a, dist in ((azimuth, distance), (azimuth + delta, distance * rng.uniform(0.65, 1.4))):
             x, y = dist * np.cos(a), dist * np.sin(a)
@@ -218,8 +218,8 @@ def objects_scene(rng):
     def cameras(rng, delta_deg=None):
         azimuth, elevation, distance = rng.uniform(0, 2 * np.pi), rng.uniform(15, 50), rng.uniform(3, 8)
         delta = rng.uniform(5, 40) * rng.choice([-1, 1])
-        if delta_deg is not None:  # a wide pair (render_pair(wide=True)) sets the orbit step itself
-            delta = delta_deg
+        if delta_deg is not None:  # a wide pair sets the step; the default one is drawn anyway, so that the
+            delta = delta_deg  # rest of the draws (elevations, distances, targets) stay the default pair's
         poses = []
         for a, e, dist in ((azimuth, elevation, distance),
                            (azimuth + np.deg2rad(delta), elevation + rng.uniform(-10, 10), distance * rng.uniform(0.7, 1.3))):

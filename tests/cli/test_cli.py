@@ -49,8 +49,8 @@ def test_eval_essential_compares_every_nearest_neighbour_net_and_the_image_defau
     from hdcore.cli.eval import _essential_checkpoints
 
     (tmp_path / "baselines").mkdir()
-    names = ["essential", "essential-sc", "essential-sc-wide", "essential-nn-sc", "essential-mnn-sc-hybrid", "registration",
-             "baselines/essential-yi", "baselines/essential-mnn-yi"]
+    names = ["essential", "essential-sc", "essential-sc-wide", "essential-nn-sc", "essential-mnn-sc-hybrid",
+             "registration", "baselines/essential-yi", "baselines/essential-mnn-yi"]
     for name in names:
         (tmp_path / f"{name}.json").write_text("{}")
     found = [p.relative_to(tmp_path).with_suffix("").as_posix() for p in _essential_checkpoints(tmp_path)]

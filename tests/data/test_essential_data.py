@@ -21,6 +21,7 @@ from hdcore.data.essential_io import load_pairs, save_pairs
 from hdcore.data.image_pairs import MIN_COVISIBLE, WIDE_ORBIT_DEG, render_pair
 from hdcore.data.scene_kinds import ORBIT_KINDS, SCENE_KINDS
 from hdcore.geometry.epipolar import essential_from_pose, normalize_points, symmetric_epipolar_distance
+from hdcore.geometry.errors import rotation_error_deg
 
 
 @pytest.fixture(scope="module")
@@ -195,7 +196,7 @@ class TestNearestNeighbourPairs:
     def test_wide_pairs_orbit_far_and_leave_the_default_pairs_unchanged(self, rendered):
         again = render_pair(3, kind="objects", wide=False)
         np.testing.assert_array_equal(again.image1, rendered.image1)
-        default_angle = np.degrees(np.arccos(np.clip((np.trace(rendered.R) - 1) / 2, -1, 1)))
+        default_angle = rotation_error_deg(rendered.R, np.eye(3))
         wide = render_pair(3, kind="objects", wide=True)
         assert wide.kind == "objects" and wide.covisible >= MIN_COVISIBLE
         # The orbit step is at least 35 degrees; the default sampler stops at 40, this pair drew far more.
@@ -203,7 +204,7 @@ class TestNearestNeighbourPairs:
         azimuths = [np.degrees(np.arctan2(c[1], c[0])) for c in centers]
         step = abs((azimuths[1] - azimuths[0] + 180) % 360 - 180)
         assert WIDE_ORBIT_DEG[0] - 1e-9 <= step <= WIDE_ORBIT_DEG[1]
-        angle = np.degrees(np.arccos(np.clip((np.trace(wide.R) - 1) / 2, -1, 1)))
+        angle = rotation_error_deg(wide.R, np.eye(3))
         assert angle > 30.0 and angle != pytest.approx(default_angle)
         R, t = relative_pose(wide.camera1, wide.camera2)
         np.testing.assert_allclose(R, wide.R, atol=1e-12)
@@ -218,7 +219,7 @@ class TestNearestNeighbourPairs:
         with pytest.raises(ValueError, match="wide_fraction"):
             generate_pairs("train", 1, wide_fraction=1.5)
         (pair,) = generate_pairs("train", 1, wide_fraction=1.0)  # pair 0: about 3 s
-        angle = np.degrees(np.arccos(np.clip((np.trace(pair.R) - 1) / 2, -1, 1)))
+        angle = rotation_error_deg(pair.R, np.eye(3))
         assert pair.kind in ORBIT_KINDS and angle > 40.0  # (it draws 128 degrees; default pairs stay under 60)
         assert len(pair) >= MIN_MATCHES and pair.labels.sum() >= 15
 
