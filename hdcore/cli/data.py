@@ -42,6 +42,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
+    return value
+
+
 def _registration(args: argparse.Namespace) -> None:
     config = ScanConfig()
     start = time.perf_counter()
@@ -137,8 +144,8 @@ def add_parser(subparsers) -> None:
     essential.add_argument("--matcher", default=None, help="matching regime (hdcore.geometry.matching.MATCHERS); "
                            "default: the ratio test at --ratio")
     essential.add_argument("--contrast-threshold", type=float, default=DEFAULT_CONTRAST_THRESHOLD)
-    essential.add_argument("--hard-fraction", type=float, default=0.0, help="fraction of hard pairs, in [0, 1]")
-    essential.add_argument("--wide-fraction", type=float, default=0.0,
+    essential.add_argument("--hard-fraction", type=_fraction, default=0.0, help="fraction of hard pairs, in [0, 1]")
+    essential.add_argument("--wide-fraction", type=_fraction, default=0.0,
                            help="fraction of wide pairs (35-180 degrees around an orbiting scene), in [0, 1]")
     essential.add_argument("--rootsift", action="store_true", help="RootSIFT descriptors (L1-normalized, square root)")
     essential.add_argument("--threads", type=int, default=1, help="CPU threads for torch / OpenCV")

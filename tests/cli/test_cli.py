@@ -22,6 +22,14 @@ class TestParser:
             "registration", "", 3, ["fpfh_fgr"], ["fpfh_fgr=1"])
         assert _parser().parse_args(["eval", "registration"]).methods == list(METHODS)
 
+    @pytest.mark.parametrize("flag", ["--hard-fraction", "--wide-fraction"])
+    def test_data_fractions_outside_zero_one_are_usage_errors(self, flag, capsys):
+        with pytest.raises(SystemExit) as exited:
+            _parser().parse_args(["data", "essential", "--split", "train", "--pairs", "1", flag, "1.5"])
+        assert exited.value.code == 2
+        assert f"{flag}: must be in [0, 1], got 1.5" in capsys.readouterr().err
+        assert _parser().parse_args(["data", "essential", "--split", "train", "--pairs", "1", flag, "0.25"])
+
     def test_task_options_do_not_leak_across_tasks(self):
         with pytest.raises(SystemExit):
             _parser().parse_args(["eval", "registration", "--dims", "4"])
