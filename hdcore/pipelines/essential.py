@@ -62,6 +62,7 @@ __all__ = [
     "MAX_FEATURES_LIMIT",
     "MIN_SAMPLE",
     "PREFERRED_MODELS",
+    "CONFIDENT_PROBABILITY",
     "CORRESPONDENCES_MODEL",
     "PROSAC_THRESHOLD",
     "QUANTIZATION",
@@ -134,6 +135,9 @@ RANSAC_THRESHOLDS = {"magsac": 5e-4, "ransac": 2e-3, "poselib": 2e-3, "poselib_p
 # it gave the best inlier F1 of 3e-5 / 1e-4 / 3e-4 (0.885 / 0.903 / 0.886; the net at p >= 0.5: 0.780).
 VERIFY_THRESHOLD = GT_INLIER_THRESHOLD
 RANSAC_CONFIDENCE = 0.999  # OpenCV's early-exit confidence
+# The network's hard decision: a match at or above it is one the network is confident about. ``min_confident``
+# (estimate_matches) counts these to tell a pair without a geometry before any hypothesis is drawn.
+CONFIDENT_PROBABILITY = 0.5
 RANSAC_ITERATIONS = 10_000  # hypotheses at most (OpenCV, PoseLib)
 # Hypotheses at least in each of the two subset searches of a model's ``estimator_search_inliers`` (one full search
 # keeps PoseLib's 1,000). Those searches run only where the probabilities expect >= 256 inliers, where PoseLib's own
@@ -434,6 +438,7 @@ def estimate_essential(
     seed: int = 0,
     search_inliers: int | None = None,
     refine_probability: float | None = None,
+    min_confident: int = 0,
 ) -> EssentialEstimate:
     """Essential matrix and relative pose from matches and their inlier probabilities.
 
@@ -478,6 +483,12 @@ def estimate_essential(
             ``estimator_refine_probability`` metadata (``default_refine_probability``) sets it where it measured
             better on validation (the RootSIFT mutual-NN net: AUC@10 0.694 -> 0.707 and 0.654 -> 0.662 at p = 0.3
             on two validation sets; docs/results/essential_nn.md, "Update 6"); on ratio-test matches it loses.
+        min_confident: the estimator runs only where at least this many matches have ``probability >=``
+            :data:`CONFIDENT_PROBABILITY`; otherwise no estimate (with a ``reason``), before any hypothesis. 0
+            (the default) always runs it. For callers that discard weak pairs anyway (``colmap verify``): on a pair
+            without a geometry the network is confident about almost nothing, while PoseLib's search runs to its
+            10,000-hypothesis cap there (docs/results/sfm.md). On single pairs scored by pose AUC it costs
+            accuracy (a few such pairs are still solved), hence off by default.
 
     Returns:
         EssentialEstimate; ``essential`` is None (with a ``reason``) when too few predicted inliers remain or
@@ -487,13 +498,14 @@ def estimate_essential(
     probability = checks.probabilities(probability, "probability", len(matches.x1))
     return estimate_matches(matches, probability, estimator=estimator, threshold=threshold,
                             ransac_threshold=ransac_threshold, refine=refine, seed=seed,
-                            search_inliers=search_inliers, refine_probability=refine_probability)
+                            search_inliers=search_inliers, refine_probability=refine_probability,
+                            min_confident=min_confident)
 
 
 def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, estimator: str = DEFAULT_ESTIMATOR,
                      threshold: float | None = None, ransac_threshold: float | None = None, refine: bool = True,
                      seed: int = 0, search_inliers: int | None = None,
-                     refine_probability: float | None = None) -> EssentialEstimate:
+                     refine_probability: float | None = None, min_confident: int = 0) -> EssentialEstimate:
     """:func:`estimate_essential` on checked matches: the trusted internal path.
 
     The arrays are not checked again: ``matches`` was checked when it was built and ``probability`` is float [N]
@@ -515,12 +527,18 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
         raise ValueError(f"search_inliers must be >= {MIN_SAMPLE['poselib']}, got {search_inliers}")
     if refine_probability is not None and not 0.0 <= refine_probability <= 1.0:
         raise ValueError(f"refine_probability must be in [0, 1], got {refine_probability}")
+    if isinstance(min_confident, bool) or not isinstance(min_confident, int | np.integer) or min_confident < 0:
+        raise ValueError(f"min_confident must be an integer >= 0, got {min_confident!r}")
     inliers = np.flatnonzero(probability >= threshold)
 
     def failure(reason: str) -> EssentialEstimate:
         none = np.zeros(0, np.int64)
         return EssentialEstimate(None, None, None, reason, inliers, len(inliers), estimator, none, none)
 
+    confident = int(np.count_nonzero(probability >= CONFIDENT_PROBABILITY)) if min_confident else 0
+    if confident < min_confident:
+        return failure(f"{confident} matches with probability >= {CONFIDENT_PROBABILITY}; min_confident is "
+                       f"{min_confident}, so the estimator did not run")
     if len(inliers) < MIN_SAMPLE[estimator]:
         return failure(f"{len(inliers)} predicted inliers (probability >= {threshold}); "
                        f"{estimator} needs at least {MIN_SAMPLE[estimator]}")

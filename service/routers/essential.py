@@ -105,7 +105,8 @@ async def _complete(request: Request, prepared: _Prepared, timer: common.StageTi
     with common.pipeline_errors(f"{prepared.prefix}points1"):
         estimate = await common.run_in_worker(
             request, estimate_matches, prepared.matches, result.probability,
-            estimator=body.estimator, threshold=threshold, **body.estimator_options_for(prepared.model.meta),
+            estimator=body.estimator, threshold=threshold, min_confident=body.min_confident,
+            **body.estimator_options_for(prepared.model.meta),
         )
     timer.mark("estimate")
     request.app.state.metrics.points.labels("/v1/essential/correspondences").inc(len(prepared.matches.x1))

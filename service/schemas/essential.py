@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from pydantic import Field, PrivateAttr, model_validator
 
 from hdcore.pipelines.essential import (
+    CONFIDENT_PROBABILITY,
     DEFAULT_IMAGE_CONTRAST_THRESHOLD,
     DEFAULT_IMAGE_FEATURES,
     DEFAULT_RATIO,
@@ -119,6 +120,12 @@ class EssentialCorrespondencesRequest(_Cameras):
         default=None, description="float [N] in [0, 1]: each match's SIFT ratio (nearest over second-nearest "
         "descriptor distance, from image 1); required by models that take it as a feature (/v1/models: "
         "architecture.in_channels 5), ignored by the others")
+    min_confident: int = Field(
+        default=0, ge=0, description="run the estimator only where at least this many matches "
+        f"have probability >= {CONFIDENT_PROBABILITY} (the network is confident about them); otherwise no estimate, "
+        "with a `reason`, and no time spent searching. 0 (the default, the best on single pairs' pose accuracy): "
+        "always. For pipelines that discard weak pairs anyway: `hdconv-client colmap verify` sends 3, which leaves "
+        "its reconstructions unchanged and ends the search at once on most pairs without a geometry")
     model: ModelName = None
     array_encoding: EncodingField = "list"
 

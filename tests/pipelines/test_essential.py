@@ -204,6 +204,24 @@ class TestEstimateEssential:
         assert "4 predicted inliers" in estimate.reason
         assert estimate.num_inliers == 4 and len(estimate.model_inliers) == 0 and len(estimate.verified_inliers) == 0
 
+    def test_min_confident_ends_the_estimate_before_any_search_below_it_and_not_at_it(self, monkeypatch):
+        import hdcore.pipelines.essential as pipeline
+
+        # 6 matches the network is sure of (0.9), 194 it doubts (0.3): all 200 pass PROSAC's 0.05 threshold.
+        scene = two_view_scene(seed=13, n=200, noise_px=0.3)
+        probability = np.full(200, 0.3)
+        probability[:6] = 0.9
+        searches = []
+        search = pipeline.estimate_relative_pose
+        monkeypatch.setattr(pipeline, "estimate_relative_pose", lambda *a, **k: searches.append(1) or search(*a, **k))
+        skipped = estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac", min_confident=7)
+        assert skipped.essential is None and skipped.rotation is None and searches == []
+        assert "6 matches with probability >= 0.5" in skipped.reason and "min_confident is 7" in skipped.reason
+        assert skipped.num_inliers == 200 and len(skipped.model_inliers) == 0
+        run = estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac", min_confident=6)
+        assert searches == [1] and run.reason is None
+        assert rotation_angle_deg(run.rotation, scene.R) < 1.0
+
     def test_zero_probabilities_never_reach_the_eight_point_solver(self):
         # threshold 0 admits every match, but zero weights carry no constraint: a reason, not an exception.
         scene = two_view_scene(seed=12, n=30)
@@ -221,6 +239,9 @@ class TestEstimateEssential:
         ({"search_inliers": 4}, "search_inliers must be >= 5"),
         ({"refine_probability": 1.5}, "refine_probability must be in"),
         ({"refine_probability": -0.1}, "refine_probability must be in"),
+        ({"min_confident": -1}, "min_confident must be an integer >= 0"),
+        ({"min_confident": 2.0}, "min_confident must be an integer >= 0"),
+        ({"min_confident": True}, "min_confident must be an integer >= 0"),
         ({"x2": np.zeros((10, 3))}, "x2 must have shape"),
     ])
     def test_bad_input_raises_naming_the_argument(self, arguments, field):

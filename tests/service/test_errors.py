@@ -162,6 +162,9 @@ CASES = [
     ("ess-dist-nan", ESS, raw(with_(ESS_BODY, dist2=[0.1, float("nan"), 0.0, 0.0])), 400, "dist2"),
     ("ess-too-many-points", ESS, {"json": with_(ESS_BODY, points1=encode(np.zeros((5001, 2))),
                                                 points2=encode(np.zeros((5001, 2))))}, 413, "points1"),
+    ("ess-min-confident-negative", ESS, {"json": with_(ESS_BODY, min_confident=-1)}, 422, "min_confident"),
+    ("ess-min-confident-float", ESS, {"json": with_(ESS_BODY, min_confident=2.5)}, 422, "min_confident"),
+    ("ess-min-confident-text", ESS, {"json": with_(ESS_BODY, min_confident="some")}, 422, "min_confident"),
     ("ess-batch-bad-item", f"{ESS}/batch", {"json": {"items": [ESS_BODY, with_(ESS_BODY, K1=SINGULAR_K)]}},
      400, "items.1.K1"),
     # images (multipart)

@@ -110,6 +110,23 @@ class TestCorrespondences:
         assert_pose(result, scene, max_deg=0.1)
 
 
+    def test_min_confident_answers_no_estimate_below_it_and_the_usual_one_at_it(self, client):
+        # threshold 0: the estimate does not depend on what the untrained test network says, only the gate does.
+        scene = essential_scene(seed=1, n=300, outlier_ratio=0.2, noise_px=0.3)
+        usual = client.post(ROUTE, json=body(scene, estimator="magsac", threshold=0.0)).json()
+        confident = int(np.count_nonzero(np.asarray(usual["inlier_probability"]) >= 0.5))
+        skipped = client.post(ROUTE, json=body(scene, estimator="magsac", threshold=0.0,
+                                               min_confident=confident + 1))
+        assert skipped.status_code == 200, skipped.text
+        result = skipped.json()
+        assert result["essential"] is None and result["rotation"] is None and result["model_inliers"] == []
+        assert f"min_confident is {confident + 1}" in result["reason"]
+        assert result["inlier_probability"] == usual["inlier_probability"] and result["num_inliers"] == 300
+        at = client.post(ROUTE, json=body(scene, estimator="magsac", threshold=0.0, min_confident=confident)).json()
+        assert at["reason"] is None
+        assert_pose(at, scene)
+
+
 class TestCorrespondencesBatch:
     def test_results_equal_single_requests_in_item_order(self, client):
         scenes = [essential_scene(seed=10 + i, n=60 + 30 * i, outlier_ratio=0.0) for i in range(3)]

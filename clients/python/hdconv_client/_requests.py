@@ -138,6 +138,7 @@ def _essential_body(pair: EssentialPair, encoding: str) -> dict[str, Any]:
             "estimator": pair.estimator,
             "threshold": pair.threshold,
             "model": pair.model,
+            "min_confident": pair.min_confident,
         },
         encoding,
     )

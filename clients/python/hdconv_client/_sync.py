@@ -222,6 +222,7 @@ class Client(BaseClient[httpx.BaseTransport]):
         estimator: str | None = None,
         threshold: float | None = None,
         model: str | None = None,
+        min_confident: int | None = None,
     ) -> EssentialResult:
         """Filter 2D-2D matches with the 4D network and estimate E, R, t.
 
@@ -235,12 +236,14 @@ class Client(BaseClient[httpx.BaseTransport]):
             threshold: inlier probability threshold in [0, 1]; None: server default (0.5, or 0.05 for
                 ``"poselib_prosac"``).
             model: checkpoint name; None: the server's default.
+            min_confident: estimate only where at least this many matches have probability >= 0.5, else no
+                estimate at once (the server's default, None, is 0: always estimate).
 
         Returns:
             ``essential`` [3, 3] with ``u2^T E u1 = 0``, ``rotation`` [3, 3], unit ``translation`` [3] with
             ``x_cam2 = R @ x_cam1 + t`` (or None with a ``reason``), ``inlier_probability`` [N], ``inliers``.
         """
-        pair = EssentialPair(points1, points2, K1, K2, dist1, dist2, estimator, threshold, model)
+        pair = EssentialPair(points1, points2, K1, K2, dist1, dist2, estimator, threshold, model, min_confident)
         return self._send(_requests.build_essential_correspondences(pair, self.array_encoding))
 
     def essential_correspondences_batch(

@@ -170,6 +170,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="pairs with fewer inliers get no geometry (default: %(default)s, COLMAP's)",
     )
     verify.add_argument(
+        "--min-confident",
+        type=int,
+        default=C.COLMAP_MIN_CONFIDENT,
+        help="the service estimates nothing for a pair (no geometry) unless at least this many of its matches have "
+             "probability >= 0.5; 0: estimate every pair (default: %(default)s, measured to leave reconstructions "
+             "unchanged and to skip the futile searches on pairs without a geometry)",
+    )
+    verify.add_argument(
         "--max-error",
         type=_positive,
         default=C.COLMAP_MAX_ERROR,
@@ -334,8 +342,8 @@ def _colmap_verify(args: argparse.Namespace, client: Client, out: TextIO) -> int
         from . import colmap  # the optional extra (pycolmap): only this command needs it
     except ImportError as exc:  # the optional extra is missing: bad setup, said as such
         raise ValueError(str(exc)) from None
-    options = _given(args, "estimator", "threshold", "model", "min_inliers", "max_error", "max_pairs_in_flight",
-                     "batch_size", "overwrite")
+    options = _given(args, "estimator", "threshold", "model", "min_inliers", "min_confident", "max_error",
+                     "max_pairs_in_flight", "batch_size", "overwrite")
     report = colmap.verify(args.database, client, progress=not args.no_progress, **options)
     _emit_json(report.to_dict(), out) if args.json else print(colmap.describe(report), file=out)
     return 0

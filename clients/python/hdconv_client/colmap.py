@@ -59,6 +59,7 @@ __all__ = [
     "DEFAULT_BATCH_SIZE",
     "DEFAULT_MAX_ERROR",
     "DEFAULT_MAX_PAIRS_IN_FLIGHT",
+    "DEFAULT_MIN_CONFIDENT",
     "DEFAULT_MIN_INLIERS",
     "SUPPORTED_MODELS",
     "ColmapError",
@@ -71,6 +72,7 @@ __all__ = [
 
 # The defaults, with their reasons, are in _constants (shared with the command line).
 DEFAULT_MIN_INLIERS = C.COLMAP_MIN_INLIERS
+DEFAULT_MIN_CONFIDENT = C.COLMAP_MIN_CONFIDENT
 DEFAULT_MAX_ERROR = C.COLMAP_MAX_ERROR
 DEFAULT_BATCH_SIZE = C.COLMAP_BATCH_SIZE
 DEFAULT_MAX_PAIRS_IN_FLIGHT = C.COLMAP_MAX_PAIRS_IN_FLIGHT
@@ -250,6 +252,7 @@ def verify(
     threshold: float | None = None,
     model: str | None = None,
     min_inliers: int = DEFAULT_MIN_INLIERS,
+    min_confident: int = DEFAULT_MIN_CONFIDENT,
     max_error: float = DEFAULT_MAX_ERROR,
     max_pairs_in_flight: int = DEFAULT_MAX_PAIRS_IN_FLIGHT,
     batch_size: int = DEFAULT_BATCH_SIZE,
@@ -265,6 +268,10 @@ def verify(
         estimator, threshold, model: as for :meth:`Client.essential_correspondences` (None: the service's
             defaults, its measured best).
         min_inliers: pairs with fewer inliers are written as "no geometry" (COLMAP's default 15).
+        min_confident: sent with every pair: the service estimates nothing (so the pair is written as "no
+            geometry") unless at least this many of its matches have probability >= 0.5 (>= 0; default
+            :data:`DEFAULT_MIN_CONFIDENT`, 3: measured to leave reconstructions unchanged and to end the search at
+            once on most pairs without a geometry; 0 estimates every pair).
         max_error: pixels; a match the network kept is an inlier when its Sampson distance to the service's
             ``E`` is below this (default :data:`DEFAULT_MAX_ERROR`, 8; COLMAP's own verification uses 4).
         max_pairs_in_flight: most pairs sent and not yet answered (>= 1).
@@ -288,13 +295,16 @@ def verify(
                         ("batch_size", batch_size)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if isinstance(min_confident, bool) or not isinstance(min_confident, int) or min_confident < 0:
+        raise ValueError(f"min_confident must be an integer >= 0, got {min_confident!r}")
     if isinstance(max_error, bool) or not isinstance(max_error, (int, float)) or not max_error > 0:
         raise ValueError(f"max_error must be > 0 pixels, got {max_error!r}")
     path = Path(database)
     if not path.is_file():  # Database.open would create an empty database there
         raise FileNotFoundError(f"COLMAP database {path} does not exist")
     # Validates estimator / threshold / model the way every request will, before anything is read or sent.
-    EssentialPair(np.zeros((0, 2)), np.zeros((0, 2)), np.eye(3), None, None, None, estimator, threshold, model)
+    EssentialPair(np.zeros((0, 2)), np.zeros((0, 2)), np.eye(3), None, None, None, estimator, threshold, model,
+                  min_confident)
     started = time.perf_counter()
     min_sent = max(min_inliers, MIN_SENT_MATCHES)
     try:
@@ -325,7 +335,7 @@ def verify(
                 points1 = keypoints[pair.image_id1][pair.matches[:, 0]] - 0.5
                 points2 = keypoints[pair.image_id2][pair.matches[:, 1]] - 0.5
                 items.append(EssentialPair(points1, points2, _service_intrinsics(K1), _service_intrinsics(K2),
-                                           dist1, dist2, estimator, threshold, model))
+                                           dist1, dist2, estimator, threshold, model, min_confident))
             return client.essential_correspondences_batch(items)
 
         def write(chunk: Sequence[_Pair], results: Sequence[EssentialResult | None]) -> None:

@@ -172,6 +172,13 @@ def check_probability(value: Any, name: str) -> float | None:
     return number
 
 
+def check_count(value: Any, name: str) -> int | None:
+    """Return ``value`` (None, or an integer >= 0), raising ValueError naming ``name`` otherwise (bools too)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0):
+        raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    return None if value is None else int(value)
+
+
 def check_option(value: Any, name: str) -> str | None:
     """Return ``value`` (an option name such as an estimator, or None), raising ValueError unless a string."""
     if value is not None and not isinstance(value, str):
@@ -228,6 +235,9 @@ class EssentialPair:
         threshold: inlier probability threshold in [0, 1]; None: server default (0.5, or 0.05 for
             ``"poselib_prosac"``).
         model: checkpoint name; None: the server's essential model.
+        min_confident: the server runs the estimator only where at least this many matches have probability
+            >= 0.5, else answers no estimate at once (for pipelines that discard weak pairs anyway); None: the
+            server's default (0: always).
     """
 
     points1: np.ndarray
@@ -239,6 +249,7 @@ class EssentialPair:
     estimator: str | None = None
     threshold: float | None = None
     model: str | None = None
+    min_confident: int | None = None
 
     def __post_init__(self) -> None:
         points1, points2 = _paired_points(self.points1, self.points2, ("points1", "points2"), 2, "match")
@@ -251,6 +262,7 @@ class EssentialPair:
         object.__setattr__(self, "threshold", check_probability(self.threshold, "threshold"))
         check_option(self.estimator, "estimator")
         check_option(self.model, "model")
+        object.__setattr__(self, "min_confident", check_count(self.min_confident, "min_confident"))
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -90,6 +90,20 @@ class TestEssentialPair:
         with pytest.raises(ValueError, match="estimator"):
             EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), estimator=3)
 
+    @pytest.mark.parametrize("value", [-1, 2.0, True, "3"])
+    def test_min_confident_must_be_a_count(self, value):
+        with pytest.raises(ValueError, match="min_confident must be an integer >= 0"):
+            EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), min_confident=value)
+
+    def test_min_confident_is_sent_only_when_given(self):
+        from hdconv_client import _requests
+
+        pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3))
+        assert "min_confident" not in _requests.build_essential_correspondences(pair, "list").json
+        pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), min_confident=np.int64(3))
+        sent = _requests.build_essential_correspondences(pair, "list").json["min_confident"]
+        assert sent == 3 and type(sent) is int
+
 
 class TestToDict:
     def test_registration_result_is_json_ready_and_round_trips(self):

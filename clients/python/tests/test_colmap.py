@@ -30,9 +30,11 @@ from hdconv_client.cli import EXIT_CONNECTION, EXIT_USAGE, build_parser, main
 
 FRAMES = 5
 WIDTH, HEIGHT = 320, 240
-# The test server's networks are untrained: threshold 0 keeps every match, so that the estimator's RANSAC
-# alone decides the geometry (what these tests check is the COLMAP side, not the network).
+# The test server's networks are untrained: threshold 0 keeps every match and min_confident 0 estimates every pair,
+# so that the estimator's RANSAC alone decides the geometry (what these tests check is the COLMAP side, not the
+# network).
 THRESHOLD = 0.0
+OPTIONS = {"threshold": THRESHOLD, "min_confident": 0}
 
 
 def _content_hash(path: Path) -> str:
@@ -80,7 +82,7 @@ def verified(sequence, server, tmp_path_factory) -> Path:
     """The database after one `colmap verify` run (the CLI, as a user runs it)."""
     path = Path(shutil.copy(sequence["database"], tmp_path_factory.mktemp("verified") / "verified.db"))
     code = main(["--url", server.base_url, "--api-key", server.api_key, "colmap", "verify", str(path),
-                 "--threshold", "0", "--no-progress"])
+                 "--threshold", "0", "--min-confident", "0", "--no-progress"])
     assert code == 0
     return path
 
@@ -207,7 +209,7 @@ class TestVerify:
                 db.delete_two_view_geometry(*pair)
         with closing(sqlite3.connect(path)) as connection:
             kept_before = connection.execute("SELECT pair_id, data, E FROM two_view_geometries ORDER BY pair_id").fetchall()
-        report = colmap.verify(path, client, threshold=THRESHOLD, progress=False)
+        report = colmap.verify(path, client, **OPTIONS, progress=False)
         total = _matched_pairs(path)
         assert (report.matched_pairs, report.skipped, report.verified) == (total, total - 2, 2)
         assert set(_geometries(path)) == set(_geometries(verified))
@@ -215,10 +217,43 @@ class TestVerify:
             kept_after = connection.execute("SELECT pair_id, data, E FROM two_view_geometries ORDER BY pair_id").fetchall()
         done = {pycolmap.image_pair_to_pair_id(*pair) for pair in undone}
         assert [row for row in kept_after if row[0] not in done] == kept_before  # done pairs untouched
-        again = colmap.verify(path, client, threshold=THRESHOLD, progress=False)
+        again = colmap.verify(path, client, **OPTIONS, progress=False)
         assert (again.skipped, again.verified) == (total, 0)
-        forced = colmap.verify(path, client, threshold=THRESHOLD, progress=False, overwrite=True)
+        forced = colmap.verify(path, client, **OPTIONS, progress=False, overwrite=True)
         assert (forced.skipped, forced.verified) == (0, total)
+
+    def test_min_confident_writes_no_geometry_where_the_network_is_confident_about_fewer(self, verified, database,
+                                                                                           client):
+        # What verify sends for each pair (pixel centres, the service's K), and how many of those matches the
+        # untrained network puts at p >= 0.5.
+        confident = {}
+        with pycolmap.Database.open(database) as db:
+            K = {camera.camera_id: colmap._service_intrinsics(camera.calibration_matrix())
+                 for camera in db.read_all_cameras()}
+            cameras = {image.image_id: image.camera_id for image in db.read_all_images()}
+            for pair_id, matches in zip(*db.read_all_matches()):
+                id1, id2 = pycolmap.pair_id_to_image_pair(pair_id)
+                matches = np.asarray(matches).reshape(-1, 2)
+                p1 = np.asarray(db.read_keypoints(id1))[matches[:, 0], :2] - 0.5
+                p2 = np.asarray(db.read_keypoints(id2))[matches[:, 1], :2] - 0.5
+                result = client.essential_correspondences(p1, p2, K1=K[cameras[id1]], K2=K[cameras[id2]],
+                                                          threshold=THRESHOLD)
+                confident[id1, id2] = int(np.count_nonzero(result.inlier_probability >= 0.5))
+        usual = _geometries(verified)  # min_confident 0
+        assert any(g.config == pycolmap.TwoViewGeometryConfiguration.CALIBRATED for g in usual.values())
+        # Above every pair's count nothing is estimated; at the smallest count every pair is, as without a bound.
+        for bound in (max(confident.values()) + 1, min(confident.values())):
+            report = colmap.verify(database, client, threshold=THRESHOLD, min_confident=bound, progress=False,
+                                   overwrite=True)
+            assert report.verified == len(confident)
+            written = _geometries(database)
+            for pair, count in confident.items():
+                if count < bound:
+                    assert written[pair].config != pycolmap.TwoViewGeometryConfiguration.CALIBRATED
+                    assert len(written[pair].inlier_matches) == 0
+                else:  # the same estimate as without the bound (PoseLib's seed is fixed)
+                    assert written[pair].config == usual[pair].config
+                    np.testing.assert_array_equal(written[pair].inlier_matches, usual[pair].inlier_matches)
 
     def test_missing_database(self, server, tmp_path, capsys):
         missing = tmp_path / "missing.db"
@@ -254,3 +289,4 @@ def test_the_command_line_defaults_are_the_library_defaults():
     assert args.max_error == colmap.DEFAULT_MAX_ERROR == 8.0
     assert (args.min_inliers, args.max_pairs_in_flight, args.batch_size) == (
         colmap.DEFAULT_MIN_INLIERS, colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT, colmap.DEFAULT_BATCH_SIZE) == (15, 24, 8)
+    assert args.min_confident == colmap.DEFAULT_MIN_CONFIDENT == 3
