@@ -124,8 +124,8 @@ class EssentialCorrespondencesRequest(_Cameras):
         default=0, ge=0, description="run the estimator only where at least this many matches "
         f"have probability >= {CONFIDENT_PROBABILITY} (the network is confident about them); otherwise no estimate, "
         "with a `reason`, and no time spent searching. 0 (the default, the best on single pairs' pose accuracy): "
-        "always. For pipelines that discard weak pairs anyway: `hdconv-client colmap verify` sends 3, which leaves "
-        "its reconstructions unchanged and ends the search at once on most pairs without a geometry")
+        "always. For pipelines that discard weak pairs anyway: `hdconv-client colmap verify` sends 8, measured to keep "
+        "its reconstructions (or improve them) and to end the search at once on most pairs without a geometry")
     model: ModelName = None
     array_encoding: EncodingField = "list"
 

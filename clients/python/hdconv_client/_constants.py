@@ -64,10 +64,11 @@ COLMAP_MIN_INLIERS = 15  # COLMAP's TwoViewGeometryOptions.min_num_inliers
 # gave a broken reconstruction (relative-rotation error 39 deg) and 8 px 0.038 deg (COLMAP 0.052); docs/results/sfm.md.
 COLMAP_MAX_ERROR = 8.0
 # The service runs no estimator on a pair whose matches hold fewer than this many with probability >= 0.5 (its
-# min_confident). Those pairs without a geometry are where PoseLib's search runs to its 10,000-hypothesis cap. On
-# four rendered sequences (seeds 0, 1, 5, 6) it left the reconstructions' digits unchanged; on the 276 throughput
-# pairs padded to 2,000 matches it took colmap verify from 12.7 to 21.0 pairs/s (docs/results/sfm.md, 2026-12-25).
-COLMAP_MIN_CONFIDENT = 3
+# min_confident): on pairs without a geometry, where the network is confident about almost nothing, PoseLib's search
+# would run to its 10,000-hypothesis cap. Chosen among 0 / 3 / 5 / 8 / 12 / 15 on four rendered sequences (seeds 0,
+# 1, 5, 6; all alike up to 12, 15 worse on seeds 0 and 6) and the 276 throughput pairs padded to 2,000 matches
+# (colmap verify 14.6 / 22.5 / 25.4 pairs/s at 0 / 3 / 8, alternated runs); docs/results/sfm.md, 2026-12-25.
+COLMAP_MIN_CONFIDENT = 8
 COLMAP_BATCH_SIZE = 8  # pairs per /batch request: one batched network forward on the server
 # Three batch requests at once: with the service's two model threads, one forward per request can run while the
 # third request is sent and answered (colmap verify of the 35 overlapping throughput pairs, alternated runs: medians

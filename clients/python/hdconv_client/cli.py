@@ -174,8 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=C.COLMAP_MIN_CONFIDENT,
         help="the service estimates nothing for a pair (no geometry) unless at least this many of its matches have "
-             "probability >= 0.5; 0: estimate every pair (default: %(default)s, measured to leave reconstructions "
-             "unchanged and to skip the futile searches on pairs without a geometry)",
+             "probability >= 0.5; 0: estimate every pair (default: %(default)s, measured to keep or improve "
+             "reconstructions and to skip the futile searches on pairs without a geometry)",
     )
     verify.add_argument(
         "--max-error",

@@ -270,7 +270,7 @@ def verify(
         min_inliers: pairs with fewer inliers are written as "no geometry" (COLMAP's default 15).
         min_confident: sent with every pair: the service estimates nothing (so the pair is written as "no
             geometry") unless at least this many of its matches have probability >= 0.5 (>= 0; default
-            :data:`DEFAULT_MIN_CONFIDENT`, 3: measured to leave reconstructions unchanged and to end the search at
+            :data:`DEFAULT_MIN_CONFIDENT`, 8: measured to keep or improve reconstructions and to end the search at
             once on most pairs without a geometry; 0 estimates every pair).
         max_error: pixels; a match the network kept is an inlier when its Sampson distance to the service's
             ``E`` is below this (default :data:`DEFAULT_MAX_ERROR`, 8; COLMAP's own verification uses 4).

@@ -289,4 +289,4 @@ def test_the_command_line_defaults_are_the_library_defaults():
     assert args.max_error == colmap.DEFAULT_MAX_ERROR == 8.0
     assert (args.min_inliers, args.max_pairs_in_flight, args.batch_size) == (
         colmap.DEFAULT_MIN_INLIERS, colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT, colmap.DEFAULT_BATCH_SIZE) == (15, 24, 8)
-    assert args.min_confident == colmap.DEFAULT_MIN_CONFIDENT == 3
+    assert args.min_confident == colmap.DEFAULT_MIN_CONFIDENT == 8
