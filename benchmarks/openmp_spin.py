@@ -1,4 +1,4 @@
-"""``colmap verify`` throughput of the service against its OpenMP spin-wait or search setting (not in CI, not a test).
+"""``colmap verify`` throughput against a service (OpenMP, search) or client setting (not in CI, not a test).
 
 ``hdcore.openmp`` starts the service with ``GOMP_SPINCOUNT=30000`` (libgomp's own default: 300,000). This measures
 what that buys: per round and per setting it starts a real ``python -m service.main`` (all of ``checkpoints/``,
@@ -23,6 +23,13 @@ removed (one PoseLib search on every row)::
 every core) and ``estimators:N`` with ``HDCONV_ESTIMATOR_THREADS=N``; comma-joined, they combine::
 
     python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings default threads:1 threads:1,estimators:1
+
+``confident:K`` serves with the defaults and has ``colmap verify`` send ``min_confident`` K (the service runs no
+estimator where fewer than K matches have p >= 0.5; the client's default is
+``hdconv_client.colmap.DEFAULT_MIN_CONFIDENT``)::
+
+    python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings confident:0 confident:3 confident:8 \
+        --out docs/results/colmap_min_confident.json --plot docs/colmap_min_confident.png
 """
 
 from __future__ import annotations
@@ -69,10 +76,17 @@ def _checkpoints(setting: str, work: Path) -> Path:
     return folder
 
 
+def _min_confident(setting: str) -> int:
+    """The ``min_confident`` colmap verify sends: K for ``confident:K``, else the client's default."""
+    if setting.startswith("confident:"):
+        return int(setting.split(":", 1)[1])
+    return hdconv_colmap.DEFAULT_MIN_CONFIDENT
+
+
 def _environment(setting: str) -> None:
     for name in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY"):
         os.environ.pop(name, None)  # this process's own hdcore import set GOMP_SPINCOUNT
-    if setting.startswith("search:") or _server_settings(setting):
+    if setting.startswith(("search:", "confident:")) or _server_settings(setting):
         return
     if setting == "PASSIVE":
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
@@ -102,7 +116,8 @@ def measure(setting: str, databases: dict[str, Path], work: Path) -> dict[str, d
             shutil.copyfile(source, copy)
             cpu = _cpu_seconds(server.process.pid)
             timing = sfm.verify_hdconv(copy, server.url, None, hdconv_colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT,
-                                       hdconv_colmap.DEFAULT_BATCH_SIZE)  # the call benchmarks/sfm.py times
+                                       hdconv_colmap.DEFAULT_BATCH_SIZE,  # the call benchmarks/sfm.py times
+                                       min_confident=_min_confident(setting))
             pairs = timing["report"]["verified"]
             out[name] = {"pairs": pairs, "seconds": timing["seconds"], "pairs_per_second": pairs / timing["seconds"],
                          "server_cpu_s": _cpu_seconds(server.process.pid) - cpu}
@@ -116,6 +131,8 @@ def _label(setting: str) -> str:
         return f"{VERIFY_MODEL}, one PoseLib search"
     if setting.startswith("search:"):
         return f"{VERIFY_MODEL}, 2 subset searches of E = {setting.split(':', 1)[1]}"
+    if setting.startswith("confident:"):
+        return f"colmap verify --min-confident {_min_confident(setting)}"
     if setting == "default":
         return f"hdconv's default (GOMP_SPINCOUNT={SPIN_COUNT})"
     if _server_settings(setting):
@@ -137,7 +154,7 @@ def plot(results: dict, path: Path) -> None:
         ax.set_xticks(range(1, len(results["rounds"]) + 1))
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    figure.suptitle("colmap verify through the service, by server setting (2 CPU cores)")
+    figure.suptitle("colmap verify through the service, by setting (2 CPU cores)")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
 
