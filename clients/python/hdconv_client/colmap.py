@@ -101,6 +101,8 @@ class VerifyReport:
         with_geometry: of those, pairs written with a CALIBRATED geometry (>= ``min_inliers`` inliers).
         sent: pairs sent to the service.
         seconds: wall time of the verification (reading the database to the last write).
+        estimated: of the pairs sent, those the service returned an estimate for (the others: too few matches the
+            network is confident about, ``min_confident``, or no model found).
     """
 
     database: str
@@ -110,6 +112,7 @@ class VerifyReport:
     with_geometry: int
     sent: int
     seconds: float
+    estimated: int = 0
 
     @property
     def pairs_per_second(self) -> float:
@@ -326,7 +329,7 @@ def verify(
         cameras = {image_id: intrinsics[image.camera_id] for image_id, image in images.items()}
         batch = min(batch_size, max_pairs_in_flight)
         chunks = [remote[start:start + batch] for start in range(0, len(remote), batch)]
-        counts = {"verified": 0, "with_geometry": 0}
+        counts = {"verified": 0, "with_geometry": 0, "estimated": 0}
 
         def request(chunk: Sequence[_Pair]) -> list[EssentialResult]:
             items = []
@@ -348,6 +351,7 @@ def verify(
                         db.delete_two_view_geometry(pair.image_id1, pair.image_id2)
                     db.write_two_view_geometry(pair.image_id1, pair.image_id2, geometry)
                     counts["with_geometry"] += int(len(geometry.inlier_matches) > 0)
+                    counts["estimated"] += int(result is not None and result.essential is not None)
             counts["verified"] += len(chunk)
             bar.update(len(chunk))
 
@@ -370,14 +374,17 @@ def verify(
         with_geometry=counts["with_geometry"],
         sent=len(remote),
         seconds=time.perf_counter() - started,
+        estimated=counts["estimated"],
     )
 
 
 def describe(report: VerifyReport | Mapping[str, Any]) -> str:
-    """One line for humans: ``verified 40 of 45 matched pairs (5 already done), 38 with a geometry; 3.3 s, 12.3 pairs/s``."""
+    """One line for humans: ``verified 40 of 45 matched pairs (5 already done), 38 with a geometry (39 of 40 sent
+    estimated); 3.3 s, 12.3 pairs/s``."""
     data = report.to_dict() if isinstance(report, VerifyReport) else dict(report)
     return (
         f"verified {data['verified']} of {data['matched_pairs']} matched pairs ({data['skipped']} already done), "
-        f"{data['with_geometry']} with a geometry; {data['seconds']:.1f} s, {data['pairs_per_second']:.1f} pairs/s"
+        f"{data['with_geometry']} with a geometry ({data.get('estimated', 0)} of {data['sent']} sent estimated); "
+        f"{data['seconds']:.1f} s, {data['pairs_per_second']:.1f} pairs/s"
     )
 

@@ -245,7 +245,10 @@ class TestVerify:
         for bound in (max(confident.values()) + 1, min(confident.values())):
             report = colmap.verify(database, client, threshold=THRESHOLD, min_confident=bound, progress=False,
                                    overwrite=True)
-            assert report.verified == len(confident)
+            assert report.verified == report.sent == len(confident)
+            if bound > max(confident.values()):
+                assert report.estimated == report.with_geometry == 0
+            assert f"{report.estimated} of {report.sent} sent estimated" in colmap.describe(report)
             written = _geometries(database)
             for pair, count in confident.items():
                 if count < bound:
