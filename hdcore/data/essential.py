@@ -213,6 +213,12 @@ def _pair_seed(split: str, index: int, attempt: int, base_seed: int) -> int:
     return int(sequence.generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
+def _chosen(index: int, fraction: float, phase: float = 0.0) -> bool:
+    """Low-discrepancy choice of a fraction of the pairs: index i is chosen when floor((i+1) f + phase) >
+    floor(i f + phase), so any run of indices holds its share, and a chunk agrees with one long run."""
+    return bool(np.floor((index + 1) * fraction + phase) > np.floor(index * fraction + phase))
+
+
 def generate_pairs(
     split: str,
     num_pairs: int,
@@ -251,18 +257,16 @@ def generate_pairs(
     """
     if int(num_pairs) != num_pairs or num_pairs < 0:
         raise ValueError(f"num_pairs must be a non-negative integer, got {num_pairs}")
-    if not 0.0 <= hard_fraction <= 1.0:
-        raise ValueError(f"hard_fraction must be in [0, 1], got {hard_fraction}")
-    if not 0.0 <= wide_fraction <= 1.0:
-        raise ValueError(f"wide_fraction must be in [0, 1], got {wide_fraction}")
+    for name, fraction in (("hard_fraction", hard_fraction), ("wide_fraction", wide_fraction)):
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {fraction}")
     pairs = []
     for index in tqdm(range(start, start + num_pairs), desc=f"essential {split}", disable=not progress):
-        # Low-discrepancy choice of the hard pairs: index i is hard when floor((i+1) f) > floor(i f).
-        hard = np.floor((index + 1) * hard_fraction) > np.floor(index * hard_fraction)
-        wide = np.floor((index + 1) * wide_fraction + 0.5) > np.floor(index * wide_fraction + 0.5)
+        hard = _chosen(index, hard_fraction)
+        wide = _chosen(index, wide_fraction, phase=0.5)  # half a period after the hard pairs
         for attempt in range(1000):
-            rendered = render_pair(_pair_seed(split, index, attempt, base_seed), bank=SPLITS[split], hard=bool(hard),
-                                   wide=bool(wide))
+            rendered = render_pair(_pair_seed(split, index, attempt, base_seed), bank=SPLITS[split], hard=hard,
+                                   wide=wide)
             pair = make_match_pair(rendered, name=f"{split}_{index:05d}", max_features=max_features, ratio=ratio,
                                    matcher=matcher, contrast_threshold=contrast_threshold, rootsift=rootsift)
             if len(pair) >= MIN_MATCHES and pair.labels.sum() >= MIN_GT_INLIERS:
