@@ -143,10 +143,12 @@ def verify_colmap(path: Path) -> dict:
 
 
 def verify_hdconv(path: Path, url: str, estimator: str | None, max_pairs_in_flight: int, batch_size: int,
-                  model: str | None = None, min_confident: int = hdconv_colmap.DEFAULT_MIN_CONFIDENT) -> dict:
+                  model: str | None = None, min_confident: int = hdconv_colmap.DEFAULT_MIN_CONFIDENT,
+                  confident_search: bool = hdconv_colmap.DEFAULT_CONFIDENT_SEARCH) -> dict:
     load = os.getloadavg()[0]
     with Client(url, timeout=600) as client:
         report = hdconv_colmap.verify(path, client, estimator=estimator, model=model, min_confident=min_confident,
+                                      confident_search=confident_search,
                                       max_pairs_in_flight=max_pairs_in_flight, batch_size=batch_size, overwrite=True,
                                       progress=True)
     return {"seconds": report.seconds, "load_1min": load, "report": report.to_dict()}
@@ -360,7 +362,7 @@ def run_dataset(name: str, data: dict, work: Path, args, previous: dict) -> tupl
             shutil.copyfile(raw, path)
             timing = verify_colmap(path) if method == "colmap" else verify_hdconv(
                 path, args.url, args.estimator, args.max_pairs_in_flight, args.batch_size, args.model,
-                args.min_confident)
+                args.min_confident, args.confident_search)
             with pycolmap.Database.open(path) as db:
                 pairs = len(db.read_all_matches()[0])
             timing["pairs"] = pairs
@@ -401,7 +403,7 @@ def run_throughput(work: Path, args) -> dict:
     shutil.copyfile(path, colmap_copy)
     out["colmap"] = verify_colmap(colmap_copy)
     out["hdconv"] = verify_hdconv(path, args.url, args.estimator, args.max_pairs_in_flight, args.batch_size,
-                                  args.model, args.min_confident)
+                                  args.model, args.min_confident, args.confident_search)
     for method in ("colmap", "hdconv"):
         out[method]["pairs_per_second"] = pairs / out[method]["seconds"]
     print(json.dumps({"throughput": out}, indent=1), flush=True)
@@ -494,6 +496,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-pairs-in-flight", type=int, default=hdconv_colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT)
     parser.add_argument("--min-confident", type=int, default=hdconv_colmap.DEFAULT_MIN_CONFIDENT,
                         help="colmap verify's min_confident (0: estimate every pair)")
+    parser.add_argument("--confident-search", action=argparse.BooleanOptionalAction,
+                        default=hdconv_colmap.DEFAULT_CONFIDENT_SEARCH, help="colmap verify's confident_search")
     parser.add_argument("--batch-size", type=int, default=hdconv_colmap.DEFAULT_BATCH_SIZE)
     parser.add_argument("--throughput-matches", type=int, default=2000)
     parser.add_argument("--throughput-pairs", type=int, default=64, help="0: every pair")

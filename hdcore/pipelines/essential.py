@@ -31,6 +31,7 @@ from hdcore.geometry.epipolar import (
 )
 from hdcore.geometry.estimators.opencv_essential import find_essential
 from hdcore.geometry.estimators.poselib_essential import (
+    confident_rows,
     estimate_relative_pose,
     probability_searches,
     refine_on_rows,
@@ -439,6 +440,7 @@ def estimate_essential(
     search_inliers: int | None = None,
     refine_probability: float | None = None,
     min_confident: int = 0,
+    confident_search: bool = False,
 ) -> EssentialEstimate:
     """Essential matrix and relative pose from matches and their inlier probabilities.
 
@@ -489,6 +491,14 @@ def estimate_essential(
             without a geometry the network is confident about almost nothing, while PoseLib's search runs to its
             10,000-hypothesis cap there (docs/results/sfm.md). On single pairs scored by pose AUC it costs
             accuracy (a few such pairs are still solved), hence off by default.
+        confident_search: PoseLib estimators only: where the full search would run (``search_inliers`` gave no
+            subsets) and at least 32 but at most half of the predicted inliers have ``probability >=``
+            :data:`CONFIDENT_PROBABILITY`, search those confident rows alone (:func:`confident_rows`), the pose
+            refined on its consensus among all predicted inliers. On pairs padded with doubtful matches the full
+            search runs to its 10,000-hypothesis cap; this one stops after its minimum. Measured on the padded SfM
+            pairs: 2.2x less estimator time, and more of them within 5 deg; on single pairs scored by pose AUC it
+            loses a little (validation AUC@10 0.536 -> 0.529; docs/results/sfm.md), hence off by default and on in
+            ``colmap verify``.
 
     Returns:
         EssentialEstimate; ``essential`` is None (with a ``reason``) when too few predicted inliers remain or
@@ -499,13 +509,14 @@ def estimate_essential(
     return estimate_matches(matches, probability, estimator=estimator, threshold=threshold,
                             ransac_threshold=ransac_threshold, refine=refine, seed=seed,
                             search_inliers=search_inliers, refine_probability=refine_probability,
-                            min_confident=min_confident)
+                            min_confident=min_confident, confident_search=confident_search)
 
 
 def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, estimator: str = DEFAULT_ESTIMATOR,
                      threshold: float | None = None, ransac_threshold: float | None = None, refine: bool = True,
                      seed: int = 0, search_inliers: int | None = None,
-                     refine_probability: float | None = None, min_confident: int = 0) -> EssentialEstimate:
+                     refine_probability: float | None = None, min_confident: int = 0,
+                     confident_search: bool = False) -> EssentialEstimate:
     """:func:`estimate_essential` on checked matches: the trusted internal path.
 
     The arrays are not checked again: ``matches`` was checked when it was built and ``probability`` is float [N]
@@ -529,6 +540,8 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
         raise ValueError(f"refine_probability must be in [0, 1], got {refine_probability}")
     if isinstance(min_confident, bool) or not isinstance(min_confident, int | np.integer) or min_confident < 0:
         raise ValueError(f"min_confident must be an integer >= 0, got {min_confident!r}")
+    if not isinstance(confident_search, bool | np.bool_):
+        raise ValueError(f"confident_search must be a bool, got {confident_search!r}")
     inliers = np.flatnonzero(probability >= threshold)
 
     def failure(reason: str) -> EssentialEstimate:
@@ -546,8 +559,11 @@ def estimate_matches(matches: NormalizedMatches, probability: np.ndarray, *, est
     if estimator in ("poselib", "poselib_prosac"):
         progressive = estimator == "poselib_prosac"
         order = np.argsort(-probability[inliers], kind="stable") if progressive else np.arange(len(inliers))
-        searches = None if search_inliers is None else probability_searches(probability[inliers][order],
-                                                                             search_inliers)
+        ranked = probability[inliers][order]
+        searches = None if search_inliers is None else probability_searches(ranked, search_inliers)
+        if searches is None and confident_search:
+            rows = confident_rows(ranked, CONFIDENT_PROBABILITY)
+            searches = None if rows is None else [rows]
         R, t, ordered_mask = estimate_relative_pose(y1[order], y2[order], ransac_threshold,
                                                     iterations=RANSAC_ITERATIONS, progressive=progressive, seed=seed,
                                                     searches=searches,

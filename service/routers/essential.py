@@ -106,6 +106,7 @@ async def _complete(request: Request, prepared: _Prepared, timer: common.StageTi
         estimate = await common.run_in_worker(
             request, estimate_matches, prepared.matches, result.probability,
             estimator=body.estimator, threshold=threshold, min_confident=body.min_confident,
+            confident_search=body.confident_search,
             **body.estimator_options_for(prepared.model.meta),
         )
     timer.mark("estimate")

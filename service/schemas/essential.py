@@ -126,6 +126,13 @@ class EssentialCorrespondencesRequest(_Cameras):
         "with a `reason`, and no time spent searching. 0 (the default, the best on single pairs' pose accuracy): "
         "always. For pipelines that discard weak pairs anyway: `hdconv-client colmap verify` sends 8, measured to keep "
         "its reconstructions (or improve them) and to end the search at once on most pairs without a geometry")
+    confident_search: bool = Field(
+        default=False, description="PoseLib estimators: where the full search would run and 32 to half of the "
+        f"predicted inliers have probability >= {CONFIDENT_PROBABILITY}, search those confident matches alone and "
+        "refine the pose on its consensus among all predicted inliers. On match sets padded with doubtful matches "
+        "(an SfM pair seen from far apart) the full search runs to its hypothesis cap; this one stops early. False "
+        "(the default, the best on single pairs' pose accuracy): one search on every predicted inlier. "
+        "`hdconv-client colmap verify` sends true, measured faster and as accurate on its reconstructions")
     model: ModelName = None
     array_encoding: EncodingField = "list"
 

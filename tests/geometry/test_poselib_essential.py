@@ -8,6 +8,9 @@ import pytest
 
 from hdcore.geometry.epipolar import essential_from_pose, sampson_distances
 from hdcore.geometry.estimators.poselib_essential import (
+    CONFIDENT_SEARCH_MAX_FRACTION,
+    CONFIDENT_SEARCH_MIN_ROWS,
+    confident_rows,
     estimate_relative_pose,
     probability_searches,
     refine_on_rows,
@@ -100,6 +103,24 @@ def test_probability_searches_size_each_subset_for_the_expected_inliers():
     assert probability_searches(np.zeros(1000), 256) is None
     with pytest.raises(ValueError, match="expected_inliers"):
         probability_searches(np.ones(100), 4)
+
+
+def _ranked(confident: int, doubtful: int) -> np.ndarray:
+    """Decreasing probabilities: ``confident`` rows at 0.9, then ``doubtful`` rows from 0.45 down to 0.05."""
+    return np.concatenate([np.full(confident, 0.9), np.linspace(0.45, 0.05, doubtful)])
+
+
+def test_confident_rows_are_the_leading_confident_ones_between_the_bounds():
+    assert CONFIDENT_SEARCH_MIN_ROWS == 32 and CONFIDENT_SEARCH_MAX_FRACTION == 0.5
+    np.testing.assert_array_equal(confident_rows(_ranked(40, 760), 0.5), np.arange(40))
+    np.testing.assert_array_equal(confident_rows(_ranked(32, 768), 0.5), np.arange(32))  # the fewest
+    np.testing.assert_array_equal(confident_rows(_ranked(100, 100), 0.5), np.arange(100))  # half, the most
+    assert confident_rows(_ranked(31, 769), 0.5) is None  # too few: the full search keeps the rare true match
+    assert confident_rows(_ranked(101, 99), 0.5) is None  # over half: the full search stops early by itself
+    assert confident_rows(_ranked(40, 760), 0.95) is None  # the cutoff is the caller's
+    assert confident_rows(np.zeros(0), 0.5) is None
+    with pytest.raises(ValueError, match="decreasing order"):
+        confident_rows(_ranked(40, 760)[::-1], 0.5)
 
 
 def test_bad_searches_raise_naming_them():

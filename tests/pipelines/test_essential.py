@@ -222,6 +222,53 @@ class TestEstimateEssential:
         assert searches == [1] and run.reason is None
         assert rotation_angle_deg(run.rotation, scene.R) < 1.0
 
+    def _padded_scene(self):
+        """60 matches the network is sure of (0.9), then 540 it doubts (0.3): 60 more true ones and 480 outliers."""
+        true = two_view_scene(seed=21, n=120, noise_px=0.3)
+        outliers = two_view_scene(seed=22, n=480, outlier_ratio=1.0)
+        x1, x2 = np.concatenate([true.x1, outliers.x1]), np.concatenate([true.x2, outliers.x2])
+        probability = np.full(600, 0.3)
+        probability[:60] = 0.9
+        return x1, x2, probability, true.R
+
+    @pytest.mark.parametrize("search_inliers", [None, 128])
+    def test_confident_search_searches_the_confident_rows_and_keeps_the_doubtful_true_ones(self, monkeypatch,
+                                                                                         search_inliers):
+        import hdcore.pipelines.essential as pipeline
+
+        # 60 confident rows of 600 (10 %): the 222 expected inliers are too few for two subsets of 128, so without
+        # confident_search one full search runs; with it, the search is on the 60 confident rows alone, and the
+        # pose's consensus among all rows still takes in the 60 true matches the network doubted.
+        x1, x2, probability, R = self._padded_scene()
+        searched = []
+        search = pipeline.estimate_relative_pose
+        monkeypatch.setattr(pipeline, "estimate_relative_pose",
+                            lambda *a, **k: searched.append(k["searches"]) or search(*a, **k))
+        full = estimate_essential(x1, x2, probability, estimator="poselib_prosac", search_inliers=search_inliers)
+        fast = estimate_essential(x1, x2, probability, estimator="poselib_prosac", search_inliers=search_inliers,
+                                  confident_search=True)
+        assert searched[0] is None
+        assert len(searched[1]) == 1
+        np.testing.assert_array_equal(searched[1][0], np.arange(60))
+        for estimate in (full, fast):
+            assert rotation_angle_deg(estimate.rotation, R) < 0.5
+            kept = np.isin(np.arange(60, 120), estimate.model_inliers)
+            assert kept.mean() > 0.9 and np.isin(np.arange(120, 600), estimate.model_inliers).mean() < 0.05
+
+    def test_confident_search_leaves_a_mostly_confident_ranking_to_the_full_search(self, monkeypatch):
+        import hdcore.pipelines.essential as pipeline
+
+        scene = two_view_scene(seed=23, n=200, noise_px=0.3)
+        probability = np.full(200, 0.3)
+        probability[:150] = 0.9  # 75 % confident: above CONFIDENT_SEARCH_MAX_FRACTION
+        searched = []
+        search = pipeline.estimate_relative_pose
+        monkeypatch.setattr(pipeline, "estimate_relative_pose",
+                            lambda *a, **k: searched.append(k["searches"]) or search(*a, **k))
+        estimate = estimate_essential(scene.x1, scene.x2, probability, estimator="poselib_prosac",
+                                      confident_search=True)
+        assert searched == [None] and rotation_angle_deg(estimate.rotation, scene.R) < 0.5
+
     def test_zero_probabilities_never_reach_the_eight_point_solver(self):
         # threshold 0 admits every match, but zero weights carry no constraint: a reason, not an exception.
         scene = two_view_scene(seed=12, n=30)
@@ -242,6 +289,8 @@ class TestEstimateEssential:
         ({"min_confident": -1}, "min_confident must be an integer >= 0"),
         ({"min_confident": 2.0}, "min_confident must be an integer >= 0"),
         ({"min_confident": True}, "min_confident must be an integer >= 0"),
+        ({"confident_search": 1}, "confident_search must be a bool"),
+        ({"confident_search": "yes"}, "confident_search must be a bool"),
         ({"x2": np.zeros((10, 3))}, "x2 must have shape"),
     ])
     def test_bad_input_raises_naming_the_argument(self, arguments, field):

@@ -165,6 +165,9 @@ CASES = [
     ("ess-min-confident-negative", ESS, {"json": with_(ESS_BODY, min_confident=-1)}, 422, "min_confident"),
     ("ess-min-confident-float", ESS, {"json": with_(ESS_BODY, min_confident=2.5)}, 422, "min_confident"),
     ("ess-min-confident-text", ESS, {"json": with_(ESS_BODY, min_confident="some")}, 422, "min_confident"),
+    ("ess-confident-search-text", ESS, {"json": with_(ESS_BODY, confident_search="maybe")}, 422,
+     "confident_search"),
+    ("ess-confident-search-number", ESS, {"json": with_(ESS_BODY, confident_search=2)}, 422, "confident_search"),
     ("ess-batch-bad-item", f"{ESS}/batch", {"json": {"items": [ESS_BODY, with_(ESS_BODY, K1=SINGULAR_K)]}},
      400, "items.1.K1"),
     # images (multipart)

@@ -126,6 +126,35 @@ class TestCorrespondences:
         assert at["reason"] is None
         assert_pose(at, scene)
 
+    def test_confident_search_answers_as_the_pipeline_does_on_the_same_probabilities(self, bundled_server):
+        # The search itself is tested in tests/pipelines/test_essential.py. Here, on the trained default net (the
+        # untrained test nets are confident about no match, so the option would change nothing): 800 matches at 85 %
+        # outliers, of which the net is confident about 32 to half of those it keeps. The pipeline, on the
+        # probabilities the server returned (PoseLib's seed is fixed), gives other inliers with the option than
+        # without, and the server's answer, single and batched, is the pipeline's with the option it was sent.
+        from hdcore.pipelines.essential import estimate_essential, normalize_matches
+
+        scene = essential_scene(seed=6, n=800, outlier_ratio=0.85, noise_px=0.5)
+        x1, x2 = normalize_matches(scene.points1, scene.points2, scene.K)
+        answers = {}
+        with bundled_server.client() as client:
+            meta = next(m for m in client.get("/v1/models").json()["models"] if m["name"] == CORRESPONDENCES_MODEL)
+            for sent in (False, True):
+                single = client.post(ROUTE, json=body(scene, confident_search=sent))
+                batched = client.post(f"{ROUTE}/batch", json={"items": [body(scene, confident_search=sent)]})
+                assert single.status_code == batched.status_code == 200, (single.text, batched.text)
+                answers[sent] = (single.json(), batched.json()["results"][0])
+        probability = np.asarray(answers[False][0]["inlier_probability"])
+        kept = probability >= 0.05
+        assert 32 <= np.count_nonzero(probability >= 0.5) <= kept.sum() / 2
+        local = {sent: estimate_essential(x1, x2, probability, estimator="poselib_prosac", confident_search=sent,
+                                          search_inliers=meta["estimator_search_inliers"]["poselib_prosac"])
+                 for sent in (False, True)}
+        assert set(local[True].model_inliers) != set(local[False].model_inliers)
+        for sent, results in answers.items():
+            for result in results:
+                assert_pose(result, scene)
+                assert result["model_inliers"] == local[sent].model_inliers.tolist()
 
 class TestCorrespondencesBatch:
     def test_results_equal_single_requests_in_item_order(self, client):

@@ -153,9 +153,11 @@ class AsyncClient(BaseClient[httpx.AsyncBaseTransport]):
         threshold: float | None = None,
         model: str | None = None,
         min_confident: int | None = None,
+        confident_search: bool | None = None,
     ) -> EssentialResult:
         """POST /v1/essential/correspondences; see :meth:`Client.essential_correspondences`."""
-        pair = EssentialPair(points1, points2, K1, K2, dist1, dist2, estimator, threshold, model, min_confident)
+        pair = EssentialPair(points1, points2, K1, K2, dist1, dist2, estimator, threshold, model, min_confident,
+                             confident_search)
         return await self._send(_requests.build_essential_correspondences(pair, self.array_encoding))
 
     async def essential_correspondences_batch(

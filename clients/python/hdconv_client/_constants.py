@@ -9,6 +9,7 @@ from __future__ import annotations
 __all__ = [
     "API_KEY_HEADER",
     "COLMAP_BATCH_SIZE",
+    "COLMAP_CONFIDENT_SEARCH",
     "COLMAP_MAX_ERROR",
     "COLMAP_MAX_PAIRS_IN_FLIGHT",
     "COLMAP_MIN_CONFIDENT",
@@ -69,6 +70,12 @@ COLMAP_MAX_ERROR = 8.0
 # 1, 5, 6; all alike up to 12, 15 worse on seeds 0 and 6) and the 276 throughput pairs padded to 2,000 matches
 # (colmap verify 14.6 / 22.5 / 25.4 pairs/s at 0 / 3 / 8, alternated runs); docs/results/sfm.md, 2026-12-25.
 COLMAP_MIN_CONFIDENT = 8
+# The service searches a pair's confident matches alone where its full search would run and 32 to half of the
+# predicted inliers have probability >= 0.5 (its confident_search): the pairs seen from far apart carry 100-200 true
+# matches among 700-1,000 that PROSAC is given, and the full search runs to its hypothesis cap on them. On the 122
+# padded throughput pairs that pass min_confident it took 2.2x less estimator time and left more pairs within 5 deg
+# (90 against 83); docs/results/sfm.md, 2026-12-25 (second entry), for the sequences and the throughput.
+COLMAP_CONFIDENT_SEARCH = True
 COLMAP_BATCH_SIZE = 8  # pairs per /batch request: one batched network forward on the server
 # Three batch requests at once: with the service's two model threads, one forward per request can run while the
 # third request is sent and answered (colmap verify of the 35 overlapping throughput pairs, alternated runs: medians

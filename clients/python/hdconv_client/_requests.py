@@ -139,6 +139,7 @@ def _essential_body(pair: EssentialPair, encoding: str) -> dict[str, Any]:
             "threshold": pair.threshold,
             "model": pair.model,
             "min_confident": pair.min_confident,
+            "confident_search": pair.confident_search,
         },
         encoding,
     )

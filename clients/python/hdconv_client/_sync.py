@@ -223,6 +223,7 @@ class Client(BaseClient[httpx.BaseTransport]):
         threshold: float | None = None,
         model: str | None = None,
         min_confident: int | None = None,
+        confident_search: bool | None = None,
     ) -> EssentialResult:
         """Filter 2D-2D matches with the 4D network and estimate E, R, t.
 
@@ -238,12 +239,16 @@ class Client(BaseClient[httpx.BaseTransport]):
             model: checkpoint name; None: the server's default.
             min_confident: estimate only where at least this many matches have probability >= 0.5, else no
                 estimate at once (the server's default, None, is 0: always estimate).
+            confident_search: where the full search would run and 32 to half of the predicted inliers have
+                probability >= 0.5, search those alone (faster on SfM pairs padded with doubtful matches; the
+                server's default, None, is False).
 
         Returns:
             ``essential`` [3, 3] with ``u2^T E u1 = 0``, ``rotation`` [3, 3], unit ``translation`` [3] with
             ``x_cam2 = R @ x_cam1 + t`` (or None with a ``reason``), ``inlier_probability`` [N], ``inliers``.
         """
-        pair = EssentialPair(points1, points2, K1, K2, dist1, dist2, estimator, threshold, model, min_confident)
+        pair = EssentialPair(points1, points2, K1, K2, dist1, dist2, estimator, threshold, model, min_confident,
+                             confident_search)
         return self._send(_requests.build_essential_correspondences(pair, self.array_encoding))
 
     def essential_correspondences_batch(

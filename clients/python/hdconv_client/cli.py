@@ -178,6 +178,14 @@ def build_parser() -> argparse.ArgumentParser:
              "reconstructions and to skip the futile searches on pairs without a geometry)",
     )
     verify.add_argument(
+        "--confident-search",
+        action=argparse.BooleanOptionalAction,
+        default=C.COLMAP_CONFIDENT_SEARCH,
+        help="where the service's full search would run and 32 to half of a pair's predicted inliers have "
+             "probability >= 0.5, it searches those alone (default: on, measured faster on pairs seen from far apart "
+             "and as accurate; --no-confident-search: one search on every predicted inlier)",
+    )
+    verify.add_argument(
         "--max-error",
         type=_positive,
         default=C.COLMAP_MAX_ERROR,
@@ -342,7 +350,8 @@ def _colmap_verify(args: argparse.Namespace, client: Client, out: TextIO) -> int
         from . import colmap  # the optional extra (pycolmap): only this command needs it
     except ImportError as exc:  # the optional extra is missing: bad setup, said as such
         raise ValueError(str(exc)) from None
-    options = _given(args, "estimator", "threshold", "model", "min_inliers", "min_confident", "max_error",
+    options = _given(args, "estimator", "threshold", "model", "min_inliers", "min_confident", "confident_search",
+                     "max_error",
                      "max_pairs_in_flight", "batch_size", "overwrite")
     report = colmap.verify(args.database, client, progress=not args.no_progress, **options)
     _emit_json(report.to_dict(), out) if args.json else print(colmap.describe(report), file=out)

@@ -57,6 +57,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 __all__ = [
     "DEFAULT_BATCH_SIZE",
+    "DEFAULT_CONFIDENT_SEARCH",
     "DEFAULT_MAX_ERROR",
     "DEFAULT_MAX_PAIRS_IN_FLIGHT",
     "DEFAULT_MIN_CONFIDENT",
@@ -73,6 +74,7 @@ __all__ = [
 # The defaults, with their reasons, are in _constants (shared with the command line).
 DEFAULT_MIN_INLIERS = C.COLMAP_MIN_INLIERS
 DEFAULT_MIN_CONFIDENT = C.COLMAP_MIN_CONFIDENT
+DEFAULT_CONFIDENT_SEARCH = C.COLMAP_CONFIDENT_SEARCH
 DEFAULT_MAX_ERROR = C.COLMAP_MAX_ERROR
 DEFAULT_BATCH_SIZE = C.COLMAP_BATCH_SIZE
 DEFAULT_MAX_PAIRS_IN_FLIGHT = C.COLMAP_MAX_PAIRS_IN_FLIGHT
@@ -256,6 +258,7 @@ def verify(
     model: str | None = None,
     min_inliers: int = DEFAULT_MIN_INLIERS,
     min_confident: int = DEFAULT_MIN_CONFIDENT,
+    confident_search: bool = DEFAULT_CONFIDENT_SEARCH,
     max_error: float = DEFAULT_MAX_ERROR,
     max_pairs_in_flight: int = DEFAULT_MAX_PAIRS_IN_FLIGHT,
     batch_size: int = DEFAULT_BATCH_SIZE,
@@ -275,6 +278,10 @@ def verify(
             geometry") unless at least this many of its matches have probability >= 0.5 (>= 0; default
             :data:`DEFAULT_MIN_CONFIDENT`, 8: measured to keep or improve reconstructions and to end the search at
             once on most pairs without a geometry; 0 estimates every pair).
+        confident_search: sent with every pair: where the service's full search would run and 32 to half of the
+            predicted inliers have probability >= 0.5, it searches those confident matches alone (default
+            :data:`DEFAULT_CONFIDENT_SEARCH`, True: measured faster on pairs seen from far apart, and as accurate;
+            False: one search on every predicted inlier, the service's own default).
         max_error: pixels; a match the network kept is an inlier when its Sampson distance to the service's
             ``E`` is below this (default :data:`DEFAULT_MAX_ERROR`, 8; COLMAP's own verification uses 4).
         max_pairs_in_flight: most pairs sent and not yet answered (>= 1).
@@ -302,12 +309,13 @@ def verify(
         raise ValueError(f"min_confident must be an integer >= 0, got {min_confident!r}")
     if isinstance(max_error, bool) or not isinstance(max_error, (int, float)) or not max_error > 0:
         raise ValueError(f"max_error must be > 0 pixels, got {max_error!r}")
+    # Validates estimator / threshold / model / confident_search the way every request will, before anything is read
+    # or sent.
+    EssentialPair(np.zeros((0, 2)), np.zeros((0, 2)), np.eye(3), None, None, None, estimator, threshold, model,
+                  min_confident, confident_search)
     path = Path(database)
     if not path.is_file():  # Database.open would create an empty database there
         raise FileNotFoundError(f"COLMAP database {path} does not exist")
-    # Validates estimator / threshold / model the way every request will, before anything is read or sent.
-    EssentialPair(np.zeros((0, 2)), np.zeros((0, 2)), np.eye(3), None, None, None, estimator, threshold, model,
-                  min_confident)
     started = time.perf_counter()
     min_sent = max(min_inliers, MIN_SENT_MATCHES)
     try:
@@ -338,7 +346,8 @@ def verify(
                 points1 = keypoints[pair.image_id1][pair.matches[:, 0]] - 0.5
                 points2 = keypoints[pair.image_id2][pair.matches[:, 1]] - 0.5
                 items.append(EssentialPair(points1, points2, _service_intrinsics(K1), _service_intrinsics(K2),
-                                           dist1, dist2, estimator, threshold, model, min_confident))
+                                           dist1, dist2, estimator, threshold, model, min_confident,
+                                           confident_search))
             return client.essential_correspondences_batch(items)
 
         def write(chunk: Sequence[_Pair], results: Sequence[EssentialResult | None]) -> None:

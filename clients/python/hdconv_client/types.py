@@ -179,6 +179,13 @@ def check_count(value: Any, name: str) -> int | None:
     return None if value is None else int(value)
 
 
+def check_flag(value: Any, name: str) -> bool | None:
+    """Return ``value`` (None, or a bool), raising ValueError naming ``name`` otherwise (0 and 1 too)."""
+    if value is not None and not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be a bool, got {value!r}")
+    return None if value is None else bool(value)
+
+
 def check_option(value: Any, name: str) -> str | None:
     """Return ``value`` (an option name such as an estimator, or None), raising ValueError unless a string."""
     if value is not None and not isinstance(value, str):
@@ -238,6 +245,9 @@ class EssentialPair:
         min_confident: the server runs the estimator only where at least this many matches have probability
             >= 0.5, else answers no estimate at once (for pipelines that discard weak pairs anyway); None: the
             server's default (0: always).
+        confident_search: where the server's full search would run and 32 to half of the predicted inliers
+            have probability >= 0.5, it searches those alone (faster on match sets padded with doubtful matches,
+            for SfM pipelines); None: the server's default (False: one search on every predicted inlier).
     """
 
     points1: np.ndarray
@@ -250,6 +260,7 @@ class EssentialPair:
     threshold: float | None = None
     model: str | None = None
     min_confident: int | None = None
+    confident_search: bool | None = None
 
     def __post_init__(self) -> None:
         points1, points2 = _paired_points(self.points1, self.points2, ("points1", "points2"), 2, "match")
@@ -263,6 +274,7 @@ class EssentialPair:
         check_option(self.estimator, "estimator")
         check_option(self.model, "model")
         object.__setattr__(self, "min_confident", check_count(self.min_confident, "min_confident"))
+        object.__setattr__(self, "confident_search", check_flag(self.confident_search, "confident_search"))
 
 
 # ---------------------------------------------------------------------------------------------------------

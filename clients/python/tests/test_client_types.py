@@ -104,6 +104,21 @@ class TestEssentialPair:
         sent = _requests.build_essential_correspondences(pair, "list").json["min_confident"]
         assert sent == 3 and type(sent) is int
 
+    @pytest.mark.parametrize("value", [1, 0, "true", 2.5])
+    def test_confident_search_must_be_a_bool(self, value):
+        with pytest.raises(ValueError, match="confident_search must be a bool"):
+            EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), confident_search=value)
+
+    def test_confident_search_is_sent_only_when_given(self):
+        from hdconv_client import _requests
+
+        pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3))
+        assert "confident_search" not in _requests.build_essential_correspondences(pair, "list").json
+        for value in (False, np.bool_(True)):
+            pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), confident_search=value)
+            sent = _requests.build_essential_correspondences(pair, "list").json["confident_search"]
+            assert sent is bool(value)
+
 
 class TestToDict:
     def test_registration_result_is_json_ready_and_round_trips(self):

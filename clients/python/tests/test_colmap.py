@@ -293,3 +293,12 @@ def test_the_command_line_defaults_are_the_library_defaults():
     assert (args.min_inliers, args.max_pairs_in_flight, args.batch_size) == (
         colmap.DEFAULT_MIN_INLIERS, colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT, colmap.DEFAULT_BATCH_SIZE) == (15, 24, 8)
     assert args.min_confident == colmap.DEFAULT_MIN_CONFIDENT == 8
+    assert args.confident_search is colmap.DEFAULT_CONFIDENT_SEARCH is True
+    off = build_parser().parse_args(["colmap", "verify", "database.db", "--no-confident-search"])
+    assert off.confident_search is False
+
+
+@pytest.mark.parametrize("value", [1, "yes"])
+def test_verify_refuses_a_confident_search_that_is_not_a_bool(tmp_path, value):
+    with pytest.raises(ValueError, match="confident_search must be a bool"):
+        colmap.verify(tmp_path / "database.db", None, confident_search=value)  # before the database or service

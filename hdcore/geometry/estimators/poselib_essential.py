@@ -15,9 +15,9 @@ import poselib
 
 from hdcore.geometry.epipolar import essential_from_pose, sampson_distances
 
-__all__ = ["IDENTITY_CAMERA", "MIN_INLIERS", "REFINE_ITERATIONS", "REFINE_ROUNDS", "SEARCH_SEED_STRIDE",
-           "SUCCESS_PROBABILITY", "estimate_relative_pose", "probability_searches", "refine_on_rows", "refine_pose",
-           "spread_rows"]
+__all__ = ["CONFIDENT_SEARCH_MAX_FRACTION", "CONFIDENT_SEARCH_MIN_ROWS", "IDENTITY_CAMERA", "MIN_INLIERS",
+           "REFINE_ITERATIONS", "REFINE_ROUNDS", "SEARCH_SEED_STRIDE", "SUCCESS_PROBABILITY", "confident_rows",
+           "estimate_relative_pose", "probability_searches", "refine_on_rows", "refine_pose", "spread_rows"]
 
 # A pinhole camera with f = 1 and the principal point at 0: PoseLib then works on normalized coordinates.
 IDENTITY_CAMERA = {"model": "PINHOLE", "width": 2, "height": 2, "params": [1.0, 1.0, 0.0, 0.0]}
@@ -26,6 +26,12 @@ SUCCESS_PROBABILITY = 0.9999  # PoseLib's early-exit confidence (its own default
 REFINE_ROUNDS = 3  # Sampson refinements of an OpenCV pose, each on the re-selected consensus set
 REFINE_ITERATIONS = 50  # Levenberg-Marquardt iterations of one refinement
 SEARCH_SEED_STRIDE = 1000  # the k-th subset search of one call runs with PoseLib seed ``seed + k * stride``
+# confident_rows: a search on the confident rows alone where they are at least this many (fewer leave the rare true
+# match PROSAC needs to the full search) and at most this fraction of all rows (above it the full search's own
+# stopping rule ends it early anyway). Measured on 122 padded SfM pairs and three sets of single pairs
+# (docs/results/sfm.md, "confident_search"): 16 rows lost validation AUC@10 0.536 -> 0.509, 32 only -> 0.529.
+CONFIDENT_SEARCH_MIN_ROWS = 32
+CONFIDENT_SEARCH_MAX_FRACTION = 0.5
 
 
 def _sampson(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
@@ -169,6 +175,34 @@ def probability_searches(probability: np.ndarray, expected_inliers: int, subsets
     if subsets * count > n:
         return None
     return [spread_rows(n, count, k / subsets, subsets) for k in range(subsets)]
+
+
+def confident_rows(probability: np.ndarray, confident: float) -> np.ndarray | None:
+    """The rows for one search on the confident matches alone, for ``estimate_relative_pose(searches=[rows])``;
+    None where the full search should run.
+
+    PoseLib stops a search by the inlier ratio of its best model over all N rows. Where the network is confident
+    about a few hundred rows among many doubtful ones (an SfM pair seen from far apart, padded with wrong matches),
+    that ratio is low and the full search runs to its hypothesis cap, though PROSAC found the pose among the
+    confident rows early. Among the confident rows alone the ratio is high, so a search on them stops after its
+    minimum; the caller then scores the pose on all N rows and refines it on its consensus among them. (PROSAC's own
+    stopping rule, Chum & Matas 2005, counts the inliers of the top-ranked rows for the same reason; PoseLib has
+    none.)
+
+    Args:
+        probability: float [N] in [0, 1], decreasing (PROSAC's order of the rows searched).
+        confident: the probability at or above which a row is confident (the pipelines' 0.5).
+
+    Returns:
+        int64 [M], the leading M rows with ``probability >= confident``, where
+        :data:`CONFIDENT_SEARCH_MIN_ROWS` <= M <= :data:`CONFIDENT_SEARCH_MAX_FRACTION` * N; else None.
+    """
+    if len(probability) > 1 and np.any(np.diff(probability) > 0):
+        raise ValueError("probability must be in decreasing order (PROSAC's ranking)")
+    count = int(np.count_nonzero(probability >= confident))
+    if count < CONFIDENT_SEARCH_MIN_ROWS or count > CONFIDENT_SEARCH_MAX_FRACTION * len(probability):
+        return None
+    return np.arange(count, dtype=np.int64)
 
 
 def _search(x1: np.ndarray, x2: np.ndarray, threshold: float, options: dict):
