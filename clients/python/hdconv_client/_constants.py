@@ -71,10 +71,10 @@ COLMAP_MAX_ERROR = 8.0
 # (colmap verify 14.6 / 22.5 / 25.4 pairs/s at 0 / 3 / 8, alternated runs); docs/results/sfm.md, 2026-12-25.
 COLMAP_MIN_CONFIDENT = 8
 # The service searches a pair's confident matches alone where its full search would run and 32 to half of the
-# predicted inliers have probability >= 0.5 (its confident_search): the pairs seen from far apart carry 100-200 true
-# matches among 700-1,000 that PROSAC is given, and the full search runs to its hypothesis cap on them. On the 122
-# padded throughput pairs that pass min_confident it took 2.2x less estimator time and left more pairs within 5 deg
-# (90 against 83); docs/results/sfm.md, 2026-12-25 (second entry), for the sequences and the throughput.
+# predicted inliers have probability >= 0.5 (its confident_search): pairs seen from far apart carry 90-180 true
+# matches among the 820-1,080 that PROSAC is given, and the full search runs to its hypothesis cap on them. colmap
+# verify of the first 64 padded throughput pairs: 19.9 -> 29.2 pairs/s (alternated runs); the benchmark sequence's
+# reconstruction unchanged, seed 6's wide-baseline steps 0.073 -> 0.078 deg; docs/results/sfm.md, 2026-12-25 17:00.
 COLMAP_CONFIDENT_SEARCH = True
 COLMAP_BATCH_SIZE = 8  # pairs per /batch request: one batched network forward on the server
 # Three batch requests at once: with the service's two model threads, one forward per request can run while the

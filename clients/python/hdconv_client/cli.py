@@ -183,7 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=C.COLMAP_CONFIDENT_SEARCH,
         help="where the service's full search would run and 32 to half of a pair's predicted inliers have "
              "probability >= 0.5, it searches those alone (default: on, measured faster on pairs seen from far apart "
-             "and as accurate; --no-confident-search: one search on every predicted inlier)",
+             "with the benchmark sequence's reconstruction unchanged; --no-confident-search: one search on every "
+             "predicted inlier)",
     )
     verify.add_argument(
         "--max-error",

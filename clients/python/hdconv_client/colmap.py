@@ -280,8 +280,9 @@ def verify(
             once on most pairs without a geometry; 0 estimates every pair).
         confident_search: sent with every pair: where the service's full search would run and 32 to half of the
             predicted inliers have probability >= 0.5, it searches those confident matches alone (default
-            :data:`DEFAULT_CONFIDENT_SEARCH`, True: measured faster on pairs seen from far apart, and as accurate;
-            False: one search on every predicted inlier, the service's own default).
+            :data:`DEFAULT_CONFIDENT_SEARCH`, True: measured faster on pairs seen from far apart, with the
+            benchmark sequence's reconstruction unchanged; False: one search on every predicted inlier, the
+            service's own default).
         max_error: pixels; a match the network kept is an inlier when its Sampson distance to the service's
             ``E`` is below this (default :data:`DEFAULT_MAX_ERROR`, 8; COLMAP's own verification uses 4).
         max_pairs_in_flight: most pairs sent and not yet answered (>= 1).

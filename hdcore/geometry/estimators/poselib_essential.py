@@ -29,7 +29,7 @@ SEARCH_SEED_STRIDE = 1000  # the k-th subset search of one call runs with PoseLi
 # confident_rows: a search on the confident rows alone where they are at least this many (fewer leave the rare true
 # match PROSAC needs to the full search) and at most this fraction of all rows (above it the full search's own
 # stopping rule ends it early anyway). Measured on 122 padded SfM pairs and three sets of single pairs
-# (docs/results/sfm.md, "confident_search"): 16 rows lost validation AUC@10 0.536 -> 0.509, 32 only -> 0.529.
+# (docs/results/sfm.md, 2026-12-25 17:00): 16 rows lost validation AUC@10 0.536 -> 0.509, 32 only -> 0.529.
 CONFIDENT_SEARCH_MIN_ROWS = 32
 CONFIDENT_SEARCH_MAX_FRACTION = 0.5
 
