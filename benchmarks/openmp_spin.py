@@ -30,6 +30,12 @@ estimator where fewer than K matches have p >= 0.5; the client's default is
 
     python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings confident:0 confident:3 confident:8 \
         --out docs/results/colmap_min_confident.json --plot docs/colmap_min_confident.png
+
+``confident-search:on`` / ``confident-search:off`` serve with the defaults and have ``colmap verify`` send
+``confident_search`` true / false (the client's default is ``hdconv_client.colmap.DEFAULT_CONFIDENT_SEARCH``)::
+
+    python benchmarks/openmp_spin.py --work /tmp/sfmwork --rounds 3 --settings confident-search:off \
+        confident-search:on --out docs/results/colmap_confident_search.json --plot docs/colmap_confident_search.png
 """
 
 from __future__ import annotations
@@ -83,10 +89,21 @@ def _min_confident(setting: str) -> int:
     return hdconv_colmap.DEFAULT_MIN_CONFIDENT
 
 
+def _confident_search(setting: str) -> bool:
+    """The ``confident_search`` colmap verify sends: on / off for ``confident-search:on|off``, else the client's
+    default."""
+    if setting.startswith("confident-search:"):
+        value = setting.split(":", 1)[1]
+        if value not in ("on", "off"):
+            raise ValueError(f"confident-search takes on or off, got {setting!r}")
+        return value == "on"
+    return hdconv_colmap.DEFAULT_CONFIDENT_SEARCH
+
+
 def _environment(setting: str) -> None:
     for name in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY"):
         os.environ.pop(name, None)  # this process's own hdcore import set GOMP_SPINCOUNT
-    if setting.startswith(("search:", "confident:")) or _server_settings(setting):
+    if setting.startswith(("search:", "confident:", "confident-search:")) or _server_settings(setting):
         return
     if setting == "PASSIVE":
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
@@ -117,7 +134,8 @@ def measure(setting: str, databases: dict[str, Path], work: Path) -> dict[str, d
             cpu = _cpu_seconds(server.process.pid)
             timing = sfm.verify_hdconv(copy, server.url, None, hdconv_colmap.DEFAULT_MAX_PAIRS_IN_FLIGHT,
                                        hdconv_colmap.DEFAULT_BATCH_SIZE,  # the call benchmarks/sfm.py times
-                                       min_confident=_min_confident(setting))
+                                       min_confident=_min_confident(setting),
+                                       confident_search=_confident_search(setting))
             pairs = timing["report"]["verified"]
             out[name] = {"pairs": pairs, "seconds": timing["seconds"], "pairs_per_second": pairs / timing["seconds"],
                          "server_cpu_s": _cpu_seconds(server.process.pid) - cpu}
@@ -133,6 +151,8 @@ def _label(setting: str) -> str:
         return f"{VERIFY_MODEL}, 2 subset searches of E = {setting.split(':', 1)[1]}"
     if setting.startswith("confident:"):
         return f"colmap verify --min-confident {_min_confident(setting)}"
+    if setting.startswith("confident-search:"):
+        return f"colmap verify --{'' if _confident_search(setting) else 'no-'}confident-search"
     if setting == "default":
         return f"hdconv's default (GOMP_SPINCOUNT={SPIN_COUNT})"
     if _server_settings(setting):

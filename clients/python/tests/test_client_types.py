@@ -90,34 +90,26 @@ class TestEssentialPair:
         with pytest.raises(ValueError, match="estimator"):
             EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), estimator=3)
 
-    @pytest.mark.parametrize("value", [-1, 2.0, True, "3"])
-    def test_min_confident_must_be_a_count(self, value):
-        with pytest.raises(ValueError, match="min_confident must be an integer >= 0"):
-            EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), min_confident=value)
+    @pytest.mark.parametrize("field, value, message", [
+        *[("min_confident", value, "min_confident must be an integer >= 0") for value in (-1, 2.0, True, "3")],
+        *[("confident_search", value, "confident_search must be a bool") for value in (1, 0, "true", 2.5)],
+    ])
+    def test_gate_options_are_checked(self, field, value, message):
+        with pytest.raises(ValueError, match=message):
+            EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), **{field: value})
 
-    def test_min_confident_is_sent_only_when_given(self):
+    @pytest.mark.parametrize("field, given, sent", [
+        ("min_confident", np.int64(3), 3), ("min_confident", 0, 0),
+        ("confident_search", np.bool_(True), True), ("confident_search", False, False),
+    ])
+    def test_gate_options_are_sent_only_when_given_as_json_types(self, field, given, sent):
         from hdconv_client import _requests
 
         pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3))
-        assert "min_confident" not in _requests.build_essential_correspondences(pair, "list").json
-        pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), min_confident=np.int64(3))
-        sent = _requests.build_essential_correspondences(pair, "list").json["min_confident"]
-        assert sent == 3 and type(sent) is int
-
-    @pytest.mark.parametrize("value", [1, 0, "true", 2.5])
-    def test_confident_search_must_be_a_bool(self, value):
-        with pytest.raises(ValueError, match="confident_search must be a bool"):
-            EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), confident_search=value)
-
-    def test_confident_search_is_sent_only_when_given(self):
-        from hdconv_client import _requests
-
-        pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3))
-        assert "confident_search" not in _requests.build_essential_correspondences(pair, "list").json
-        for value in (False, np.bool_(True)):
-            pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), confident_search=value)
-            sent = _requests.build_essential_correspondences(pair, "list").json["confident_search"]
-            assert sent is bool(value)
+        assert field not in _requests.build_essential_correspondences(pair, "list").json
+        pair = EssentialPair(np.zeros((8, 2)), np.zeros((8, 2)), np.eye(3), **{field: given})
+        value = _requests.build_essential_correspondences(pair, "list").json[field]
+        assert value == sent and type(value) is type(sent)
 
 
 class TestToDict:
