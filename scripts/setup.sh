@@ -4,7 +4,7 @@
 #   bash scripts/setup.sh test     the same plus the test tools and the client SDK
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# A failed step names the disk left: a fresh .venv takes about 2.5 GB, and pip's "No space left on device"
+# A failed step names the disk left: a fresh .venv takes 2.3 GB with the test tools, and pip's "No space left on device"
 # is the usual cause of a failed install on a small or crowded disk.
 trap 'echo "setup.sh: failed at line $LINENO; $(df -h . | awk "NR==2 {print \$4}") free on the disk of $PWD" >&2' ERR
 PYTHON=${PYTHON:-python3.11}

@@ -352,8 +352,7 @@ def _colmap_verify(args: argparse.Namespace, client: Client, out: TextIO) -> int
     except ImportError as exc:  # the optional extra is missing: bad setup, said as such
         raise ValueError(str(exc)) from None
     options = _given(args, "estimator", "threshold", "model", "min_inliers", "min_confident", "confident_search",
-                     "max_error",
-                     "max_pairs_in_flight", "batch_size", "overwrite")
+                     "max_error", "max_pairs_in_flight", "batch_size", "overwrite")
     report = colmap.verify(args.database, client, progress=not args.no_progress, **options)
     _emit_json(report.to_dict(), out) if args.json else print(colmap.describe(report), file=out)
     return 0
